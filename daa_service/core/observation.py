@@ -1,0 +1,158 @@
+"""The policy's observation: one definition, used by the simulator to train and by the service to fly.
+
+An observation spec is data (a pydantic model) so that a policy file can record the spec it was
+trained with. Both specs build their vector from a :class:`TrafficPicture`, a batch of encounters
+in SI units; the service builds a picture of one encounter from its live tracks.
+
+Two specs exist:
+
+``relative_position`` (the paper's)
+    For each of ``max_intruders`` slots: ``(x_rel, y_rel) / position_scale_m``, intruder minus
+    ownship, x east and y north. Slots take the present intruders nearest first; when fewer are
+    present than slots, the remaining slots repeat the last (farthest) intruder chosen, so the
+    policy sees the same aircraft twice rather than an invented one. With no intruder at all every
+    slot holds ``(1, 1)``: an aircraft ``position_scale_m`` east and north (a picture without
+    traffic is never flown by the service, which only engages on a threat).
+
+``relative_state`` (the general policy's)
+    For each of ``max_intruders`` slots, in the ownship's heading frame (``right``, ``forward``):
+    relative position / ``position_scale_m``, relative velocity / ``velocity_scale_mps``, and a
+    presence flag (1 present, 0 padding; padding slots are all zeros). Slots take the most
+    threatening intruders first: smallest predicted range within ``horizon_s`` under constant
+    velocity, then nearest. A final element gives the ownship's heading offset from its intended
+    course, wrapped to [-180°, 180°) and divided by 180°.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from daa_service.core.geometry import (
+    closest_approach,
+    rotate_clockwise,
+    velocity_heading_rad,
+    wrap_angle_rad,
+)
+
+OBSERVATION_CODE_VERSION = 1
+"""Bumped whenever the code below changes what a spec computes; policy files record it."""
+
+
+@dataclass(frozen=True)
+class TrafficPicture:
+    """A batch of ``N`` encounters with up to ``K`` intruders each, SI units, x east, y north."""
+
+    own_position: np.ndarray  # (N, 2) m
+    own_velocity: np.ndarray  # (N, 2) m/s
+    intended_course_rad: np.ndarray  # (N,) clockwise from north
+    intruder_position: np.ndarray  # (N, K, 2) m
+    intruder_velocity: np.ndarray  # (N, K, 2) m/s
+    present: np.ndarray  # (N, K) bool
+
+    @classmethod
+    def single(
+        cls,
+        own_position: np.ndarray,
+        own_velocity: np.ndarray,
+        intruder_position: np.ndarray,
+        intruder_velocity: np.ndarray,
+        intended_course_rad: float | None = None,
+    ) -> TrafficPicture:
+        """One encounter (N = 1) with every given intruder present."""
+        own_velocity = np.asarray(own_velocity, dtype=np.float64).reshape(1, 2)
+        positions = np.asarray(intruder_position, dtype=np.float64).reshape(1, -1, 2)
+        if intended_course_rad is None:
+            intended_course_rad = float(velocity_heading_rad(own_velocity)[0])
+        return cls(
+            own_position=np.asarray(own_position, dtype=np.float64).reshape(1, 2),
+            own_velocity=own_velocity,
+            intended_course_rad=np.array([intended_course_rad], dtype=np.float64),
+            intruder_position=positions,
+            intruder_velocity=np.asarray(intruder_velocity, dtype=np.float64).reshape(1, -1, 2),
+            present=np.ones(positions.shape[:2], dtype=bool),
+        )
+
+
+class _SpecBase(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    code_version: int = Field(
+        default=OBSERVATION_CODE_VERSION,
+        description="Version of the observation code the spec was built with.",
+    )
+    max_intruders: int = Field(default=1, ge=1, le=16, description="Intruder slots in the vector.")
+    position_scale_m: float = Field(default=1000.0, gt=0, description="Metres per unit.")
+
+
+class RelativePositionSpec(_SpecBase):
+    """The paper's observation: relative positions, nearest intruder first."""
+
+    kind: Literal["relative_position"] = "relative_position"
+
+    @property
+    def size(self) -> int:
+        return 2 * self.max_intruders
+
+    def build(self, picture: TrafficPicture) -> np.ndarray:
+        relative = picture.intruder_position - picture.own_position[:, None, :]
+        key = np.where(picture.present, np.hypot(relative[..., 0], relative[..., 1]), np.inf)
+        chosen, filled = _slot_indices(key, self.max_intruders)
+        count = filled.sum(axis=1)
+        # Slots past the last present intruder repeat it.
+        slot = np.minimum(np.arange(self.max_intruders)[None, :], np.maximum(count - 1, 0)[:, None])
+        picked = np.take_along_axis(chosen, slot, axis=1)
+        values = np.take_along_axis(relative, picked[..., None], axis=1) / self.position_scale_m
+        values[count == 0] = 1.0
+        return values.reshape(len(values), -1).astype(np.float32)
+
+
+class RelativeStateSpec(_SpecBase):
+    """The general observation: relative state in the heading frame, most threatening first."""
+
+    kind: Literal["relative_state"] = "relative_state"
+    max_intruders: int = Field(default=3, ge=1, le=16, description="Intruder slots in the vector.")
+    position_scale_m: float = Field(default=2000.0, gt=0, description="Metres per unit.")
+    velocity_scale_mps: float = Field(default=50.0, gt=0, description="m/s per unit.")
+    horizon_s: float = Field(default=60.0, gt=0, description="Look-ahead of the threat ordering.")
+
+    @property
+    def size(self) -> int:
+        return 5 * self.max_intruders + 1
+
+    def build(self, picture: TrafficPicture) -> np.ndarray:
+        rel_pos = picture.intruder_position - picture.own_position[:, None, :]
+        rel_vel = picture.intruder_velocity - picture.own_velocity[:, None, :]
+        _, min_range = closest_approach(rel_pos, rel_vel, horizon_s=self.horizon_s)
+        chosen, present = _slot_indices(np.where(picture.present, min_range, np.inf), self.max_intruders)
+
+        heading = velocity_heading_rad(picture.own_velocity)[:, None]
+        # Rotating by -heading puts the ownship's velocity on +north: (right, forward).
+        pos = rotate_clockwise(np.take_along_axis(rel_pos, chosen[..., None], axis=1), -heading)
+        vel = rotate_clockwise(np.take_along_axis(rel_vel, chosen[..., None], axis=1), -heading)
+        slots = np.concatenate(
+            [pos / self.position_scale_m, vel / self.velocity_scale_mps, present[..., None]],
+            axis=-1,
+        )
+        slots[~present] = 0.0
+        offset = wrap_angle_rad(heading[:, 0] - picture.intended_course_rad) / np.pi
+        return np.concatenate([slots.reshape(len(slots), -1), offset[:, None]], axis=1).astype(np.float32)
+
+
+ObservationSpec = Annotated[RelativePositionSpec | RelativeStateSpec, Field(discriminator="kind")]
+
+
+def _slot_indices(key: np.ndarray, slots: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (N, slots) of the smallest finite keys in order, and which slots they fill.
+
+    Absent intruders carry an infinite key; unfilled slots point at index 0.
+    """
+    order = np.argsort(key, axis=1, kind="stable")[:, :slots]
+    if order.shape[1] < slots:
+        order = np.pad(order, ((0, 0), (0, slots - order.shape[1])))
+    filled = np.isfinite(np.take_along_axis(key, order, axis=1))
+    filled &= np.arange(slots)[None, :] < key.shape[1]
+    return np.where(filled, order, 0), filled

@@ -1,0 +1,5 @@
+"""Trained policies: the Q-network and the policy file format."""
+
+from daa_service.policy.policy_file import Policy, PolicyError, PolicyMetadata, load_policy, save_policy
+
+__all__ = ["Policy", "PolicyError", "PolicyMetadata", "load_policy", "save_policy"]

@@ -1,0 +1,276 @@
+"""Encounter scenarios: validated pydantic models that sample batches of initial states.
+
+Every scenario samples :class:`Encounters`: ownship and intruder states in the paper's layout
+``[x, ẋ, y, ẏ]`` (metres, m/s, x east, y north). ``make_scenario`` builds one by name, and
+``load_encounter_file`` reads the fixed evaluation sets of the ``file`` scenario.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+)
+
+from daa_service.core.validation import describe_validation_error
+
+X, VX, Y, VY = range(4)
+"""Indices of the state vector [x, ẋ, y, ẏ] (equation 2 of the paper)."""
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be built; the message names the offending field."""
+
+
+def _ordered(pair: tuple[float, float]) -> tuple[float, float]:
+    if pair[0] > pair[1]:
+        raise ValueError(f"lower bound {pair[0]} is above upper bound {pair[1]}")
+    return pair
+
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Speed = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+SpeedRange = Annotated[tuple[Speed, Speed], AfterValidator(_ordered)]
+TimeRange = Annotated[tuple[Positive, Positive], AfterValidator(_ordered)]
+Point = tuple[Finite, Finite]
+
+
+@dataclass(frozen=True)
+class Encounters:
+    """Initial states of ``n`` encounters with up to ``K`` intruders."""
+
+    ownship: np.ndarray  # (n, 4)
+    intruders: np.ndarray  # (n, K, 4)
+    present: np.ndarray  # (n, K) bool
+
+    def __len__(self) -> int:
+        return len(self.ownship)
+
+    def take(self, index: np.ndarray | slice) -> Encounters:
+        return Encounters(self.ownship[index], self.intruders[index], self.present[index])
+
+
+def _states(x: np.ndarray, y: np.ndarray, vx: np.ndarray, vy: np.ndarray) -> np.ndarray:
+    """Stack broadcastable components into states [x, ẋ, y, ẏ]."""
+    x, vx, y, vy = np.broadcast_arrays(x, vx, y, vy)
+    return np.stack([x, vx, y, vy], axis=-1).astype(np.float64)
+
+
+class _Scenario(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    collision_distance_m: Positive = Field(
+        default=50.0, description="Range below which two aircraft have collided."
+    )
+    dt_s: Positive = Field(default=1.0, description="Time step T of the dynamics.")
+    area_m: tuple[Positive, Positive] = Field(
+        default=(1000.0, 1000.0),
+        description="Width (east) and height (north) of the area; leaving it truncates.",
+    )
+    max_steps: int = Field(default=300, ge=1, description="Steps after which an episode truncates.")
+
+    @property
+    def max_intruders(self) -> int:
+        raise NotImplementedError
+
+    def sample(self, rng: np.random.Generator, n: int) -> Encounters:
+        raise NotImplementedError
+
+
+class HeadOnScenario(_Scenario):
+    """The paper's first experiment: an intruder straight ahead, flying the opposite way."""
+
+    name: Literal["head-on"] = "head-on"
+    ownship_start_m: Point = (300.0, 500.0)
+    ownship_speed_mps: SpeedRange = Field(default=(10.0, 15.0), description="Eastbound, uniform.")
+    intruder_start_m: Point = (800.0, 500.0)
+    intruder_speed_mps: SpeedRange = Field(default=(10.0, 16.0), description="Westbound, uniform.")
+
+    @property
+    def max_intruders(self) -> int:
+        return 1
+
+    def sample(self, rng: np.random.Generator, n: int) -> Encounters:
+        own_speed = rng.uniform(*self.ownship_speed_mps, size=n)
+        intruder_speed = rng.uniform(*self.intruder_speed_mps, size=n)
+        ownship = _states(self.ownship_start_m[0], self.ownship_start_m[1], own_speed, 0.0)
+        intruder = _states(self.intruder_start_m[0], self.intruder_start_m[1], -intruder_speed, 0.0)
+        return Encounters(ownship, intruder[:, None, :], np.ones((n, 1), dtype=bool))
+
+
+class HeadOnCrossingScenario(_Scenario):
+    """The paper's second experiment: the head-on intruder plus a second one crossing northbound."""
+
+    name: Literal["head-on-crossing"] = "head-on-crossing"
+    ownship_start_m: Point = (200.0, 600.0)
+    ownship_speed_mps: SpeedRange = Field(default=(10.0, 15.0), description="Eastbound, uniform.")
+    intruder_start_m: Point = (500.0, 600.0)
+    intruder_speed_mps: SpeedRange = Field(default=(10.0, 16.0), description="Westbound, uniform.")
+    crossing_start_m: Point = (500.0, 100.0)
+    crossing_speed_mps: SpeedRange = Field(default=(9.0, 15.0), description="Northbound, uniform.")
+
+    @property
+    def max_intruders(self) -> int:
+        return 2
+
+    def sample(self, rng: np.random.Generator, n: int) -> Encounters:
+        own_speed = rng.uniform(*self.ownship_speed_mps, size=n)
+        head_on_speed = rng.uniform(*self.intruder_speed_mps, size=n)
+        crossing_speed = rng.uniform(*self.crossing_speed_mps, size=n)
+        ownship = _states(self.ownship_start_m[0], self.ownship_start_m[1], own_speed, 0.0)
+        head_on = _states(self.intruder_start_m[0], self.intruder_start_m[1], -head_on_speed, 0.0)
+        crossing = _states(self.crossing_start_m[0], self.crossing_start_m[1], 0.0, crossing_speed)
+        intruders = np.stack([head_on, crossing], axis=1)
+        return Encounters(ownship, intruders, np.ones((n, 2), dtype=bool))
+
+
+class RandomScenario(_Scenario):
+    """1 to ``max_intruders_k`` intruders from any bearing, each in a real conflict.
+
+    The ownship starts at the centre of the area on a uniform random heading. Each intruder gets a
+    conflict time ``t`` and a miss vector drawn uniformly inside the collision disc; it is placed so
+    that, if nobody manoeuvres, it is at that miss vector from the ownship at time ``t``. Draws that
+    would start closer than ``min_start_range_m`` are drawn again.
+    """
+
+    name: Literal["random"] = "random"
+    area_m: tuple[Positive, Positive] = (8000.0, 8000.0)
+    max_steps: int = Field(default=200, ge=1)
+    max_intruders_k: int = Field(default=3, ge=1, le=16, description="Most intruders per encounter.")
+    ownship_speed_mps: SpeedRange = (10.0, 20.0)
+    intruder_speed_mps: SpeedRange = (5.0, 40.0)
+    conflict_time_s: TimeRange = Field(default=(10.0, 60.0), description="Time of the unmitigated CPA.")
+    min_start_range_m: Positive = Field(default=200.0, description="Closest allowed starting range.")
+
+    @property
+    def max_intruders(self) -> int:
+        return self.max_intruders_k
+
+    def sample(self, rng: np.random.Generator, n: int) -> Encounters:
+        k = self.max_intruders_k
+        heading = rng.uniform(0.0, 2.0 * math.pi, size=n)
+        speed = rng.uniform(*self.ownship_speed_mps, size=n)
+        own_vel = np.stack([speed * np.sin(heading), speed * np.cos(heading)], axis=-1)
+        own_pos = np.tile(np.array(self.area_m) / 2.0, (n, 1))
+        count = rng.integers(1, k + 1, size=n)
+        present = np.arange(k)[None, :] < count[:, None]
+
+        intr_pos = np.empty((n, k, 2))
+        intr_vel = np.empty((n, k, 2))
+        redraw = np.ones((n, k), dtype=bool)
+        while redraw.any():
+            m = int(redraw.sum())
+            t = rng.uniform(*self.conflict_time_s, size=m)
+            miss_angle = rng.uniform(0.0, 2.0 * math.pi, size=m)
+            miss = self.collision_distance_m * np.sqrt(rng.uniform(0.0, 1.0, size=m))
+            bearing = rng.uniform(0.0, 2.0 * math.pi, size=m)
+            v = rng.uniform(*self.intruder_speed_mps, size=m)
+            rows = np.nonzero(redraw)[0]
+            vel = np.stack([v * np.sin(bearing), v * np.cos(bearing)], axis=-1)
+            meet = own_pos[rows] + own_vel[rows] * t[:, None]
+            meet += miss[:, None] * np.stack([np.sin(miss_angle), np.cos(miss_angle)], axis=-1)
+            intr_vel[redraw] = vel
+            intr_pos[redraw] = meet - vel * t[:, None]
+            start_range = np.linalg.norm(intr_pos - own_pos[:, None, :], axis=-1)
+            redraw = start_range < self.min_start_range_m
+        ownship = _states(own_pos[:, 0], own_pos[:, 1], own_vel[:, 0], own_vel[:, 1])
+        intruders = _states(intr_pos[..., 0], intr_pos[..., 1], intr_vel[..., 0], intr_vel[..., 1])
+        return Encounters(ownship, intruders, present)
+
+
+class AircraftState(BaseModel):
+    """Position (m) and velocity (m/s) of one aircraft, x east, y north."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    x: Finite
+    y: Finite
+    vx: Finite
+    vy: Finite
+
+    def as_state(self) -> list[float]:
+        return [self.x, self.vx, self.y, self.vy]
+
+
+class EncounterSpec(BaseModel):
+    """One encounter of an encounter file."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str = ""
+    ownship: AircraftState
+    intruders: list[AircraftState] = Field(min_length=1)
+
+
+class FileScenario(_Scenario):
+    """A fixed list of encounters, from an encounter file; sampling draws from the list."""
+
+    name: Literal["file"] = "file"
+    encounters: list[EncounterSpec] = Field(min_length=1)
+
+    @property
+    def max_intruders(self) -> int:
+        return max(len(e.intruders) for e in self.encounters)
+
+    def all_encounters(self) -> Encounters:
+        """Every encounter of the file, in order."""
+        k = self.max_intruders
+        n = len(self.encounters)
+        ownship = np.array([e.ownship.as_state() for e in self.encounters], dtype=np.float64)
+        intruders = np.zeros((n, k, 4))
+        present = np.zeros((n, k), dtype=bool)
+        for i, encounter in enumerate(self.encounters):
+            for j, intruder in enumerate(encounter.intruders):
+                intruders[i, j] = intruder.as_state()
+                present[i, j] = True
+        return Encounters(ownship, intruders, present)
+
+    def sample(self, rng: np.random.Generator, n: int) -> Encounters:
+        return self.all_encounters().take(rng.integers(0, len(self.encounters), size=n))
+
+
+Scenario = Annotated[
+    HeadOnScenario | HeadOnCrossingScenario | RandomScenario | FileScenario,
+    Field(discriminator="name"),
+]
+SCENARIO_NAMES = ("head-on", "head-on-crossing", "random", "file")
+_ADAPTER: TypeAdapter[Any] = TypeAdapter(Scenario)
+
+
+def make_scenario(name: str, **parameters: Any) -> Scenario:
+    """Build and validate a scenario by name; raise :class:`ScenarioError` with a clear message."""
+    if name not in SCENARIO_NAMES:
+        raise ScenarioError(f"unknown scenario {name!r} (choose from {', '.join(SCENARIO_NAMES)})")
+    try:
+        return _ADAPTER.validate_python({"name": name, **parameters})
+    except ValidationError as error:
+        raise ScenarioError(f"scenario {name}: {describe_validation_error(error)}") from None
+
+
+def load_encounter_file(path: str | Path) -> FileScenario:
+    """Read an encounter file (JSON); raise :class:`ScenarioError` naming what is wrong."""
+    path = Path(path)
+    try:
+        raw = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ScenarioError(f"encounter file {path}: no such file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ScenarioError(f"encounter file {path}: not valid JSON ({error})") from None
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"encounter file {path}: must hold a JSON object")
+    try:
+        return FileScenario.model_validate({**raw, "name": "file"})
+    except ValidationError as error:
+        raise ScenarioError(f"encounter file {path}: {describe_validation_error(error)}") from None
