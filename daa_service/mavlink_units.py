@@ -1,0 +1,55 @@
+"""MAVLink wire units ↔ SI: the only place that knows degE7, mm, cm/s and centidegrees.
+
+The service's decoding layer uses the ``*_to_si`` direction; the loopback simulator, which plays
+the vehicle, uses the ``si_to_*`` direction. Invalid-value sentinels are defined here too.
+"""
+
+from __future__ import annotations
+
+import math
+
+INT32_MAX = 2**31 - 1
+UINT16_MAX = 2**16 - 1
+
+
+def deg_e7_to_deg(value: int) -> float:
+    return value * 1e-7
+
+
+def deg_to_deg_e7(value_deg: float) -> int:
+    return int(round(value_deg * 1e7))
+
+
+def mm_to_m(value: int) -> float:
+    return value * 1e-3
+
+
+def m_to_mm(value_m: float) -> int:
+    return int(round(value_m * 1e3))
+
+
+def cm_to_m(value: int) -> float:
+    """cm or cm/s to m or m/s."""
+    return value * 1e-2
+
+
+def m_to_cm(value_m: float) -> int:
+    """m or m/s to cm or cm/s."""
+    return int(round(value_m * 1e2))
+
+
+def cdeg_to_rad(value: int) -> float:
+    return math.radians(value * 1e-2)
+
+
+def rad_to_cdeg(value_rad: float) -> int:
+    """A heading in [0, 2π) as centidegrees in [0, 36000)."""
+    return int(round(math.degrees(value_rad % (2.0 * math.pi)) * 100.0)) % 36000
+
+
+def ms_to_s(value: int) -> float:
+    return value * 1e-3
+
+
+def s_to_ms(value_s: float) -> int:
+    return int(round(value_s * 1e3))
