@@ -17,7 +17,7 @@ def deg_e7_to_deg(value: int) -> float:
 
 
 def deg_to_deg_e7(value_deg: float) -> int:
-    return int(round(value_deg * 1e7))
+    return round(value_deg * 1e7)
 
 
 def mm_to_m(value: int) -> float:
@@ -25,7 +25,7 @@ def mm_to_m(value: int) -> float:
 
 
 def m_to_mm(value_m: float) -> int:
-    return int(round(value_m * 1e3))
+    return round(value_m * 1e3)
 
 
 def cm_to_m(value: int) -> float:
@@ -35,7 +35,7 @@ def cm_to_m(value: int) -> float:
 
 def m_to_cm(value_m: float) -> int:
     """m or m/s to cm or cm/s."""
-    return int(round(value_m * 1e2))
+    return round(value_m * 1e2)
 
 
 def cdeg_to_rad(value: int) -> float:
@@ -44,7 +44,7 @@ def cdeg_to_rad(value: int) -> float:
 
 def rad_to_cdeg(value_rad: float) -> int:
     """A heading in [0, 2π) as centidegrees in [0, 36000)."""
-    return int(round(math.degrees(value_rad % (2.0 * math.pi)) * 100.0)) % 36000
+    return round(math.degrees(value_rad % (2.0 * math.pi)) * 100.0) % 36000
 
 
 def ms_to_s(value: int) -> float:
@@ -52,4 +52,4 @@ def ms_to_s(value: int) -> float:
 
 
 def s_to_ms(value_s: float) -> int:
-    return int(round(value_s * 1e3))
+    return round(value_s * 1e3)
