@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
-from safetensors import SafetensorsError
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from daa_service.core.actions import ActionSet
@@ -108,7 +108,7 @@ def load_policy(path: str | Path) -> Policy:
     try:
         state = load_file(str(weights))
         network.load_state_dict(state, strict=True)
-    except (SafetensorsError, RuntimeError, OSError) as error:
+    except (SafetensorError, RuntimeError, OSError) as error:
         raise PolicyError(f"policy {directory}: weights do not fit the recorded network: {error}") from None
     return Policy(network, metadata)
 
