@@ -19,10 +19,10 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from daa_service.core.actions import ActionSet
-from daa_service.core.geometry import heading_to_unit, velocity_heading_rad, wrap_angle_rad
+from daa_service.core.geometry import heading_to_unit, velocity_heading_rad
 from daa_service.core.observation import TrafficPicture
-from sim.dynamics import propagate, turn
-from sim.scenarios import VX, VY, Encounters, Scenario, X, Y
+from sim.dynamics import POS, VEL, step_encounters
+from sim.scenarios import Encounters, Scenario, X, Y
 
 
 class RewardConfig(BaseModel):
@@ -51,7 +51,11 @@ class StepResult:
 
 
 class EncounterSimulator:
-    """Holds N encounters; ``load`` fills slots, ``step`` advances every slot not yet done."""
+    """Holds N encounters; ``load`` fills slots, ``step`` advances every slot not yet done.
+
+    States use the paper's layout ``[x, ẋ, y, ẏ]``, so ``state[..., POS]`` is (x, y) and
+    ``state[..., VEL]`` is (ẋ, ẏ), both as views.
+    """
 
     def __init__(
         self,
@@ -68,16 +72,17 @@ class EncounterSimulator:
         self.ownship = np.zeros((n, 4))
         self.intruders = np.zeros((n, k, 4))
         self.present = np.zeros((n, k), dtype=bool)
+        self.start_position = np.zeros((n, 2))
+        self.speed_mps = np.zeros(n)
         self.intended_course_rad = np.zeros(n)
+        self.heading_offset_rad = np.zeros(n)
         self.inside_area = np.zeros(n, dtype=bool)
         self.done = np.ones(n, dtype=bool)
         self.steps = np.zeros(n, dtype=np.int64)
         self.min_separation_m = np.full(n, np.inf)
-        self.distance_flown_m = np.zeros(n)
-        self.along_course_m = np.zeros(n)
         self.manoeuvres = np.zeros(n, dtype=np.int64)
         self.heading_deviation_sum_rad = np.zeros(n)
-        self._turn_rad = np.deg2rad(np.asarray(self.actions.heading_changes_deg))
+        self._turn_rad = np.deg2rad(np.asarray(self.actions.heading_changes_deg, dtype=np.float64))
         self._straight = self.actions.no_turn_index
 
     def load(self, encounters: Encounters, slots: np.ndarray | slice = slice(None)) -> None:
@@ -88,75 +93,63 @@ class EncounterSimulator:
         self.intruders[slots, :k] = encounters.intruders
         self.present[slots] = False
         self.present[slots, :k] = encounters.present
-        self.intended_course_rad[slots] = velocity_heading_rad(encounters.ownship[:, [VX, VY]])
+        velocity = encounters.ownship[:, VEL]
+        self.start_position[slots] = encounters.ownship[:, POS]
+        self.speed_mps[slots] = np.hypot(velocity[:, 0], velocity[:, 1])
+        self.intended_course_rad[slots] = velocity_heading_rad(velocity)
+        self.heading_offset_rad[slots] = 0.0
         self.inside_area[slots] = self._in_area(encounters.ownship)
         self.done[slots] = False
         self.steps[slots] = 0
         self.min_separation_m[slots] = np.min(self._ranges()[slots], axis=1)
-        self.distance_flown_m[slots] = 0.0
-        self.along_course_m[slots] = 0.0
         self.manoeuvres[slots] = 0
         self.heading_deviation_sum_rad[slots] = 0.0
+
+    @property
+    def distance_flown_m(self) -> np.ndarray:
+        """Distance flown by each ownship (its speed never changes)."""
+        return self.speed_mps * self.scenario.dt_s * self.steps
+
+    @property
+    def along_course_m(self) -> np.ndarray:
+        """Progress of each ownship along its intended course."""
+        course = heading_to_unit(self.intended_course_rad)
+        return np.sum((self.ownship[:, POS] - self.start_position) * course, axis=1)
 
     def picture(self) -> TrafficPicture:
         """The current traffic picture of every slot, for building observations."""
         return TrafficPicture(
-            own_position=self.ownship[:, [X, Y]],
-            own_velocity=self.ownship[:, [VX, VY]],
+            own_position=self.ownship[:, POS],
+            own_velocity=self.ownship[:, VEL],
             intended_course_rad=self.intended_course_rad,
-            intruder_position=self.intruders[..., [X, Y]],
-            intruder_velocity=self.intruders[..., [VX, VY]],
+            intruder_position=self.intruders[..., POS],
+            intruder_velocity=self.intruders[..., VEL],
             present=self.present,
         )
 
     def step(self, action_index: np.ndarray) -> StepResult:
         """Turn each ownship by its action, move everything one step, apply the episode rules.
 
-        Slots already done are left as they are and report zero reward.
+        Slots already done stay where they are and report zero reward.
         """
-        action_index = np.asarray(action_index, dtype=np.int64)
-        live = ~self.done
-        dt = self.scenario.dt_s
-        ownship = propagate(turn(self.ownship, self._turn_rad[action_index]), dt)
-        self.ownship = np.where(live[:, None], ownship, self.ownship)
-        self.intruders = np.where(live[:, None, None], propagate(self.intruders, dt), self.intruders)
-
-        ranges = self._ranges()
-        nearest = ranges.min(axis=1)
-        rel_pos = self.intruders[..., [X, Y]] - self.ownship[:, None, [X, Y]]
-        rel_vel = self.intruders[..., [VX, VY]] - self.ownship[:, None, [VX, VY]]
-        opening = np.sum(rel_pos * rel_vel, axis=-1) > 0.0
-        clear = (opening & (ranges > self.scenario.collision_distance_m)) | ~self.present
-
-        velocity = self.ownship[:, [VX, VY]]
-        deviation = np.abs(wrap_angle_rad(velocity_heading_rad(velocity) - self.intended_course_rad))
-        turned = action_index != self._straight
-        self.steps += live
-        self.min_separation_m = np.where(
-            live, np.minimum(self.min_separation_m, nearest), self.min_separation_m
-        )
-        self.distance_flown_m += live * np.hypot(velocity[:, 0], velocity[:, 1]) * dt
-        course = heading_to_unit(self.intended_course_rad)
-        self.along_course_m += live * np.sum(velocity * course, axis=1) * dt
-        self.manoeuvres += live & turned
-        self.heading_deviation_sum_rad += live * deviation
-
-        collision = live & (nearest < self.scenario.collision_distance_m)
-        success = live & ~collision & clear.all(axis=1)
-        terminated = collision | success
-        left_area = self.inside_area & ~self._in_area(self.ownship)
-        truncated = live & ~terminated & ((self.steps >= self.scenario.max_steps) | left_area)
-
-        cfg = self.reward
-        reward = cfg.step - cfg.course_cost_per_rad * deviation - cfg.manoeuvre_cost * turned
-        reward = np.where(collision, cfg.collision, np.where(success, cfg.safe, reward))
-        reward = np.where(live, reward, 0.0)
-        self.done |= terminated | truncated
-        return StepResult(reward, terminated, truncated, collision, success)
+        n = self.num_encounters
+        result = StepResult(np.empty(n), *(np.empty(n, dtype=bool) for _ in range(4)))
+        scenario, cfg = self.scenario, self.reward
+        step_encounters(
+            self.ownship, self.intruders, self.present, self.done,
+            np.asarray(action_index, dtype=np.int64), self._turn_rad, self._straight,
+            scenario.dt_s, scenario.collision_distance_m, scenario.max_steps, *scenario.area_m,
+            self.inside_area, cfg.collision, cfg.safe, cfg.step, cfg.course_cost_per_rad,
+            cfg.manoeuvre_cost, self.heading_offset_rad, self.steps, self.min_separation_m,
+            self.manoeuvres, self.heading_deviation_sum_rad,
+            result.reward, result.collision, result.success, result.truncated,
+        )  # fmt: skip
+        result.terminated[:] = result.collision | result.success
+        return result
 
     def _ranges(self) -> np.ndarray:
         """Range (N, K) from the ownship to each intruder; absent intruders are infinitely far."""
-        delta = self.intruders[..., [X, Y]] - self.ownship[:, None, [X, Y]]
+        delta = self.intruders[..., POS] - self.ownship[:, None, POS]
         return np.where(self.present, np.hypot(delta[..., 0], delta[..., 1]), np.inf)
 
     def _in_area(self, ownship: np.ndarray) -> np.ndarray:
