@@ -1,0 +1,251 @@
+"""Evaluation: fly a controller through a set of encounters on the batched simulator and measure it.
+
+One evaluation flight per encounter:
+
+1. the encounter, under the simulator's rules, until it collides, is *resolved* (the simulator's
+   success: every intruder's range opening and above the collision distance) or truncates;
+2. after resolution, a *recovery* flight of ``recovery_s`` more seconds with the same controller,
+   so that returning to the intended course is measured (the simulator itself stops at
+   resolution; the rollout loop re-arms the slot). The recovery flight ignores the area and step
+   limits; a collision during it still counts as a collision.
+
+"Last threat" is the moment of resolution: after it, no intruder is closing while the ownship
+holds its heading. The figures (:class:`EvaluationReport`):
+
+* ``collision_rate`` and its 95 % Wilson score interval;
+* ``min_separation_m``: percentiles over encounters of the smallest range flown;
+* ``mean_path_stretch``: extra distance flown per metre of progress along the intended course,
+  ``Σ(distance flown - progress along course) / Σ progress along course`` over all encounters
+  (a ratio of sums, so an encounter that turned back cannot divide by a near-zero progress);
+* ``mean_heading_deviation_deg``: per encounter the mean over its steps of ``|heading - course|``,
+  averaged over encounters; ``mean_manoeuvres``: turning steps per encounter;
+* ``success_rate``: resolved and no collision in the whole flight;
+* ``back_on_course_rate``: resolved, no collision, and the heading within
+  ``course_tolerance_deg`` of the intended course at some step within ``recovery_s`` of resolution
+  (a step counts from the moment of resolution itself);
+* ``mean_final_cross_track_m``: distance from the intended course line at the end of the flight.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+from tqdm import tqdm
+
+from daa_service.core.actions import ActionSet
+from daa_service.core.geometry import heading_to_unit, velocity_heading_rad, wrap_angle_rad
+from sim.controllers import Controller
+from sim.scenarios import Encounters, Scenario
+from sim.simulator import EncounterSimulator
+
+WILSON_Z95 = 1.959963984540054
+"""Standard normal quantile of 0.975."""
+_ANGLE_SLACK_DEG = 1e-6
+
+
+def wilson_interval(successes: int, trials: int, z: float = WILSON_Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (default 95 %); (0, 1) for no trials."""
+    if trials == 0:
+        return 0.0, 1.0
+    p = successes / trials
+    denominator = 1.0 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denominator
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
+    low = 0.0 if successes == 0 else max(0.0, centre - half)
+    high = 1.0 if successes == trials else min(1.0, centre + half)
+    return low, high
+
+
+@dataclass
+class Outcomes:
+    """Per-encounter results of an evaluation, arrays of shape (n,)."""
+
+    collision: np.ndarray
+    collision_after_resolution: np.ndarray
+    resolved: np.ndarray
+    min_separation_m: np.ndarray
+    distance_flown_m: np.ndarray
+    along_course_m: np.ndarray
+    manoeuvres: np.ndarray
+    mean_heading_deviation_rad: np.ndarray
+    time_to_course_s: np.ndarray  # from resolution to heading within tolerance; nan if never
+    final_cross_track_m: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.collision)
+
+    @classmethod
+    def concatenate(cls, parts: Sequence[Outcomes]) -> Outcomes:
+        return cls(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)})
+
+
+class Percentiles(BaseModel):
+    p1: float
+    p50: float
+
+
+class EvaluationReport(BaseModel):
+    """The figures of one controller on one set of encounters (the ``--json`` output)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    controller: str
+    scenario: str
+    encounters: int
+    collisions: int
+    collisions_after_resolution: int = Field(description="Of the collisions, those in the recovery flight.")
+    collision_rate: float
+    collision_rate_ci95: tuple[float, float] = Field(description="Wilson score interval.")
+    min_separation_m: Percentiles
+    mean_path_stretch: float
+    mean_heading_deviation_deg: float
+    mean_manoeuvres: float
+    success_rate: float
+    back_on_course_rate: float
+    mean_final_cross_track_m: float
+    recovery_s: float
+    course_tolerance_deg: float
+    seconds: float
+
+
+def rollout(
+    controller: Controller,
+    scenario: Scenario,
+    encounters: Encounters,
+    actions: ActionSet | None = None,
+    recovery_s: float = 30.0,
+    course_tolerance_deg: float = 5.0,
+) -> Outcomes:
+    """Fly ``controller`` through ``encounters`` in one simulator; per-encounter outcomes."""
+    n = len(encounters)
+    sim = EncounterSimulator(scenario, n, actions)
+    sim.load(encounters)
+    controller.reset(sim)
+    start = sim.picture().own_position.copy()
+    course = sim.intended_course_rad.copy()
+    recovery_steps = math.ceil(recovery_s / scenario.dt_s - 1e-9)
+    tolerance = course_tolerance_deg + _ANGLE_SLACK_DEG
+
+    resolved_at = np.full(n, -1, dtype=np.int64)
+    collision = np.zeros(n, dtype=bool)
+    late_collision = np.zeros(n, dtype=bool)
+    finished = np.zeros(n, dtype=bool)
+    time_to_course = np.full(n, np.nan)
+    while not finished.all():
+        result = sim.step(controller.act(sim))
+        newly = result.success & (resolved_at < 0)
+        resolved_at[newly] = sim.steps[newly]
+        resolved = resolved_at >= 0
+        collision |= result.collision
+        late_collision |= result.collision & resolved & ~newly
+
+        heading = velocity_heading_rad(sim.picture().own_velocity)
+        on_course = np.degrees(np.abs(wrap_angle_rad(heading - course))) <= tolerance
+        since = sim.steps - resolved_at
+        first = resolved & ~finished & ~collision & on_course & np.isnan(time_to_course)
+        time_to_course[first] = since[first] * scenario.dt_s
+
+        finished |= result.collision | result.truncated | (resolved & (since >= recovery_steps))
+        sim.done[resolved & ~finished] = False  # keep flying the recovery
+
+    flown_to = sim.picture().own_position - start
+    normal = heading_to_unit(course + math.pi / 2)
+    return Outcomes(
+        collision=collision,
+        collision_after_resolution=late_collision,
+        resolved=resolved_at >= 0,
+        min_separation_m=sim.min_separation_m.copy(),
+        distance_flown_m=np.asarray(sim.distance_flown_m, dtype=np.float64).copy(),
+        along_course_m=np.asarray(sim.along_course_m, dtype=np.float64).copy(),
+        manoeuvres=sim.manoeuvres.copy(),
+        mean_heading_deviation_rad=sim.heading_deviation_sum_rad / np.maximum(sim.steps, 1),
+        time_to_course_s=time_to_course,
+        final_cross_track_m=np.abs(np.sum(flown_to * normal, axis=1)),
+    )
+
+
+def summarise(
+    outcomes: Outcomes,
+    controller: str,
+    scenario: str,
+    seconds: float,
+    recovery_s: float = 30.0,
+    course_tolerance_deg: float = 5.0,
+) -> EvaluationReport:
+    """The report of per-encounter ``outcomes``."""
+    n = len(outcomes)
+    collisions = int(outcomes.collision.sum())
+    success = outcomes.resolved & ~outcomes.collision
+    back = success & (np.nan_to_num(outcomes.time_to_course_s, nan=np.inf) <= recovery_s + 1e-9)
+    p1, p50 = np.percentile(outcomes.min_separation_m, [1, 50])
+    along = outcomes.along_course_m.sum()
+    return EvaluationReport(
+        controller=controller,
+        scenario=scenario,
+        encounters=n,
+        collisions=collisions,
+        collisions_after_resolution=int(outcomes.collision_after_resolution.sum()),
+        collision_rate=collisions / n,
+        collision_rate_ci95=wilson_interval(collisions, n),
+        min_separation_m=Percentiles(p1=float(p1), p50=float(p50)),
+        mean_path_stretch=float((outcomes.distance_flown_m.sum() - along) / along),
+        mean_heading_deviation_deg=float(np.degrees(outcomes.mean_heading_deviation_rad.mean())),
+        mean_manoeuvres=float(outcomes.manoeuvres.mean()),
+        success_rate=float(success.mean()),
+        back_on_course_rate=float(back.mean()),
+        mean_final_cross_track_m=float(outcomes.final_cross_track_m.mean()),
+        recovery_s=recovery_s,
+        course_tolerance_deg=course_tolerance_deg,
+        seconds=seconds,
+    )
+
+
+def sample_encounters(scenario: Scenario, num_encounters: int, seed: int) -> Encounters:
+    """The encounters every controller sees for this scenario, count and seed."""
+    return scenario.sample(np.random.default_rng(seed), num_encounters)
+
+
+def evaluate(
+    controller: Controller, scenario: Scenario, num_encounters: int = 10_000, seed: int = 0, **options: Any
+) -> EvaluationReport:
+    """Evaluate ``controller``; the report of :func:`evaluate_outcomes` (same arguments)."""
+    return evaluate_outcomes(controller, scenario, num_encounters, seed, **options)[0]
+
+
+def evaluate_outcomes(
+    controller: Controller,
+    scenario: Scenario,
+    num_encounters: int = 10_000,
+    seed: int = 0,
+    *,
+    encounters: Encounters | None = None,
+    actions: ActionSet | None = None,
+    batch_size: int = 10_000,
+    recovery_s: float = 30.0,
+    course_tolerance_deg: float = 5.0,
+    progress: bool = False,
+) -> tuple[EvaluationReport, Outcomes]:
+    """Evaluate ``controller`` on ``encounters``, or on ``num_encounters`` sampled with ``seed``.
+
+    Encounters are flown in simulators of ``batch_size`` slots; ``progress`` shows a tqdm bar.
+    """
+    if encounters is None:
+        encounters = sample_encounters(scenario, num_encounters, seed)
+    if len(encounters) == 0:
+        raise ValueError("no encounters to evaluate")
+    began = time.perf_counter()
+    parts = []
+    starts = range(0, len(encounters), batch_size)
+    for first in tqdm(starts, desc=controller.name, unit="batch", disable=not progress, leave=False):
+        batch = encounters.take(slice(first, first + batch_size))
+        parts.append(rollout(controller, scenario, batch, actions, recovery_s, course_tolerance_deg))
+    outcomes = Outcomes.concatenate(parts)
+    seconds = time.perf_counter() - began
+    report = summarise(outcomes, controller.name, scenario.name, seconds, recovery_s, course_tolerance_deg)
+    return report, outcomes
