@@ -39,6 +39,8 @@ def _step_encounters(
     done,  # (N,) bool, updated
     action,  # (N,) int action indices
     turn_rad,  # (A,) heading change of each action
+    turn_cos,  # (A,) its cosine
+    turn_sin,  # (A,) its sine
     straight_action,  # index of the no-turn action
     dt_s,
     collision_distance_m,
@@ -71,7 +73,7 @@ def _step_encounters(
         if done[i]:
             continue
         a = action[i]
-        cos, sin = np.cos(turn_rad[a]), np.sin(turn_rad[a])
+        cos, sin = turn_cos[a], turn_sin[a]
         vx = ownship[i, 1] * cos + ownship[i, 3] * sin  # clockwise rotation of (east, north)
         vy = ownship[i, 3] * cos - ownship[i, 1] * sin
         ownship[i, 0] += dt_s * vx
@@ -88,7 +90,7 @@ def _step_encounters(
                 continue
             dx = intruders[i, j, 0] - ownship[i, 0]
             dy = intruders[i, j, 2] - ownship[i, 2]
-            distance = np.hypot(dx, dy)
+            distance = np.sqrt(dx * dx + dy * dy)
             nearest = min(nearest, distance)
             opening = dx * (intruders[i, j, 1] - vx) + dy * (intruders[i, j, 3] - vy) > 0.0
             if not (opening and distance > collision_distance_m):

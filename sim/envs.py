@@ -42,10 +42,10 @@ def resolve_scenario(
 
 
 def default_observation(scenario: Scenario) -> ObservationSpec:
-    """The paper's relative positions for its scenarios; the general relative state otherwise."""
-    if scenario.name in ("head-on", "head-on-crossing"):
-        return RelativePositionSpec(max_intruders=scenario.max_intruders)
-    return RelativeStateSpec()
+    """The general relative state for ``random``; the paper's relative positions otherwise."""
+    if scenario.name == "random":
+        return RelativeStateSpec(max_intruders=scenario.max_intruders)
+    return RelativePositionSpec(max_intruders=scenario.max_intruders)
 
 
 OBSERVATION_BOUND = 1.0e4

@@ -83,6 +83,7 @@ class EncounterSimulator:
         self.manoeuvres = np.zeros(n, dtype=np.int64)
         self.heading_deviation_sum_rad = np.zeros(n)
         self._turn_rad = np.deg2rad(np.asarray(self.actions.heading_changes_deg, dtype=np.float64))
+        self._turn_cos, self._turn_sin = np.cos(self._turn_rad), np.sin(self._turn_rad)
         self._straight = self.actions.no_turn_index
 
     def load(self, encounters: Encounters, slots: np.ndarray | slice = slice(None)) -> None:
@@ -137,7 +138,8 @@ class EncounterSimulator:
         scenario, cfg = self.scenario, self.reward
         step_encounters(
             self.ownship, self.intruders, self.present, self.done,
-            np.asarray(action_index, dtype=np.int64), self._turn_rad, self._straight,
+            np.asarray(action_index, dtype=np.int64), self._turn_rad, self._turn_cos, self._turn_sin,
+            self._straight,
             scenario.dt_s, scenario.collision_distance_m, scenario.max_steps, *scenario.area_m,
             self.inside_area, cfg.collision, cfg.safe, cfg.step, cfg.course_cost_per_rad,
             cfg.manoeuvre_cost, self.heading_offset_rad, self.steps, self.min_separation_m,
