@@ -1,0 +1,118 @@
+"""Acting: heading setpoints as MAVLink messages for the autopilot, in one of three modes.
+
+``velocity``  SET_POSITION_TARGET_LOCAL_NED, velocity along the heading at the given ground speed
+              plus yaw (type mask 2503); ArduCopter GUIDED, PX4 offboard. The service repeats it.
+``plane``     COMMAND_INT MAV_CMD_GUIDED_CHANGE_HEADING (course over ground); ArduPlane GUIDED.
+              Cancelled with HEADING_TYPE_DEFAULT.
+``yaw``       COMMAND_LONG MAV_CMD_CONDITION_YAW, absolute heading (yaw only, not the course).
+
+Messages are built here and sent by the link; nothing in this module touches a socket.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from daa_service.decode import Heartbeat
+
+VELOCITY_YAW_TYPE_MASK = 2503
+"""Ignore position (1, 2, 4), acceleration (64, 128, 256) and yaw rate (2048): velocity + yaw."""
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_GLOBAL = 0
+MAV_CMD_GUIDED_CHANGE_HEADING = 43002
+MAV_CMD_CONDITION_YAW = 115
+MAV_CMD_DO_SET_MODE = 176
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+HEADING_TYPE_COURSE_OVER_GROUND = 0
+HEADING_TYPE_DEFAULT = 2
+AUTOPILOT_COMPONENT = 1
+
+
+class SetpointMode(StrEnum):
+    VELOCITY = "velocity"
+    PLANE = "plane"
+    YAW = "yaw"
+
+
+def default_mode(heartbeat: Heartbeat) -> SetpointMode:
+    """Planes take a course command; everything else a velocity setpoint."""
+    return SetpointMode.PLANE if heartbeat.is_fixed_wing else SetpointMode.VELOCITY
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """A commanded heading (rad, clockwise from north) at a ground speed (m/s)."""
+
+    mode: SetpointMode
+    heading_rad: float
+    speed_mps: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "mode": str(self.mode),
+            "heading_deg": round(math.degrees(self.heading_rad), 3),
+            "speed_mps": round(self.speed_mps, 3),
+        }
+
+
+class Actuator:
+    """Builds the messages of a setpoint mode for the autopilot ``target_system``, component 1."""
+
+    def __init__(
+        self,
+        mode: SetpointMode,
+        target_system: int,
+        yaw_rate_deg_s: float = 10.0,
+        plane_turn_accel_mps2: float = 10.0,
+    ) -> None:
+        self.mode = mode
+        self.target_system = target_system
+        self.yaw_rate_deg_s = yaw_rate_deg_s
+        self.plane_turn_accel_mps2 = plane_turn_accel_mps2
+
+    def command(self, setpoint: Setpoint, time_boot_ms: int) -> Any:
+        heading = setpoint.heading_rad % (2.0 * math.pi)
+        if self.mode is SetpointMode.VELOCITY:
+            north = setpoint.speed_mps * math.cos(heading)
+            east = setpoint.speed_mps * math.sin(heading)
+            return mavlink2.MAVLink_set_position_target_local_ned_message(
+                time_boot_ms & 0xFFFFFFFF,
+                self.target_system,
+                AUTOPILOT_COMPONENT,
+                MAV_FRAME_LOCAL_NED,
+                VELOCITY_YAW_TYPE_MASK,
+                0.0, 0.0, 0.0,
+                north, east, 0.0,
+                0.0, 0.0, 0.0,
+                heading, 0.0,
+            )  # fmt: skip
+        heading_deg = math.degrees(heading) % 360.0
+        if self.mode is SetpointMode.PLANE:
+            return self._change_heading(HEADING_TYPE_COURSE_OVER_GROUND, heading_deg)
+        return mavlink2.MAVLink_command_long_message(
+            self.target_system, AUTOPILOT_COMPONENT, MAV_CMD_CONDITION_YAW, 0,
+            heading_deg, self.yaw_rate_deg_s, 0.0, 0.0, 0.0, 0.0, 0.0,
+        )  # fmt: skip
+
+    def cancel(self) -> Any | None:
+        """The message that hands the heading back to the autopilot, if the mode has one."""
+        if self.mode is SetpointMode.PLANE:
+            return self._change_heading(HEADING_TYPE_DEFAULT, 0.0)
+        return None
+
+    def set_mode(self, custom_mode: int) -> Any:
+        return mavlink2.MAVLink_command_long_message(
+            self.target_system, AUTOPILOT_COMPONENT, MAV_CMD_DO_SET_MODE, 0,
+            MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode, 0.0, 0.0, 0.0, 0.0, 0.0,
+        )  # fmt: skip
+
+    def _change_heading(self, heading_type: int, heading_deg: float) -> Any:
+        return mavlink2.MAVLink_command_int_message(
+            self.target_system, AUTOPILOT_COMPONENT, MAV_FRAME_GLOBAL, MAV_CMD_GUIDED_CHANGE_HEADING, 0, 0,
+            heading_type, heading_deg, self.plane_turn_accel_mps2, 0.0, 0, 0, 0.0,
+        )  # fmt: skip

@@ -1,0 +1,156 @@
+"""When to act: conflict detection (a small strategy) and alerting composed on top of it.
+
+As in DAIDALUS, detection answers one question for relative states — time and distance of the
+closest approach under constant velocity, and whether the aircraft are vertically close enough
+to matter to a 2-D policy — and alerting turns detections into NONE / LOW / HIGH with
+thresholds and hysteresis: a level rises at once and falls only after the lower level has held
+for ``hold_s``. :class:`Engagement` decides when the policy flies: from the first HIGH until
+every threat has been NONE for ``hold_s``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from daa_service.core.geometry import closest_approach
+from daa_service.tracks import Projection
+
+
+class ThreatLevel(IntEnum):
+    """Values are MAV_COLLISION_THREAT_LEVEL."""
+
+    NONE = 0
+    LOW = 1
+    HIGH = 2
+
+
+@dataclass(frozen=True)
+class Detection:
+    """Per track: closest approach within the horizon, vertical separation at it, relevance."""
+
+    time_s: np.ndarray  # (K,) time to closest approach, 0 when the range is opening
+    distance_m: np.ndarray  # (K,) horizontal miss distance
+    vertical_m: np.ndarray  # (K,) |altitude difference| at closest approach; NaN unknown
+    vertically_close: np.ndarray  # (K,) bool; unknown altitude counts as close
+
+
+@dataclass(frozen=True)
+class CpaDetector:
+    """Closest point of approach under constant velocity, with a vertical filter."""
+
+    horizon_s: float = 60.0
+    vertical_threshold_m: float = 300.0
+
+    def detect(self, projection: Projection) -> Detection:
+        t, d = closest_approach(projection.position, projection.relative_velocity, self.horizon_s)
+        vertical_now = projection.altitude_delta_m
+        vertical_cpa = vertical_now + projection.vertical_rate_delta_mps * t
+        closest = np.minimum(np.abs(vertical_now), np.abs(vertical_cpa))
+        close = ~(closest > self.vertical_threshold_m)  # NaN (unknown) counts as close
+        return Detection(t, d, np.abs(vertical_cpa), close)
+
+
+@dataclass(frozen=True)
+class Threshold:
+    """A level is reached when the closest approach is within both limits."""
+
+    time_s: float
+    distance_m: float
+
+
+@dataclass(frozen=True)
+class Alert:
+    level: ThreatLevel
+    time_s: float
+    distance_m: float
+    vertical_m: float  # at closest approach; NaN when unknown
+    vertically_close: bool
+
+
+class Alerter:
+    """Threat level per track with hysteresis; ``update`` once per ownship state."""
+
+    def __init__(self, detector: CpaDetector, low: Threshold, high: Threshold, hold_s: float) -> None:
+        self.detector = detector
+        self.thresholds = ((ThreatLevel.HIGH, high), (ThreatLevel.LOW, low))
+        self.hold_s = hold_s
+        self._level: dict[tuple[int, int], ThreatLevel] = {}
+        self._since: dict[tuple[int, int], float] = {}  # last time the current level was supported
+
+    def reset(self) -> None:
+        self._level.clear()
+        self._since.clear()
+
+    def raw_levels(self, detection: Detection) -> np.ndarray:
+        """Levels (K,) without hysteresis."""
+        levels = np.full(len(detection.time_s), int(ThreatLevel.NONE))
+        for level, limit in reversed(self.thresholds):
+            hit = (detection.time_s <= limit.time_s) & (detection.distance_m <= limit.distance_m)
+            levels = np.where(hit & detection.vertically_close, int(level), levels)
+        return levels
+
+    def update(self, now_s: float, projection: Projection) -> dict[tuple[int, int], Alert]:
+        detection = self.detector.detect(projection)
+        raw = self.raw_levels(detection)
+        alerts = {}
+        for i, key in enumerate(projection.keys):
+            level = ThreatLevel(int(raw[i]))
+            held = self._level.get(key, ThreatLevel.NONE)
+            if level >= held:
+                self._since[key] = now_s
+            elif now_s - self._since.get(key, now_s) < self.hold_s:
+                level = held
+            else:
+                self._since[key] = now_s
+            self._level[key] = level
+            alerts[key] = Alert(
+                level,
+                float(detection.time_s[i]),
+                float(detection.distance_m[i]),
+                float(detection.vertical_m[i]),
+                bool(detection.vertically_close[i]),
+            )
+        for key in self._level.keys() - alerts.keys():
+            del self._level[key]
+            self._since.pop(key, None)
+        return alerts
+
+
+class EngagementEvent(IntEnum):
+    ENGAGE = 1
+    RELEASE = 2
+
+
+class Engagement:
+    """Engaged from the first HIGH until every threat has been NONE for ``hold_s``."""
+
+    def __init__(self, hold_s: float) -> None:
+        self.hold_s = hold_s
+        self.engaged = False
+        self._clear_since: float | None = None
+
+    def reset(self) -> None:
+        self.engaged = False
+        self._clear_since = None
+
+    def update(self, now_s: float, levels: list[ThreatLevel]) -> EngagementEvent | None:
+        worst = max(levels, default=ThreatLevel.NONE)
+        if not self.engaged:
+            if worst == ThreatLevel.HIGH:
+                self.engaged = True
+                self._clear_since = None
+                return EngagementEvent.ENGAGE
+            return None
+        if worst != ThreatLevel.NONE:
+            self._clear_since = None
+            return None
+        if self._clear_since is None:
+            self._clear_since = now_s
+        if now_s - self._clear_since >= self.hold_s:
+            self.engaged = False
+            self._clear_since = None
+            return EngagementEvent.RELEASE
+        return None

@@ -1,0 +1,123 @@
+"""``daa-service``: settings, policy and link checked in that order, then the service loop.
+
+Exit codes: 0 after SIGINT / SIGTERM (any override released first), 2 when the settings, the
+policy or the connection cannot be used (one message on stderr, before any link is opened for
+settings and policy problems).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import sys
+from pathlib import Path
+
+import structlog
+
+from daa_service.settings import ServiceSettings, SettingsError, load_settings
+
+POLICY_PREFERENCE = ("general", "head-on")
+"""Shipped policies, best first: the default when no ``--policy`` is given."""
+POLICIES_ENV = "DAA_POLICIES_DIR"
+
+
+class StartupError(Exception):
+    """The service cannot start; the message is meant for the user."""
+
+
+def shipped_policies_dirs(settings: ServiceSettings) -> list[Path]:
+    """Where shipped policies may be: the setting, the repository checkout, the installed share dir."""
+    candidates = [settings.policies_dir] if settings.policies_dir else []
+    candidates.append(Path(__file__).resolve().parent.parent / "policies")
+    candidates.append(Path(sys.prefix) / "share" / "daa-service" / "policies")
+    return candidates
+
+
+def default_policy(settings: ServiceSettings) -> Path:
+    """The best shipped policy found."""
+    searched = shipped_policies_dirs(settings)
+    for directory in searched:
+        for name in POLICY_PREFERENCE:
+            if (directory / name / "policy.json").is_file():
+                return directory / name
+    where = ", ".join(str(d) for d in searched)
+    raise StartupError(f"no shipped policy found in {where}; give --policy PATH or set {POLICIES_ENV}")
+
+
+def configure_logging(settings: ServiceSettings) -> None:
+    renderer = (
+        structlog.processors.JSONRenderer()
+        if settings.log_format == "json"
+        else structlog.processors.KeyValueRenderer(key_order=["timestamp", "level", "event"])
+    )
+    structlog.configure(
+        processors=[
+            structlog.processors.add_log_level,
+            structlog.processors.TimeStamper(fmt="iso", utc=True),
+            renderer,
+        ],
+        wrapper_class=structlog.make_filtering_bound_logger(getattr(logging, settings.log_level.upper())),
+        logger_factory=structlog.PrintLoggerFactory(sys.stderr),
+        cache_logger_on_first_use=True,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        settings = load_settings(argv)
+    except SettingsError as error:
+        print(f"daa-service: {error}", file=sys.stderr)
+        return 2
+    configure_logging(settings)
+    try:
+        return _serve(settings)
+    except StartupError as error:
+        print(f"daa-service: {error}", file=sys.stderr)
+        return 2
+
+
+def _serve(settings: ServiceSettings) -> int:
+    import torch
+
+    from daa_service.link import LinkError, MavlinkLink
+    from daa_service.policy import PolicyError, load_policy
+    from daa_service.service import Service
+
+    torch.set_num_threads(1)
+    log = structlog.get_logger("daa_service")
+    path = settings.policy or default_policy(settings)
+    try:
+        policy = load_policy(path)
+    except PolicyError as error:
+        raise StartupError(str(error)) from None
+    try:
+        link = MavlinkLink(settings.mavlink, settings.system_id, settings.component_id)
+    except LinkError as error:
+        raise StartupError(str(error)) from None
+
+    stop = []
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda number, _frame: stop.append(number))
+    service = Service(settings, policy, link, log=log)
+    log.info(
+        "started",
+        mavlink=settings.mavlink,
+        policy=str(path),
+        observation=policy.observation.kind,
+        dt_s=policy.metadata.dt_s,
+        system_id=settings.system_id,
+        component_id=settings.component_id,
+        pid=os.getpid(),
+    )
+    try:
+        service.run(lambda: bool(stop))
+    finally:
+        service.shutdown()
+        link.close()
+    return 0
+
+
+def run() -> None:
+    """Console-script entry point."""
+    sys.exit(main())

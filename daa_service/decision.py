@@ -1,0 +1,62 @@
+"""Deciding: the live tracks as a :class:`TrafficPicture`, the policy's observation and action.
+
+The observation is built by the policy's own spec (``daa_service.core.observation``), the same
+code the simulator trains with, so the spec chooses and orders the intruders. The ownship sits
+at the origin of the picture; its intended course is the course it held when avoidance began.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from daa_service.core.geometry import wrap_angle_rad
+from daa_service.core.observation import TrafficPicture
+from daa_service.policy import Policy
+from daa_service.tracks import OwnshipState
+
+
+@dataclass(frozen=True)
+class Decision:
+    observation: np.ndarray  # (size,) float32
+    q_values: np.ndarray  # (actions,)
+    action: int
+    heading_change_rad: float
+
+
+def traffic_picture(
+    ownship: OwnshipState,
+    intruder_position: np.ndarray,
+    intruder_velocity: np.ndarray,
+    intended_course_rad: float,
+) -> TrafficPicture:
+    """One encounter: the ownship at the origin, intruders at their relative east/north positions."""
+    return TrafficPicture.single(
+        own_position=np.zeros(2),
+        own_velocity=ownship.velocity,
+        intruder_position=intruder_position,
+        intruder_velocity=intruder_velocity,
+        intended_course_rad=intended_course_rad,
+    )
+
+
+class Decider:
+    """Runs the policy on a traffic picture."""
+
+    def __init__(self, policy: Policy) -> None:
+        self.policy = policy
+        self.spec = policy.observation
+        self.dt_s = policy.metadata.dt_s
+
+    def decide(self, picture: TrafficPicture) -> Decision:
+        observation = self.spec.build(picture)
+        q_values = self.policy.q_values(observation)[0]
+        action = int(np.argmax(q_values))
+        change = float(self.policy.actions.heading_change_rad(action))
+        return Decision(observation[0], q_values, action, change)
+
+
+def turned(heading_rad: float, change_rad: float) -> float:
+    """A heading in [0, 2π) after a clockwise change."""
+    return float(wrap_angle_rad(heading_rad + change_rad) % (2.0 * np.pi))

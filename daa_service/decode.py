@@ -1,0 +1,316 @@
+"""MAVLink messages → SI value objects: the one layer that reads MAVLink fields.
+
+Every conversion goes through :mod:`daa_service.mavlink_units`. A message that cannot be used
+(invalid sentinel, value out of range, validity flag missing, unknown or corrupt frame) is dropped
+and counted in :attr:`Decoder.dropped` under ``"<MESSAGE>.<reason>"``; nothing here raises on input.
+
+Time: ownship fixes carry the autopilot's ``time_boot_ms`` (vehicle time, seconds). Messages
+without a usable timestamp (ADS-B reports, other systems' positions) are stamped with the vehicle
+time at arrival, which the caller passes in, and ADS-B reports are back-dated by ``tslc``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Any
+
+from daa_service.mavlink_units import (
+    INT32_MAX,
+    UINT16_MAX,
+    cdeg_to_rad,
+    cm_to_m,
+    deg_e7_to_deg,
+    mm_to_m,
+    ms_to_s,
+)
+
+# ADSB_FLAGS (common.xml)
+ADSB_VALID_COORDS = 1
+ADSB_VALID_ALTITUDE = 2
+ADSB_VALID_HEADING = 4
+ADSB_VALID_VELOCITY = 8
+ADSB_VERTICAL_VELOCITY_VALID = 128
+
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_PX4 = 12
+MAV_AUTOPILOT_INVALID = 8
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_IN_PROGRESS = 5
+NON_VEHICLE_TYPES = frozenset({6, 18, 26, 27})  # GCS, onboard controller, gimbal, ADS-B
+FIXED_WING_TYPES = frozenset({1, 19, 20, 21, 22, 23, 24, 25})  # fixed wing and VTOL planes
+ARDUPILOT_GUIDED_MODE = {"plane": 15, "copter": 4}
+PX4_OFFBOARD_MAIN_MODE = 6
+
+MAX_ALTITUDE_M = 30_000.0
+MIN_ALTITUDE_M = -1_000.0
+MAX_TRAFFIC_SPEED_MPS = 400.0
+"""Faster reports are implausible for the air traffic a small UAV meets; they are dropped."""
+
+
+class TrafficSource(IntEnum):
+    """Where a track comes from; the values are MAV_COLLISION_SRC."""
+
+    ADSB = 0
+    MAVLINK = 1
+
+
+@dataclass(frozen=True, slots=True)
+class TrafficReport:
+    """One position report of another aircraft, valid at ``time_s`` (vehicle time)."""
+
+    source: TrafficSource
+    id: int  # ICAO address, or system id for MAVLink traffic
+    time_s: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float | None  # None: altitude unknown
+    v_east_mps: float
+    v_north_mps: float
+    v_up_mps: float
+    callsign: str = ""
+
+    @property
+    def key(self) -> tuple[int, int]:
+        return (int(self.source), self.id)
+
+
+@dataclass(frozen=True, slots=True)
+class OwnshipFix:
+    """GLOBAL_POSITION_INT of the autopilot: position, velocity and heading at vehicle time."""
+
+    time_s: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float  # MSL
+    v_east_mps: float
+    v_north_mps: float
+    v_up_mps: float
+    heading_rad: float | None  # None: the autopilot did not report it
+
+
+@dataclass(frozen=True, slots=True)
+class Attitude:
+    yaw_rad: float
+
+
+@dataclass(frozen=True, slots=True)
+class VfrHud:
+    groundspeed_mps: float
+    heading_rad: float
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    system_id: int
+    component_id: int
+    vehicle_type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+
+    @property
+    def is_vehicle(self) -> bool:
+        """An autopilot (not a ground station, companion, gimbal or ADS-B receiver)."""
+        return self.autopilot != MAV_AUTOPILOT_INVALID and self.vehicle_type not in NON_VEHICLE_TYPES
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def is_fixed_wing(self) -> bool:
+        return self.vehicle_type in FIXED_WING_TYPES
+
+    @property
+    def guided_mode(self) -> int | None:
+        """The custom mode that accepts external setpoints (GUIDED / OFFBOARD), if known."""
+        if self.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+            return ARDUPILOT_GUIDED_MODE["plane" if self.is_fixed_wing else "copter"]
+        if self.autopilot == MAV_AUTOPILOT_PX4:
+            return PX4_OFFBOARD_MAIN_MODE << 16
+        return None
+
+    @property
+    def guided(self) -> bool:
+        mode = self.guided_mode
+        if self.autopilot == MAV_AUTOPILOT_PX4 and mode is not None:
+            return (self.custom_mode & 0xFF0000) == mode
+        return mode is not None and self.custom_mode == mode
+
+
+@dataclass(frozen=True, slots=True)
+class CommandAck:
+    system_id: int
+    command: int
+    result: int
+    target_system: int  # 0: not stated (MAVLink 1 sender)
+
+    @property
+    def refused(self) -> bool:
+        return self.result not in (MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS)
+
+
+Decoded = TrafficReport | OwnshipFix | Attitude | VfrHud | Heartbeat | CommandAck
+
+
+class Rejected(Exception):
+    """A message that cannot be used; ``args[0]`` is the reason counted."""
+
+
+class Decoder:
+    """Turns pymavlink messages into value objects, counting what it drops and why.
+
+    ``autopilot_system`` is the system id of the ownship's autopilot (learned by the caller
+    from its heartbeat); position messages from other systems are cooperative traffic.
+    """
+
+    def __init__(
+        self,
+        own_icao: int | None = None,
+        max_tslc_s: float = 5.0,
+        cooperative_traffic: bool = True,
+        own_system: int | None = None,
+    ) -> None:
+        self.own_icao = own_icao
+        self.max_tslc_s = max_tslc_s
+        self.cooperative_traffic = cooperative_traffic
+        self.own_system = own_system
+        self.autopilot_system: int | None = None
+        self.dropped: Counter[str] = Counter()
+        self._handlers = {
+            "ADSB_VEHICLE": self._adsb_vehicle,
+            "GLOBAL_POSITION_INT": self._global_position_int,
+            "ATTITUDE": self._attitude,
+            "VFR_HUD": self._vfr_hud,
+            "HEARTBEAT": self._heartbeat,
+            "COMMAND_ACK": self._command_ack,
+        }
+
+    def decode(self, message: Any, vehicle_time_s: float | None) -> Decoded | None:
+        """The value object of ``message``, or None if it is dropped or not used."""
+        kind = message.get_type()
+        handler = self._handlers.get(kind)
+        if handler is None:
+            if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):
+                self.dropped[kind if kind == "BAD_DATA" else "UNKNOWN"] += 1
+            return None
+        try:
+            return handler(message, vehicle_time_s)
+        except Rejected as rejected:
+            self.dropped[f"{kind}.{rejected.args[0]}"] += 1
+        except (AttributeError, TypeError, ValueError, OverflowError):
+            self.dropped[f"{kind}.malformed"] += 1
+        return None
+
+    def _adsb_vehicle(self, m: Any, now_s: float | None) -> TrafficReport:
+        if now_s is None:
+            raise Rejected("no_vehicle_time")
+        if self.own_icao is not None and m.ICAO_address == self.own_icao:
+            raise Rejected("own_icao")
+        flags = m.flags
+        if not flags & ADSB_VALID_COORDS:
+            raise Rejected("no_coords")
+        if not (flags & ADSB_VALID_VELOCITY and flags & ADSB_VALID_HEADING):
+            raise Rejected("no_velocity")
+        lat, lon = _lat_lon(m.lat, m.lon)
+        if m.heading == UINT16_MAX:
+            raise Rejected("heading_invalid")
+        if not 0 <= m.heading < 36000:
+            raise Rejected("heading_range")
+        if m.hor_velocity == UINT16_MAX:
+            raise Rejected("speed_invalid")
+        speed = cm_to_m(m.hor_velocity)
+        if speed > MAX_TRAFFIC_SPEED_MPS:
+            raise Rejected("speed_range")
+        if m.tslc > self.max_tslc_s:
+            raise Rejected("stale")
+        alt = _altitude(m.altitude) if flags & ADSB_VALID_ALTITUDE else None
+        v_up = cm_to_m(m.ver_velocity) if flags & ADSB_VERTICAL_VELOCITY_VALID else 0.0
+        course = cdeg_to_rad(m.heading)
+        callsign = m.callsign
+        if isinstance(callsign, bytes):
+            callsign = callsign.decode("ascii", "replace")
+        return TrafficReport(
+            source=TrafficSource.ADSB,
+            id=int(m.ICAO_address),
+            time_s=now_s - m.tslc,
+            lat_deg=lat,
+            lon_deg=lon,
+            alt_m=alt,
+            v_east_mps=speed * math.sin(course),
+            v_north_mps=speed * math.cos(course),
+            v_up_mps=v_up,
+            callsign=callsign.rstrip("\x00 "),
+        )
+
+    def _global_position_int(self, m: Any, now_s: float | None) -> OwnshipFix | TrafficReport:
+        system = m.get_srcSystem()
+        if self.autopilot_system is None:
+            raise Rejected("no_autopilot_yet")
+        lat, lon = _lat_lon(m.lat, m.lon)
+        alt = _altitude(m.alt)
+        if m.hdg == UINT16_MAX:
+            heading = None
+        elif 0 <= m.hdg < 36000:
+            heading = cdeg_to_rad(m.hdg)
+        else:
+            raise Rejected("hdg_range")
+        v_north, v_east, v_up = cm_to_m(m.vx), cm_to_m(m.vy), -cm_to_m(m.vz)
+        if system == self.autopilot_system:
+            return OwnshipFix(ms_to_s(m.time_boot_ms), lat, lon, alt, v_east, v_north, v_up, heading)
+        if not self.cooperative_traffic or system == self.own_system:
+            raise Rejected("other_system")
+        if now_s is None:
+            raise Rejected("no_vehicle_time")
+        if math.hypot(v_east, v_north) > MAX_TRAFFIC_SPEED_MPS:
+            raise Rejected("speed_range")
+        return TrafficReport(TrafficSource.MAVLINK, system, now_s, lat, lon, alt, v_east, v_north, v_up)
+
+    def _attitude(self, m: Any, _now_s: float | None) -> Attitude:
+        self._require_autopilot(m)
+        if not math.isfinite(m.yaw):
+            raise Rejected("yaw_invalid")
+        return Attitude(m.yaw % (2.0 * math.pi))
+
+    def _vfr_hud(self, m: Any, _now_s: float | None) -> VfrHud:
+        self._require_autopilot(m)
+        if not (math.isfinite(m.groundspeed) and 0.0 <= m.groundspeed <= MAX_TRAFFIC_SPEED_MPS):
+            raise Rejected("groundspeed_range")
+        if not 0 <= m.heading <= 360:
+            raise Rejected("heading_range")
+        return VfrHud(float(m.groundspeed), math.radians(m.heading % 360))
+
+    def _heartbeat(self, m: Any, _now_s: float | None) -> Heartbeat:
+        return Heartbeat(
+            m.get_srcSystem(), m.get_srcComponent(), m.type, m.autopilot, m.base_mode, m.custom_mode
+        )
+
+    def _command_ack(self, m: Any, _now_s: float | None) -> CommandAck:
+        self._require_autopilot(m)
+        return CommandAck(m.get_srcSystem(), m.command, m.result, getattr(m, "target_system", 0))
+
+    def _require_autopilot(self, m: Any) -> None:
+        if m.get_srcSystem() != self.autopilot_system:
+            raise Rejected("other_system")
+
+
+def _lat_lon(lat_e7: int, lon_e7: int) -> tuple[float, float]:
+    if lat_e7 == INT32_MAX or lon_e7 == INT32_MAX:
+        raise Rejected("position_invalid")
+    lat, lon = deg_e7_to_deg(lat_e7), deg_e7_to_deg(lon_e7)
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise Rejected("position_range")
+    return lat, lon
+
+
+def _altitude(alt_mm: int) -> float:
+    if alt_mm == INT32_MAX:
+        raise Rejected("altitude_invalid")
+    alt = mm_to_m(alt_mm)
+    if not MIN_ALTITUDE_M <= alt <= MAX_ALTITUDE_M:
+        raise Rejected("altitude_range")
+    return alt

@@ -1,0 +1,103 @@
+"""The link: the only module that opens sockets (or serial ports), via pymavlink.
+
+A link gives the service decoded pymavlink messages (``recv``) and sends the messages it builds
+(``send``), packing them as MAVLink 2 from the service's system and component id.
+:class:`MemoryLink` is the same interface without a socket, for tests and benchmarks.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from typing import Any, Protocol
+
+os.environ["MAVLINK20"] = "1"  # before mavutil is imported: MAVLink 2 framing
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+MAX_BATCH = 256
+"""Most messages one ``recv`` returns, so the service keeps its wall-clock duties under a flood."""
+
+
+class LinkError(Exception):
+    """The connection cannot be opened; the message is meant for the user."""
+
+
+class Link(Protocol):
+    def recv(self, timeout_s: float) -> list[Any]:
+        """Messages received, waiting up to ``timeout_s`` for the first one."""
+
+    def send(self, message: Any) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class MavlinkLink:
+    """A pymavlink connection (``udp:``, ``udpin:``, ``udpout:``, ``tcp:``, serial, …)."""
+
+    def __init__(self, connection: str, system_id: int, component_id: int) -> None:
+        try:
+            self._conn = mavutil.mavlink_connection(
+                connection,
+                source_system=system_id,
+                source_component=component_id,
+                dialect="ardupilotmega",
+                autoreconnect=True,
+            )
+        except (OSError, ValueError) as error:
+            raise LinkError(f"cannot open MAVLink connection {connection!r}: {error}") from None
+        self.sent = 0
+
+    def recv(self, timeout_s: float) -> list[Any]:
+        messages = self._drain()
+        if not messages and timeout_s > 0 and self._conn.select(timeout_s):
+            messages = self._drain()
+        return messages
+
+    def send(self, message: Any) -> None:
+        self._conn.mav.send(message)
+        self.sent += 1
+
+    def close(self) -> None:
+        self._conn.close()
+
+    def _drain(self) -> list[Any]:
+        messages = []
+        while len(messages) < MAX_BATCH:
+            message = self._conn.recv_msg()
+            if message is None:
+                break
+            messages.append(message)
+        return messages
+
+
+class MemoryLink:
+    """A link without a socket: ``inject`` frames (bytes) to receive, ``sent_messages`` to inspect.
+
+    Sent messages are packed as on the wire (``sent_bytes``), so tests see what a peer would see.
+    """
+
+    def __init__(self, system_id: int = 1, component_id: int = 196) -> None:
+        self._mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._parser = mavlink2.MAVLink(None)
+        self._parser.robust_parsing = True
+        self._inbox: deque[Any] = deque()
+        self.sent_messages: list[Any] = []
+        self.sent_bytes: list[bytes] = []
+
+    def inject(self, frame: bytes) -> None:
+        self._inbox.extend(self._parser.parse_buffer(frame) or [])
+
+    def recv(self, timeout_s: float) -> list[Any]:
+        messages = list(self._inbox)
+        self._inbox.clear()
+        return messages
+
+    def send(self, message: Any) -> None:
+        self.sent_bytes.append(message.pack(self._mav))
+        self._mav.seq = (self._mav.seq + 1) % 256
+        self.sent_messages.append(message)
+
+    def close(self) -> None:
+        pass

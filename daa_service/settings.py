@@ -1,0 +1,153 @@
+"""The service's settings: one pydantic model from a TOML file, ``DAA_*`` environment variables and flags.
+
+Precedence: flags over environment over TOML over defaults. Every field has a flag
+(``--max-tracks 20``) and an environment variable (``DAA_MAX_TRACKS=20``); the TOML file
+(``--config daa.toml`` or ``DAA_CONFIG``) uses the field names as keys (``max_tracks = 20``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tomllib
+from contextvars import ContextVar
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BeforeValidator, Field, ValidationError, model_validator
+from pydantic_settings import BaseSettings, InitSettingsSource, SettingsConfigDict
+
+from daa_service.core.validation import describe_validation_error
+
+_TOML_VALUES: ContextVar[dict[str, Any] | None] = ContextVar("toml_values", default=None)
+
+
+class SettingsError(Exception):
+    """Settings that cannot be used; the message is meant for the user."""
+
+
+def _int_any_base(value: Any) -> Any:
+    """Accept ``0xABCDEF`` style strings for addresses."""
+    return int(value, 0) if isinstance(value, str) else value
+
+
+IcaoAddress = Annotated[int, BeforeValidator(_int_any_base), Field(ge=0, le=0xFFFFFFFF)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class ServiceSettings(BaseSettings):
+    """Everything ``daa-service`` can be told."""
+
+    model_config = SettingsConfigDict(env_prefix="DAA_", extra="forbid", validate_default=True)
+
+    mavlink: str = Field(
+        default="udp:127.0.0.1:14550", min_length=1, description="pymavlink connection string."
+    )
+    policy: Path | None = Field(default=None, description="Policy directory; default: the best shipped one.")
+    policies_dir: Path | None = Field(
+        default=None, description="Where the shipped policies are; default: the repository's policies/."
+    )
+    system_id: int = Field(default=1, ge=1, le=255, description="Our MAVLink system id.")
+    component_id: int = Field(default=196, ge=1, le=255, description="Our MAVLink component id.")
+    autopilot_system_id: int | None = Field(
+        default=None,
+        ge=1,
+        le=255,
+        description="The autopilot's system id; default: learned from its heartbeat.",
+    )
+    own_icao: IcaoAddress | None = Field(
+        default=None, description="Our ADS-B address; its reports are ignored."
+    )
+    cooperative_traffic: bool = Field(
+        default=True, description="Take GLOBAL_POSITION_INT of other systems as traffic."
+    )
+    setpoint_mode: Literal["auto", "velocity", "plane", "yaw"] = Field(
+        default="auto", description="How headings are commanded; auto: plane for fixed wing, else velocity."
+    )
+    release: Literal["resume", "cancel"] = Field(
+        default="resume",
+        description="After avoidance: resume the heading held before, or cancel the override.",
+    )
+    set_guided_mode: bool = Field(default=False, description="Switch the autopilot to GUIDED on engaging.")
+    ownship_stale_s: Positive = Field(default=1.0, description="Wall time without ownship state → stale.")
+    track_stale_s: Positive = Field(default=5.0, description="Vehicle time after which a track is dropped.")
+    max_tracks: int = Field(default=50, ge=1, le=10_000, description="Size of the track table.")
+    horizon_s: Positive = Field(default=60.0, description="Look-ahead of the closest-approach test.")
+    vertical_threshold_m: Positive = Field(
+        default=300.0, description="Intruders farther apart vertically are not threats."
+    )
+    high_time_s: Positive = Field(default=30.0, description="HIGH: closest approach within this time …")
+    high_distance_m: Positive = Field(default=150.0, description="… and within this distance.")
+    low_time_s: Positive = Field(default=60.0, description="LOW: closest approach within this time …")
+    low_distance_m: Positive = Field(default=300.0, description="… and within this distance.")
+    hold_s: Positive = Field(
+        default=2.0, description="A threat level falls, and the service releases, only after this long."
+    )
+    setpoint_period_s: Positive = Field(
+        default=0.5, le=0.5, description="Repeat period of velocity setpoints (vehicle time)."
+    )
+    collision_period_s: Positive = Field(default=1.0, description="COLLISION period per threat.")
+    collision_linger_s: float = Field(
+        default=5.0, ge=0, description="Keep reporting this long after a threat clears."
+    )
+    yaw_rate_deg_s: Positive = Field(default=10.0, description="Yaw rate of CONDITION_YAW (deg/s).")
+    plane_turn_accel_mps2: float = Field(
+        default=10.0, gt=0, description="Lateral acceleration limit of GUIDED_CHANGE_HEADING (m/s²)."
+    )
+    decision_log: Path | None = Field(default=None, description="JSON-lines decision log file.")
+    log_format: Literal["keyvalue", "json"] = Field(default="keyvalue", description="Log lines on stderr.")
+    log_level: Literal["debug", "info", "warning", "error"] = Field(default="info", description="Log level.")
+
+    @model_validator(mode="after")
+    def _thresholds_nest(self) -> ServiceSettings:
+        if self.high_time_s > self.low_time_s or self.high_distance_m > self.low_distance_m:
+            raise ValueError("HIGH thresholds must lie within the LOW ones (high_* <= low_*)")
+        return self
+
+    @classmethod
+    def settings_customise_sources(cls, settings_cls, init_settings, env_settings, **_unused):
+        toml = InitSettingsSource(settings_cls, init_kwargs=_TOML_VALUES.get() or {})
+        return (init_settings, env_settings, toml)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="daa-service",
+        description="Detect and avoid over MAVLink: ADS-B and ownship state in, heading setpoints out.",
+        epilog="Every flag is also an environment variable DAA_<NAME> and a key of the TOML file.",
+    )
+    parser.add_argument("--config", type=Path, help="TOML settings file (or DAA_CONFIG).")
+    for name, field in ServiceSettings.model_fields.items():
+        flag = "--" + name.replace("_", "-")
+        if field.annotation is bool:
+            parser.add_argument(
+                flag, dest=name, action=argparse.BooleanOptionalAction, help=field.description
+            )
+        else:
+            parser.add_argument(flag, dest=name, metavar=name.upper(), help=field.description)
+    return parser
+
+
+def load_settings(argv: list[str] | None = None) -> ServiceSettings:
+    """Settings from flags, environment and the TOML file; :class:`SettingsError` when invalid."""
+    args = vars(build_parser().parse_args(argv))
+    config = args.pop("config") or os.environ.get("DAA_CONFIG")
+    flags = {name: value for name, value in args.items() if value is not None}
+    token = _TOML_VALUES.set(read_toml(Path(config)) if config else {})
+    try:
+        return ServiceSettings(**flags)
+    except ValidationError as error:
+        raise SettingsError(f"invalid settings: {describe_validation_error(error)}") from None
+    finally:
+        _TOML_VALUES.reset(token)
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SettingsError(f"settings file {path} does not exist") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise SettingsError(f"settings file {path} cannot be read: {error}") from None
+    except tomllib.TOMLDecodeError as error:
+        raise SettingsError(f"settings file {path} is not valid TOML: {error}") from None
