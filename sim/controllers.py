@@ -107,7 +107,7 @@ class GeometricController:
 
     name = "geometric"
 
-    def __init__(self, horizon_s: float = 60.0, separation_m: float | None = None) -> None:
+    def __init__(self, horizon_s: float = 30.0, separation_m: float | None = None) -> None:
         """``separation_m`` defaults to twice the scenario's collision distance."""
         self.horizon_s = horizon_s
         self.separation_m = separation_m
@@ -122,15 +122,18 @@ class GeometricController:
         rel_pos = (intr_pos - own_pos[:, None, :])[:, None]  # (N, 1, K, 2)
         rel_vel = intr_vel[:, None] - velocity[:, :, None]  # (N, A, K, 2)
         _, miss = closest_approach(rel_pos, rel_vel, self.horizon_s)
-        miss = np.where(sim.present[:, None, :], miss, np.inf).min(axis=2)  # (N, A)
+        miss = np.sort(np.where(sim.present[:, None, :], miss, np.inf), axis=2)  # (N, A, K) nearest first
 
         separation = self.separation_m or 2.0 * sim.scenario.collision_distance_m
-        safe = miss >= separation
+        safe = miss[:, :, 0] >= separation
         heading = velocity_heading_rad(own_vel)
         offset = np.abs(wrap_angle_rad(heading[:, None] + turn[None, :] - sim.intended_course_rad[:, None]))
         offset = np.where(safe, offset, np.inf)
         on_course = safe & (offset <= offset.min(axis=1, keepdims=True) + _ANGLE_TIE_RAD)
-        widest = miss >= miss.max(axis=1, keepdims=True) - _DISTANCE_TIE_M
+        widest = np.ones_like(safe)
+        for k in range(miss.shape[2]):  # leximin: largest smallest miss, then second smallest, ...
+            best = np.where(widest, miss[:, :, k], -np.inf).max(axis=1, keepdims=True)
+            widest &= (miss[:, :, k] >= best - _DISTANCE_TIE_M) | np.isinf(best)
         candidates = np.where(safe.any(axis=1, keepdims=True), on_course, widest)
         return _first_preferred(candidates, _preference_order(sim.actions))
 

@@ -97,6 +97,7 @@ class EvaluationReport(BaseModel):
 
     controller: str
     scenario: str
+    seed: int | None = Field(description="Seed the encounters were sampled with; None for given ones.")
     encounters: int
     collisions: int
     collisions_after_resolution: int = Field(description="Of the collisions, those in the recovery flight.")
@@ -174,6 +175,7 @@ def summarise(
     outcomes: Outcomes,
     controller: str,
     scenario: str,
+    seed: int | None,
     seconds: float,
     recovery_s: float = 30.0,
     course_tolerance_deg: float = 5.0,
@@ -188,6 +190,7 @@ def summarise(
     return EvaluationReport(
         controller=controller,
         scenario=scenario,
+        seed=seed,
         encounters=n,
         collisions=collisions,
         collisions_after_resolution=int(outcomes.collision_after_resolution.sum()),
@@ -235,6 +238,7 @@ def evaluate_outcomes(
 
     Encounters are flown in simulators of ``batch_size`` slots; ``progress`` shows a tqdm bar.
     """
+    sampled_with = seed if encounters is None else None
     if encounters is None:
         encounters = sample_encounters(scenario, num_encounters, seed)
     if len(encounters) == 0:
@@ -242,10 +246,14 @@ def evaluate_outcomes(
     began = time.perf_counter()
     parts = []
     starts = range(0, len(encounters), batch_size)
-    for first in tqdm(starts, desc=controller.name, unit="batch", disable=not progress, leave=False):
+    for first in tqdm(
+        starts, desc=controller.name, unit="batch", disable=None if progress else True, leave=False
+    ):
         batch = encounters.take(slice(first, first + batch_size))
         parts.append(rollout(controller, scenario, batch, actions, recovery_s, course_tolerance_deg))
     outcomes = Outcomes.concatenate(parts)
     seconds = time.perf_counter() - began
-    report = summarise(outcomes, controller.name, scenario.name, seconds, recovery_s, course_tolerance_deg)
+    report = summarise(
+        outcomes, controller.name, scenario.name, sampled_with, seconds, recovery_s, course_tolerance_deg
+    )
     return report, outcomes

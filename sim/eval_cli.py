@@ -1,0 +1,248 @@
+"""``daa-eval``: fly controllers through the very same encounters and report the figures.
+
+    daa-eval --policy policies/head-on --scenario head-on --encounters 10000 --seed 0 --json
+    daa-eval --controller geometric --encounters-file encounters.json
+    daa-eval --policy policies/head-on --compare straight,geometric,oracle,policy --plot compare.png
+
+Encounters are ``--encounters`` draws of ``--scenario`` with ``numpy.random.default_rng(--seed)``,
+or every encounter of ``--encounters-file``. When a policy is given, every controller flies the
+policy's action set (otherwise the paper's). User errors print one line and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from daa_service.core.actions import ActionSet
+from daa_service.policy import Policy, PolicyError, load_policy
+from sim.controllers import CONTROLLER_NAMES, ControllerError, make_controller
+from sim.evaluate import EvaluationReport, Outcomes, evaluate_outcomes, sample_encounters
+from sim.scenarios import (
+    SCENARIO_NAMES,
+    Encounters,
+    Scenario,
+    ScenarioError,
+    load_encounter_file,
+    make_scenario,
+)
+
+DEFAULT_PLOT = "daa-eval-compare.png"
+EXIT_USAGE = 2
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def _controller_list(text: str) -> list[str]:
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in names if name not in CONTROLLER_NAMES]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(
+            f"unknown controller {', '.join(unknown) or '(none)'} (choose from {', '.join(CONTROLLER_NAMES)})"
+        )
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError("a controller is listed twice")
+    return names
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="daa-eval",
+        description="Evaluate detect-and-avoid controllers on the same encounters.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--controller", choices=CONTROLLER_NAMES, default="policy", help="What flies.")
+    parser.add_argument("--policy", type=Path, help="Policy directory (needed by the policy controller).")
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument(
+        "--scenario", choices=SCENARIO_NAMES[:-1], help="Scenario to sample (default head-on)."
+    )
+    source.add_argument("--encounters-file", type=Path, help="Evaluate every encounter of this JSON file.")
+    parser.add_argument("--encounters", type=_positive_int, help="Encounters to sample (default 10000).")
+    parser.add_argument("--seed", type=int, help="Seed of the encounter sample (default 0).")
+    parser.add_argument(
+        "--compare", type=_controller_list, help="Comma-separated controllers to run on the same encounters."
+    )
+    parser.add_argument("--plot", type=Path, help=f"PNG of a --compare run (default {DEFAULT_PLOT}).")
+    parser.add_argument("--json", action="store_true", help="Print one JSON object instead of a table.")
+    parser.add_argument(
+        "--recovery-s", type=_non_negative, default=30.0, help="Seconds flown on after the conflict resolves."
+    )
+    parser.add_argument(
+        "--course-tolerance-deg", type=_non_negative, default=5.0, help="Heading error counted as on course."
+    )
+    parser.add_argument("--batch-size", type=_positive_int, default=10_000, help="Encounters per simulator.")
+    parser.add_argument("--threads", type=_positive_int, default=1, help="torch threads for the policy.")
+    return parser
+
+
+def _encounters(args: argparse.Namespace, parser: argparse.ArgumentParser) -> tuple[Scenario, Encounters]:
+    if args.encounters_file is not None:
+        if args.encounters is not None or args.seed is not None:
+            parser.error(
+                "--encounters and --seed sample a --scenario; an --encounters-file is evaluated whole"
+            )
+        scenario = load_encounter_file(args.encounters_file)
+        return scenario, scenario.all_encounters()
+    scenario = make_scenario(args.scenario or "head-on")
+    return scenario, sample_encounters(scenario, args.encounters or 10_000, args.seed or 0)
+
+
+_COLUMNS = (
+    ("collisions", lambda r: f"{r.collisions}"),
+    ("collision rate (95% CI)", lambda r: _rate(r)),
+    ("min sep p1 / p50 (m)", lambda r: f"{r.min_separation_m.p1:.1f} / {r.min_separation_m.p50:.1f}"),
+    ("path stretch", lambda r: f"{r.mean_path_stretch:.4f}"),
+    ("heading dev (deg)", lambda r: f"{r.mean_heading_deviation_deg:.2f}"),
+    ("manoeuvres", lambda r: f"{r.mean_manoeuvres:.2f}"),
+    ("success", lambda r: f"{100 * r.success_rate:.2f}%"),
+    ("back on course", lambda r: f"{100 * r.back_on_course_rate:.2f}%"),
+    ("cross-track (m)", lambda r: f"{r.mean_final_cross_track_m:.1f}"),
+    ("seconds", lambda r: f"{r.seconds:.2f}"),
+)
+
+
+def _rate(report: EvaluationReport) -> str:
+    low, high = report.collision_rate_ci95
+    return f"{100 * report.collision_rate:.2f}% [{100 * low:.2f}, {100 * high:.2f}]"
+
+
+def markdown_table(reports: list[EvaluationReport]) -> str:
+    """One Markdown row per controller."""
+    header = ["controller", *(name for name, _ in _COLUMNS)]
+    rows = [[r.controller, *(cell(r) for _, cell in _COLUMNS)] for r in reports]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join([*lines, *("| " + " | ".join(row) + " |" for row in rows)])
+
+
+def readable_table(report: EvaluationReport) -> str:
+    """One figure per line, for a single controller."""
+    lines = [
+        ("controller", report.controller),
+        ("scenario", report.scenario),
+        ("encounters", f"{report.encounters}" + ("" if report.seed is None else f" (seed {report.seed})")),
+        *((name, cell(report)) for name, cell in _COLUMNS),
+        (
+            "after resolution",
+            f"{report.recovery_s:g} s flown on, on course = within {report.course_tolerance_deg:g} deg",
+        ),
+    ]
+    width = max(len(name) for name, _ in lines)
+    return "\n".join(f"{name:<{width}}  {value}" for name, value in lines)
+
+
+def save_comparison_plot(
+    path: Path, results: list[tuple[EvaluationReport, Outcomes]], collision_distance_m: float
+) -> Path:
+    """Bars of collision rate (with the Wilson interval) and the distribution of minimum separation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 4.5), dpi=100)
+    bars, spread = fig.subplots(1, 2)
+    names = [report.controller for report, _ in results]
+    rates = np.array([100 * report.collision_rate for report, _ in results])
+    ci = np.array([[100 * v for v in report.collision_rate_ci95] for report, _ in results])
+    bars.bar(names, rates, yerr=[rates - ci[:, 0], ci[:, 1] - rates], capsize=4, color="tab:red")
+    bars.set_ylabel("collision rate (%), 95% Wilson interval")
+    bars.set_title(f"{results[0][0].scenario}: {results[0][0].encounters} encounters")
+    for report, outcomes in results:
+        values = np.sort(outcomes.min_separation_m)
+        spread.step(
+            values, np.arange(1, len(values) + 1) / len(values), where="post", label=report.controller
+        )
+    spread.axvline(collision_distance_m, color="black", ls="--", lw=1, label="collision distance")
+    spread.set_xscale("log")
+    spread.set_xlabel("minimum separation (m)")
+    spread.set_ylabel("fraction of encounters ≤ x")
+    spread.legend(fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path)
+    return path
+
+
+def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    names = args.compare or [args.controller]
+    if "policy" in names and args.policy is None:
+        parser.error(
+            "the policy controller needs --policy DIR (or choose --controller straight|geometric|oracle)"
+        )
+    if args.plot is not None and args.compare is None:
+        parser.error("--plot draws a --compare run")
+    scenario, encounters = _encounters(args, parser)
+    policy: Policy | None = None
+    actions = ActionSet()
+    if args.policy is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
+        policy = load_policy(args.policy)
+        actions = policy.actions
+    results = []
+    for name in names:
+        controller = make_controller(name, policy)
+        results.append(
+            evaluate_outcomes(
+                controller,
+                scenario,
+                encounters=encounters,
+                actions=actions,
+                batch_size=args.batch_size,
+                recovery_s=args.recovery_s,
+                course_tolerance_deg=args.course_tolerance_deg,
+                progress=True,
+            )
+        )
+    seed = None if args.encounters_file else (args.seed or 0)
+    reports = [report.model_copy(update={"seed": seed}) for report, _ in results]
+    if args.compare is not None:
+        plot = save_comparison_plot(args.plot or Path(DEFAULT_PLOT), results, scenario.collision_distance_m)
+        print(f"daa-eval: plot written to {plot}", file=sys.stderr)
+    if args.json:
+        if args.compare is None:
+            print(json.dumps(reports[0].model_dump(mode="json")))
+        else:
+            print(json.dumps({"controllers": {r.controller: r.model_dump(mode="json") for r in reports}}))
+    else:
+        print(markdown_table(reports) if args.compare is not None else readable_table(reports[0]))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return run(args, parser)
+    except (ScenarioError, PolicyError, ControllerError) as error:
+        print(f"daa-eval: error: {error}", file=sys.stderr)
+    except OSError as error:
+        print(f"daa-eval: error: {error.filename or ''}: {error.strerror or error}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())
