@@ -1,0 +1,66 @@
+"""Run every benchmark under bench/ and collect their JSON into bench/results.json.
+
+Each benchmark is a script that prints one JSON object. They run one after another (never side
+by side, so they do not disturb each other); a failing benchmark is recorded with its error and
+the others still run. Usage: ``python bench/run_all.py [NAME ...]`` (default: all).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from bench._machine import machine_info  # noqa: E402
+
+BENCH_DIR = Path(__file__).resolve().parent
+TIMEOUT_S = 1800
+
+
+def benchmarks(names: list[str]) -> list[Path]:
+    found = sorted(p for p in BENCH_DIR.glob("*.py") if not p.name.startswith("_") and p.name != "run_all.py")
+    if names:
+        found = [p for p in found if p.stem in names]
+    return found
+
+
+def run(script: Path) -> dict[str, object]:
+    start = time.perf_counter()
+    try:
+        done = subprocess.run(
+            [sys.executable, str(script)], capture_output=True, text=True, timeout=TIMEOUT_S, check=False
+        )
+    except subprocess.TimeoutExpired:
+        return {"error": f"timed out after {TIMEOUT_S} s"}
+    seconds = time.perf_counter() - start
+    if done.returncode != 0:
+        return {"error": f"exit {done.returncode}: {done.stderr.strip()[-2000:]}", "seconds": seconds}
+    try:
+        result = json.loads(done.stdout)
+    except json.JSONDecodeError:
+        return {"error": "did not print one JSON object", "stdout": done.stdout[-2000:], "seconds": seconds}
+    result.pop("machine", None)  # recorded once at the top
+    result["wall_seconds"] = seconds
+    return result
+
+
+def main() -> None:
+    results: dict[str, object] = {
+        "machine": machine_info(),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    for script in benchmarks(sys.argv[1:]):
+        print(f"running {script.name} ...", file=sys.stderr, flush=True)
+        results[script.stem] = run(script)
+    out = BENCH_DIR / "results.json"
+    out.write_text(json.dumps(results, indent=2) + "\n")
+    print(json.dumps(results, indent=2))
+    print(f"wrote {out}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
