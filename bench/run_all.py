@@ -15,7 +15,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench._machine import machine_info  # noqa: E402
+from bench._machine import machine_info
 
 BENCH_DIR = Path(__file__).resolve().parent
 TIMEOUT_S = 1800
