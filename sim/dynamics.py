@@ -53,6 +53,7 @@ def _step_encounters(
     reward_step,
     course_cost_per_rad,
     manoeuvre_cost,
+    safe_course_tolerance_rad,  # safe also needs |heading - course| <= this (inf: the paper's rule)
     heading_offset_rad,  # (N,) updated: heading minus intended course, wrapped to [-π, π)
     steps,  # (N,) updated
     min_separation_m,  # (N,) updated
@@ -113,7 +114,7 @@ def _step_encounters(
         if nearest < collision_distance_m:
             collision[i] = True
             reward[i] = reward_collision
-        elif all_clear:
+        elif all_clear and abs(offset) <= safe_course_tolerance_rad:
             success[i] = True
             reward[i] = reward_safe
         else:

@@ -6,13 +6,15 @@ run on this class, so there is one implementation of the episode rules:
 * collision: the range to any intruder falls below the collision distance → terminated,
   reward ``collision`` (-200);
 * safe: every intruder's range is opening and above the collision distance → terminated,
-  reward ``safe`` (+1);
+  reward ``safe`` (+1); with ``RewardConfig.safe_on_course_deg`` set, the heading must also be
+  back within that many degrees of the intended course (so a policy learns to return to it);
 * otherwise reward ``step`` (0) less the optional course and manoeuvre costs;
 * truncated (not a success): the step limit, or the ownship leaving the area it started in.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,6 +39,20 @@ class RewardConfig(BaseModel):
         default=0.0, ge=0, description="Cost per step per radian off the intended course."
     )
     manoeuvre_cost: float = Field(default=0.0, ge=0, description="Cost of each non-zero turn.")
+    safe_on_course_deg: float | None = Field(
+        default=None,
+        ge=0,
+        description="If set, an episode is safe only once it is clear AND the heading is within this "
+        "many degrees of the intended course; until then the step reward and costs apply "
+        "(unset: the paper's rule, safe as soon as it is clear).",
+    )
+
+    @property
+    def safe_course_tolerance_rad(self) -> float:
+        """The heading tolerance of a safe ending, in radians (infinite: the paper's rule)."""
+        if self.safe_on_course_deg is None:
+            return math.inf
+        return math.radians(self.safe_on_course_deg) + 1e-9
 
 
 @dataclass
@@ -142,8 +158,8 @@ class EncounterSimulator:
             self._straight,
             scenario.dt_s, scenario.collision_distance_m, scenario.max_steps, *scenario.area_m,
             self.inside_area, cfg.collision, cfg.safe, cfg.step, cfg.course_cost_per_rad,
-            cfg.manoeuvre_cost, self.heading_offset_rad, self.steps, self.min_separation_m,
-            self.manoeuvres, self.heading_deviation_sum_rad,
+            cfg.manoeuvre_cost, cfg.safe_course_tolerance_rad, self.heading_offset_rad, self.steps,
+            self.min_separation_m, self.manoeuvres, self.heading_deviation_sum_rad,
             result.reward, result.collision, result.success, result.truncated,
         )  # fmt: skip
         result.terminated[:] = result.collision | result.success
