@@ -1,0 +1,244 @@
+"""Evaluation figures and the daa-eval command line."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from daa_service.core.observation import RelativePositionSpec
+from daa_service.policy import PolicyMetadata, save_policy
+from daa_service.policy.network import NetworkSpec, QNetwork
+from sim.controllers import GeometricController, StraightController
+from sim.eval_cli import main
+from sim.evaluate import evaluate, evaluate_outcomes, wilson_interval
+from sim.scenarios import Encounters, make_scenario
+
+torch.set_num_threads(1)
+HEAD_ON = make_scenario("head-on")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize(
+    ("successes", "trials", "expected"),
+    [
+        (0, 10, (0.0, 0.2775)),
+        (5, 10, (0.2366, 0.7634)),
+        (10, 10, (0.7225, 1.0)),
+        (1, 100, (0.0018, 0.0545)),
+        (0, 10_000, (0.0, 0.000384)),
+    ],
+)
+def test_wilson_interval_known_values(successes, trials, expected):
+    low, high = wilson_interval(successes, trials)
+    assert low == pytest.approx(expected[0], abs=5e-5)
+    assert high == pytest.approx(expected[1], abs=5e-5 if trials < 10_000 else 1e-6)
+
+
+class _AlwaysRight:
+    """Turns right by the largest action every step."""
+
+    name = "always-right"
+
+    def reset(self, sim):
+        pass
+
+    def act(self, sim):
+        return np.full(sim.num_encounters, int(np.argmax(sim.actions.heading_changes_deg)))
+
+
+def test_figures_of_a_known_flight():
+    """The intruder is behind and opening, so the conflict resolves on step 1; 3 s of recovery follow."""
+    ownship = np.array([[500.0, 10.0, 500.0, 0.0]])
+    intruder = np.array([[[0.0, -10.0, 500.0, 0.0]]])
+    encounters = Encounters(ownship, intruder, np.ones((1, 1), dtype=bool))
+    report, outcomes = evaluate_outcomes(_AlwaysRight(), HEAD_ON, encounters=encounters, recovery_s=3.0)
+    headings = np.radians([10.0, 20.0, 30.0, 40.0])  # four steps flown
+    assert report.encounters == 1 and report.collisions == 0 and report.success_rate == 1.0
+    assert report.mean_manoeuvres == 4
+    assert report.mean_heading_deviation_deg == pytest.approx(25.0)
+    assert report.mean_path_stretch == pytest.approx(4 / np.cos(headings).sum() - 1)
+    assert report.back_on_course_rate == 0.0 and math.isnan(outcomes.time_to_course_s[0])
+    assert report.mean_final_cross_track_m == pytest.approx(10.0 * np.sin(headings).sum())
+
+
+def test_straight_in_head_on_collides_every_time():
+    report = evaluate(StraightController(), HEAD_ON, 500, seed=0)
+    assert report.collisions == 500 and report.collision_rate == 1.0 and report.success_rate == 0.0
+    assert report.min_separation_m.p50 < 50.0
+    assert report.mean_path_stretch == pytest.approx(0.0, abs=1e-9)
+
+
+def test_recovery_is_measured_after_resolution():
+    with_recovery = evaluate(GeometricController(), HEAD_ON, 300, seed=1, recovery_s=30.0)
+    without = evaluate(GeometricController(), HEAD_ON, 300, seed=1, recovery_s=0.0)
+    assert with_recovery.back_on_course_rate == 1.0  # it turns back within 30 s
+    assert without.back_on_course_rate < 0.5  # at the moment of resolution it is still off course
+    assert with_recovery.mean_heading_deviation_deg < without.mean_heading_deviation_deg
+
+
+def test_batches_give_the_same_figures_as_one_simulator():
+    whole = evaluate(GeometricController(), HEAD_ON, 250, seed=2)
+    batched = evaluate(GeometricController(), HEAD_ON, 250, seed=2, batch_size=60)
+    ignore = {"seconds"}
+    assert whole.model_dump(exclude=ignore) == batched.model_dump(exclude=ignore)
+
+
+JSON_FIELDS = {
+    "encounters",
+    "collisions",
+    "collision_rate",
+    "collision_rate_ci95",
+    "min_separation_m",
+    "mean_path_stretch",
+    "mean_heading_deviation_deg",
+    "mean_manoeuvres",
+    "success_rate",
+    "back_on_course_rate",
+    "seconds",
+}
+
+
+def test_json_output(capsys):
+    assert main(["--controller", "straight", "--scenario", "head-on", "--encounters", "80", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report.keys() >= JSON_FIELDS
+    assert report["encounters"] == 80 and report["collisions"] == 80 and report["seed"] == 0
+    assert set(report["min_separation_m"]) == {"p1", "p50"}
+    low, high = report["collision_rate_ci95"]
+    assert low < 1.0 == high
+
+
+def test_readable_table(capsys):
+    assert main(["--controller", "geometric", "--encounters", "50", "--seed", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "collision rate (95% CI)" in out and "50 (seed 3)" in out
+
+
+def test_compare_prints_one_markdown_table_and_writes_a_plot(tmp_path, capsys):
+    plot = tmp_path / "compare.png"
+    args = ["--compare", "straight,geometric,oracle", "--scenario", "head-on-crossing", "--encounters", "60"]
+    assert main([*args, "--plot", str(plot)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].startswith("| controller | collisions |") and lines[1].startswith("|---|")
+    rows = {line.split("|")[1].strip(): line.split("|")[2].strip() for line in lines[2:]}
+    assert rows == {"straight": "60", "geometric": "0", "oracle": "0"}
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_compare_json_has_every_controller_on_the_same_encounters(tmp_path, capsys):
+    args = ["--compare", "straight,oracle", "--encounters", "40", "--json", "--plot", str(tmp_path / "p.png")]
+    assert main(args) == 0
+    reports = json.loads(capsys.readouterr().out)["controllers"]
+    assert set(reports) == {"straight", "oracle"}
+    assert reports["straight"]["encounters"] == reports["oracle"]["encounters"] == 40
+
+
+def _write_policy(directory, dt_s=1.0):
+    spec = RelativePositionSpec(max_intruders=1)
+    network_spec = NetworkSpec(input_size=spec.size, output_size=5)
+    torch.manual_seed(0)
+    metadata = PolicyMetadata(observation=spec, dt_s=dt_s, network=network_spec)
+    return save_policy(directory, QNetwork(network_spec), metadata)
+
+
+def _encounter_file(path, dt_s=1.0):
+    path.write_text(
+        json.dumps(
+            {
+                "dt_s": dt_s,
+                "encounters": [
+                    {
+                        "ownship": {"x": 300, "y": 500, "vx": 12, "vy": 0},
+                        "intruders": [{"x": 800, "y": 500, "vx": -13, "vy": 0}],
+                    },
+                    {
+                        "ownship": {"x": 300, "y": 500, "vx": 12, "vy": 0},
+                        "intruders": [{"x": 800, "y": 900, "vx": -13, "vy": 0}],
+                    },
+                ],
+            }
+        )
+    )
+    return path
+
+
+def test_policy_on_an_encounter_file(tmp_path, capsys):
+    policy = _write_policy(tmp_path / "policy")
+    file = _encounter_file(tmp_path / "encounters.json")
+    assert main(["--policy", str(policy), "--encounters-file", str(file), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["controller"] == "policy" and report["encounters"] == 2 and report["seed"] is None
+
+
+def _run_cli(*args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+    command = [sys.executable, "-m", "sim.eval_cli", *args]
+    return subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+
+
+def _exit_code(args: list[str]) -> int:
+    try:
+        return main(args)
+    except SystemExit as leaving:  # argparse's usage errors
+        return leaving.code
+
+
+def test_bad_input_gives_one_message_and_exit_2(tmp_path, capsys):
+    policy = _write_policy(tmp_path / "policy")
+    tampered = _write_policy(tmp_path / "tampered")
+    weights = tampered / "weights.safetensors"
+    weights.write_bytes(weights.read_bytes()[:-7])
+    (tmp_path / "broken.json").write_text("{not json")
+    cases = {
+        "unknown scenario": (["--controller", "straight", "--scenario", "nowhere"], "invalid choice"),
+        "missing file": (
+            ["--controller", "straight", "--encounters-file", str(tmp_path / "no.json")],
+            "no such file",
+        ),
+        "bad file": (
+            ["--controller", "straight", "--encounters-file", str(tmp_path / "broken.json")],
+            "not valid JSON",
+        ),
+        "missing policy": (["--encounters", "5"], "needs --policy"),
+        "no policy directory": (["--policy", str(tmp_path / "none"), "--encounters", "5"], "not a directory"),
+        "tampered policy": (["--policy", str(tampered), "--encounters", "5"], "SHA-256"),
+        "time step": (
+            ["--policy", str(policy), "--encounters-file", str(_encounter_file(tmp_path / "f.json", 0.5))],
+            "every 1 s but the scenario steps every 0.5 s",
+        ),
+        "zero encounters": (["--controller", "straight", "--encounters", "0"], "at least 1"),
+        "negative recovery": (["--controller", "straight", "--recovery-s", "-1"], ">= 0"),
+        "unknown compare": (["--compare", "straight,magic"], "unknown controller magic"),
+        "plot without compare": (
+            ["--controller", "straight", "--plot", str(tmp_path / "x.png")],
+            "--compare",
+        ),
+        "seed with file": (
+            ["--controller", "straight", "--encounters-file", str(tmp_path / "f.json"), "--seed", "1"],
+            "evaluated whole",
+        ),
+    }
+    for name, (args, message) in cases.items():
+        assert _exit_code(args) == 2, name
+        captured = capsys.readouterr()
+        assert message in captured.err, (name, captured.err)
+        assert captured.err.strip().splitlines()[-1].startswith("daa-eval: error:"), name
+        assert captured.out == "", name
+
+
+def test_bad_input_in_a_real_process_has_no_traceback(tmp_path):
+    tampered = _write_policy(tmp_path / "tampered")
+    (tampered / "policy.json").write_text("[]")
+    result = _run_cli("--policy", str(tampered), "--encounters", "5")
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        f"daa-eval: error: policy {tampered}: policy.json must hold a JSON object"
+    ]
