@@ -150,7 +150,8 @@ class TrackTable:
         for key in stale:
             del self.tracks[key]
             self._scores.pop(key, None)
-        self.dropped["stale"] += len(stale)
+        if stale:
+            self.dropped["stale"] += len(stale)
         projection = _project(list(self.tracks.values()), ownship)
         scores = self._threat_scores(projection)
         self._scores = dict(zip(projection.keys, scores.tolist(), strict=True))

@@ -1,0 +1,113 @@
+"""Closest-approach maths, the vertical filter, threat levels, hysteresis and engagement."""
+
+import math
+
+import numpy as np
+import pytest
+
+from daa_service.alerting import (
+    Alerter,
+    CpaDetector,
+    Engagement,
+    EngagementEvent,
+    Threshold,
+    ThreatLevel,
+)
+from daa_service.core.geometry import closest_approach
+from daa_service.tracks import Projection
+
+
+def projection(rel_pos, rel_vel, dz=0.0, dvz=0.0):
+    rel_pos = np.atleast_2d(np.asarray(rel_pos, float))
+    count = len(rel_pos)
+    return Projection(
+        keys=[(0, i) for i in range(count)],
+        position=rel_pos,
+        velocity=np.atleast_2d(np.asarray(rel_vel, float)),
+        relative_velocity=np.atleast_2d(np.asarray(rel_vel, float)),
+        altitude_delta_m=np.full(count, dz, float),
+        vertical_rate_delta_mps=np.full(count, dvz, float),
+        age_s=np.zeros(count),
+    )
+
+
+def test_cpa_head_on_offset_crossing_and_opening():
+    t, d = closest_approach(
+        np.array([[1000.0, 0.0], [1000.0, 100.0]]), np.array([[-25.0, 0.0], [-20.0, 0.0]])
+    )
+    np.testing.assert_allclose(t, [40.0, 50.0])
+    np.testing.assert_allclose(d, [0.0, 100.0])
+    # 90° crossing: intruder 600 m north flying east-to-west across our path, ownship east
+    t, d = closest_approach(np.array([0.0, 600.0]), np.array([0.0, -30.0]) - np.array([10.0, 0.0]))
+    expected_t = 600.0 * 30.0 / (30.0**2 + 10.0**2)
+    assert t == pytest.approx(expected_t)
+    assert d == pytest.approx(abs(600.0 * 10.0) / math.hypot(10.0, 30.0))
+    t, d = closest_approach(np.array([300.0, 0.0]), np.array([5.0, 0.0]))  # opening
+    assert t == 0.0 and d == pytest.approx(300.0)
+    t, d = closest_approach(np.array([3000.0, 0.0]), np.array([-10.0, 0.0]), horizon_s=60.0)
+    assert t == 60.0 and d == pytest.approx(2400.0)  # beyond the horizon: range at the horizon
+
+
+def test_vertical_filter():
+    detector = CpaDetector(horizon_s=60.0, vertical_threshold_m=300.0)
+    near = detector.detect(projection([1000.0, 0.0], [-20.0, 0.0], dz=250.0))
+    far = detector.detect(projection([1000.0, 0.0], [-20.0, 0.0], dz=500.0))
+    converging = detector.detect(projection([1000.0, 0.0], [-20.0, 0.0], dz=500.0, dvz=-10.0))
+    unknown = detector.detect(projection([1000.0, 0.0], [-20.0, 0.0], dz=float("nan")))
+    assert near.vertically_close[0] and not far.vertically_close[0]
+    assert converging.vertically_close[0]  # 500 m apart now, 0 m at CPA (50 s)
+    assert converging.vertical_m[0] == pytest.approx(0.0)
+    assert unknown.vertically_close[0]  # unknown altitude is treated as co-altitude
+
+
+def alerter(hold_s=2.0):
+    return Alerter(
+        CpaDetector(60.0, 300.0), low=Threshold(60.0, 300.0), high=Threshold(30.0, 150.0), hold_s=hold_s
+    )
+
+
+def test_levels_from_thresholds():
+    a = alerter()
+    levels = a.raw_levels(
+        a.detector.detect(
+            projection(
+                [[500.0, 0.0], [500.0, 200.0], [1600.0, 0.0], [500.0, 400.0], [300.0, 0.0]],
+                [[-20.0, 0.0], [-20.0, 0.0], [-20.0, 0.0], [-20.0, 0.0], [20.0, 0.0]],
+            )
+        )
+    )
+    # head-on in 25 s: HIGH; 200 m miss: LOW; CPA in 80 s (400 m off at the horizon): NONE; 400 m miss: NONE; opening at 300 m: LOW
+    assert levels.tolist() == [2, 1, 0, 0, 1]
+
+
+def test_hysteresis_upgrades_at_once_downgrades_after_hold():
+    a = alerter(hold_s=2.0)
+    high, low, none = (
+        projection([500.0, 0.0], [-20.0, 0.0]),
+        projection([500.0, 200.0], [-20.0, 0.0]),
+        projection([5000.0, 0.0], [-20.0, 0.0]),
+    )
+    assert a.update(0.0, low)[(0, 0)].level is ThreatLevel.LOW
+    assert a.update(0.1, high)[(0, 0)].level is ThreatLevel.HIGH  # at once
+    assert a.update(1.0, none)[(0, 0)].level is ThreatLevel.HIGH
+    assert a.update(2.0, none)[(0, 0)].level is ThreatLevel.HIGH  # 1.9 s < hold
+    assert a.update(2.2, none)[(0, 0)].level is ThreatLevel.NONE  # held 2.1 s
+    assert a.update(2.3, high)[(0, 0)].level is ThreatLevel.HIGH
+    assert a.update(2.4, low)[(0, 0)].level is ThreatLevel.HIGH
+    assert a.update(3.0, high)[(0, 0)].level is ThreatLevel.HIGH  # support renewed at 3.0
+    assert a.update(4.5, low)[(0, 0)].level is ThreatLevel.HIGH
+    assert a.update(5.0, low)[(0, 0)].level is ThreatLevel.LOW
+    assert a.update(5.1, projection(np.zeros((0, 2)), np.zeros((0, 2)))) == {}  # track gone: state dropped
+    assert a.update(5.2, low)[(0, 0)].level is ThreatLevel.LOW
+
+
+def test_engagement_from_high_until_none_for_hold():
+    e = Engagement(hold_s=2.0)
+    assert e.update(0.0, [ThreatLevel.LOW]) is None and not e.engaged
+    assert e.update(1.0, [ThreatLevel.LOW, ThreatLevel.HIGH]) is EngagementEvent.ENGAGE
+    assert e.update(2.0, [ThreatLevel.LOW]) is None and e.engaged
+    assert e.update(3.0, [ThreatLevel.NONE]) is None
+    assert e.update(4.0, [ThreatLevel.LOW]) is None  # not clear yet: the hold restarts
+    assert e.update(5.0, []) is None
+    assert e.update(6.9, []) is None
+    assert e.update(7.0, []) is EngagementEvent.RELEASE and not e.engaged

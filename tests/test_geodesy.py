@@ -1,0 +1,70 @@
+"""Geodesy against references computed independently: WGS-84 ECEF → local ENU, written out here.
+
+The reference converts both points to Earth-centred coordinates with the textbook WGS-84 formulas
+and rotates the difference into the East-North-Up frame at the reference point; its horizontal
+part is the tangent-plane offset, which differs from the function's geodesic offset by
+d³/(6R²) ≈ 3 cm at 20 km, so 1 m is a meaningful bound.
+"""
+
+import numpy as np
+import pytest
+
+from daa_service.geodesy import east_north_offset, offset_to_lat_lon
+
+A = 6378137.0
+F = 1 / 298.257223563
+E2 = F * (2 - F)
+
+
+def ecef(lat_deg, lon_deg, h=0.0):
+    lat, lon = np.radians(lat_deg), np.radians(lon_deg)
+    n = A / np.sqrt(1 - E2 * np.sin(lat) ** 2)
+    return np.array(
+        [
+            (n + h) * np.cos(lat) * np.cos(lon),
+            (n + h) * np.cos(lat) * np.sin(lon),
+            (n * (1 - E2) + h) * np.sin(lat),
+        ]
+    )
+
+
+def enu_reference(ref_lat, ref_lon, lat, lon):
+    d = ecef(lat, lon) - ecef(ref_lat, ref_lon)
+    phi, lam = np.radians(ref_lat), np.radians(ref_lon)
+    east = -np.sin(lam) * d[0] + np.cos(lam) * d[1]
+    north = -np.sin(phi) * np.cos(lam) * d[0] - np.sin(phi) * np.sin(lam) * d[1] + np.cos(phi) * d[2]
+    return east, north
+
+
+REFERENCES = [(0.0, 0.0), (47.3977, 8.5456), (-70.0, 120.0), (60.0, 179.9), (-33.9, -70.6)]
+
+
+@pytest.mark.parametrize(("ref_lat", "ref_lon"), REFERENCES)
+@pytest.mark.parametrize("bearing_deg", [0.0, 45.0, 135.0, 200.0, 290.0])
+def test_offset_matches_tangent_plane_within_1m_at_20km(ref_lat, ref_lon, bearing_deg):
+    # Place a point about 20 km away along the bearing, with a crude spherical step (any point will do).
+    distance = 20_000.0
+    b = np.radians(bearing_deg)
+    lat = ref_lat + np.degrees(distance * np.cos(b) / A)
+    lon = ref_lon + np.degrees(distance * np.sin(b) / (A * np.cos(np.radians(ref_lat))))
+    lon = (lon + 180.0) % 360.0 - 180.0  # across the antimeridian
+    east, north = east_north_offset(ref_lat, ref_lon, lat, lon)
+    ref_east, ref_north = enu_reference(ref_lat, ref_lon, lat, lon)
+    assert np.hypot(ref_east, ref_north) > 19_000.0
+    assert abs(east - ref_east) < 1.0 and abs(north - ref_north) < 1.0
+
+
+def test_published_meridian_arc():
+    # One degree of latitude at the equator on WGS-84: 110 574.3 m (meridian arc, published tables).
+    east, north = east_north_offset(0.0, 0.0, 1.0, 0.0)
+    assert abs(east) < 1e-6
+    assert north == pytest.approx(110_574.3, abs=0.5)
+
+
+def test_round_trip_and_vectorised():
+    east = np.array([0.0, 1500.0, -20_000.0, 7.0])
+    north = np.array([0.0, -800.0, 12_000.0, 19_999.0])
+    lat, lon = offset_to_lat_lon(47.0, 8.0, east, north)
+    back_east, back_north = east_north_offset(47.0, 8.0, lat, lon)
+    np.testing.assert_allclose(back_east, east, atol=1e-3)
+    np.testing.assert_allclose(back_north, north, atol=1e-3)

@@ -1,0 +1,325 @@
+"""The service with a memory link and an injected clock: engage → setpoints → release, faults, modes."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from daa_service.actuation import VELOCITY_YAW_TYPE_MASK
+from daa_service.core.observation import RelativePositionSpec, RelativeStateSpec
+from daa_service.geodesy import east_north_offset, offset_to_lat_lon
+from daa_service.link import MemoryLink
+from daa_service.policy import PolicyMetadata, load_policy, save_policy
+from daa_service.policy.network import NetworkSpec, QNetwork
+from daa_service.service import Service
+from daa_service.settings import ServiceSettings
+from daa_service.testing import COPTER_GUIDED, PLANE_GUIDED, ScriptedVehicle
+
+torch.set_num_threads(1)
+LAT0, LON0, ALT = 47.0, 8.0, 100.0
+ICAO = 0xABC123
+RIGHT_TURN = 4  # +10° in the paper's action set
+START_S = 100.0  # vehicle time of the first tick
+
+
+def fixed_action_policy(directory, action=RIGHT_TURN, spec=None):
+    """A policy whose Q-values always prefer ``action``: every weight zero, the bias decides."""
+    spec = spec or RelativePositionSpec()
+    network = QNetwork(NetworkSpec(input_size=spec.size, output_size=5, hidden_layers=(8,)))
+    with torch.no_grad():
+        for parameter in network.parameters():
+            parameter.zero_()
+        network.head.bias[action] = 1.0
+    save_policy(directory, network, PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec))
+    return load_policy(directory)
+
+
+class Harness:
+    """A scripted vehicle flying the service's velocity setpoints at once; time in 0.1 s ticks."""
+
+    def __init__(self, policy, intruders, own_velocity=(12.0, 0.0), **settings):
+        self.wall = 0.0
+        config = ServiceSettings(**settings)
+        self.link = MemoryLink(config.system_id, config.component_id)
+        self.service = Service(config, policy, self.link, clock=lambda: self.wall)
+        self.vehicle = ScriptedVehicle()
+        self.time_s = 0.0
+        self.own = np.zeros(2)
+        self.own_velocity = np.asarray(own_velocity, float)
+        self.intruders = [(np.asarray(p, float), np.asarray(v, float)) for p, v in intruders]
+        self.cursor = self.applied = 0
+        self.min_range = math.inf
+        self.send(
+            self.vehicle.heartbeat(
+                PLANE_GUIDED if settings.get("setpoint_mode") == "plane" else COPTER_GUIDED
+            )
+        )
+        self.time_s = START_S
+
+    def start(self):
+        """As the loopback does: one fix a tick early, so that the first ADS-B reports can be stamped."""
+        if self.service.vehicle_time_s is None:
+            earlier = self.own - self.own_velocity * 0.1
+            self.send(
+                self.vehicle.position(self.time_s - 0.1, *self.lat_lon(earlier), ALT, *self.own_velocity)
+            )
+
+    def send(self, frame):
+        self.link.inject(frame)
+        for message in self.link.recv(0.0):
+            self.service.handle(message)
+
+    def lat_lon(self, east_north):
+        lat, lon = offset_to_lat_lon(LAT0, LON0, east_north[0], east_north[1])
+        return float(lat), float(lon)
+
+    def step(self, feed=True):
+        """One tick: on whole seconds ADS-B (where the intruder was ``tslc`` = 1 s before the last
+        fix sent, the time the service stamps it with), then the ownship fix."""
+        self.start()
+        whole = abs(self.time_s - round(self.time_s)) < 1e-6
+        if feed and whole:
+            for index, (position, velocity) in enumerate(self.intruders):
+                then = position - velocity * 1.1
+                self.send(self.vehicle.adsb(ICAO + index, *self.lat_lon(then), ALT, *velocity))
+        if feed:
+            self.send(self.vehicle.position(self.time_s, *self.lat_lon(self.own), ALT, *self.own_velocity))
+        self.service.tick()
+        for message in self.link.sent_messages[self.applied :]:
+            if message.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                self.own_velocity = np.array([message.vy, message.vx])
+        self.applied = len(self.link.sent_messages)
+        self.own = self.own + self.own_velocity * 0.1
+        self.intruders = [(p + v * 0.1, v) for p, v in self.intruders]
+        self.min_range = min(
+            [self.min_range] + [float(np.linalg.norm(p - self.own)) for p, _ in self.intruders]
+        )
+        self.time_s = round(self.time_s + 0.1, 6)
+        self.wall += 0.1
+
+    def run(self, seconds, feed=True):
+        for _ in range(round(seconds * 10)):
+            self.step(feed)
+
+    def new_messages(self):
+        messages = self.link.sent_messages[self.cursor :]
+        self.cursor = len(self.link.sent_messages)
+        return messages
+
+    def sent(self, kind):
+        return [m for m in self.link.sent_messages if m.get_type() == kind]
+
+
+@pytest.fixture
+def right_turner(tmp_path):
+    return fixed_action_policy(tmp_path / "right")
+
+
+HEAD_ON = [((500.0, 0.0), (-13.0, 0.0))]
+
+
+def heading_deg(setpoint):
+    return math.degrees(math.atan2(setpoint.vy, setpoint.vx)) % 360.0
+
+
+def test_engage_setpoints_release(right_turner, tmp_path):
+    log = tmp_path / "decisions.jsonl"
+    h = Harness(right_turner, HEAD_ON, decision_log=log)
+    h.run(60.0)
+    texts = [(m.severity, m.text) for m in h.sent("STATUSTEXT")]
+    assert texts[0][0] == 4 and texts[0][1].startswith("DAA engaged")
+    assert texts[-1][0] == 6 and texts[-1][1].startswith("DAA released (clear): resuming 090")
+    setpoints = h.sent("SET_POSITION_TARGET_LOCAL_NED")
+    assert all(s.type_mask == VELOCITY_YAW_TYPE_MASK == 2503 for s in setpoints)
+    assert all(
+        s.target_system == 1 and s.target_component == 1 and s.coordinate_frame == 1 for s in setpoints
+    )
+    headings = [heading_deg(s) for s in setpoints]
+    assert headings[0] == pytest.approx(100.0, abs=0.1)  # first decision at engagement: 90° + 10°
+    assert max(headings) > 120.0  # kept turning right while the threat was HIGH
+    assert headings[-1] == pytest.approx(90.0, abs=0.1)  # release: the course held before avoidance
+    assert all(math.hypot(s.vx, s.vy) == pytest.approx(12.0, abs=0.05) for s in setpoints)
+    assert all(
+        s.yaw == pytest.approx(math.radians(h), abs=1e-3) for s, h in zip(setpoints, headings, strict=True)
+    )
+    assert h.min_range > 100.0
+    assert not h.service.engagement.engaged
+    # setpoints at >= 2 Hz of vehicle time while engaged
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    engaged_span = records[-1]["vehicle_time_s"] - records[0]["vehicle_time_s"]
+    assert len(setpoints) >= 2 * engaged_span
+    decided = [r for r in records if "action" in r]
+    assert decided and all(r["action"] == RIGHT_TURN and r["heading_change_deg"] == 10.0 for r in decided)
+    assert all(len(r["q_values"]) == 5 and len(r["observation"]) == 2 for r in decided)
+    assert [r["vehicle_time_s"] for r in records] == sorted({r["vehicle_time_s"] for r in records})
+    assert all(float(r["vehicle_time_s"]).is_integer() for r in records)  # decisions on multiples of dt
+
+
+def test_collision_reports_every_second_and_after_clearing(right_turner):
+    h = Harness(right_turner, HEAD_ON)
+    h.run(60.0)
+    reports = h.sent("COLLISION")
+    assert reports and all(r.id == ICAO and r.src == 0 and r.action == 3 for r in reports)
+    first = reports[0]
+    assert first.threat_level == 2
+    assert first.time_to_minimum_delta == pytest.approx(
+        500.0 / 25.0 - 1.0, abs=1.5
+    )  # after the 1 s back-dating
+    assert first.horizontal_minimum_delta < 20.0 and first.altitude_minimum_delta == pytest.approx(
+        0.0, abs=0.1
+    )
+    assert reports[-1].threat_level == 0  # reports continue a few seconds after the threat clears
+    cleared = sum(r.threat_level == 0 for r in reports)
+    assert 4 <= cleared <= 6
+    assert len(reports) == h.service.counters["collision_reports"]
+
+
+def test_heartbeat_identity_at_1hz(right_turner):
+    h = Harness(right_turner, [], system_id=42, component_id=196)
+    h.run(5.0)
+    beats = h.sent("HEARTBEAT")
+    assert len(beats) == 5
+    assert {(b.type, b.autopilot) for b in beats} == {(18, 8)}  # ONBOARD_CONTROLLER, AUTOPILOT_INVALID
+    frame = h.link.sent_bytes[h.link.sent_messages.index(beats[0])]
+    assert frame[0] == 0xFD  # MAVLink 2
+    parser = mavlink2.MAVLink(None)
+    (parsed,) = parser.parse_buffer(frame)
+    assert (parsed.get_srcSystem(), parsed.get_srcComponent()) == (42, 196)
+
+
+def test_no_threat_no_setpoints(right_turner):
+    h = Harness(right_turner, [((0.0, 3000.0), (0.0, -5.0))])  # far and slow: never HIGH
+    h.run(10.0)
+    assert not h.sent("SET_POSITION_TARGET_LOCAL_NED") and not h.sent("STATUSTEXT")
+    assert len(h.service.tracks) == 1
+
+
+def test_ownship_stale_stops_setpoints_then_resumes(right_turner):
+    h = Harness(right_turner, HEAD_ON)
+    h.run(3.0)
+    assert h.service.engagement.engaged
+    h.new_messages()
+    h.run(3.0, feed=False)  # the ownship feed cut
+    during = h.new_messages()
+    assert not [m for m in during if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    critical = [m for m in during if m.get_type() == "STATUSTEXT" and m.severity == 2]
+    assert len(critical) == 1 and "stale" in critical[0].text
+    assert h.service.stale
+    h.run(1.0)
+    after = h.new_messages()
+    assert any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for m in after)
+    assert any(m.get_type() == "STATUSTEXT" and "fresh" in m.text for m in after)
+    assert not h.service.stale
+
+
+def test_plane_mode_change_heading_ack_refusal_and_cancel(tmp_path):
+    policy = fixed_action_policy(tmp_path / "p")
+    h = Harness(policy, HEAD_ON, setpoint_mode="plane", release="cancel")
+    h.run(2.0)
+    commands = h.sent("COMMAND_INT")
+    assert commands and all(
+        c.command == 43002 and c.target_system == 1 and c.target_component == 1 for c in commands
+    )
+    assert commands[0].param1 == 0 and commands[0].param2 == pytest.approx(100.0)  # course over ground
+    assert commands[1].param2 == pytest.approx(110.0)
+    h.send(h.vehicle.ack(43002, 4))  # MAV_RESULT_FAILED
+    refusals = [m for m in h.sent("STATUSTEXT") if "refused" in m.text]
+    assert len(refusals) == 1 and refusals[0].severity == 4
+    assert h.service.counters["command_refused"] == 1
+    h.send(h.vehicle.ack(43002, 0))
+    assert h.service.counters["command_accepted"] == 1
+    h.service.shutdown()
+    cancel = h.sent("COMMAND_INT")[-1]
+    assert cancel.command == 43002 and cancel.param1 == 2  # HEADING_TYPE_DEFAULT
+
+
+def test_yaw_mode_and_guided_mode_change(tmp_path):
+    policy = fixed_action_policy(tmp_path / "p")
+    h = Harness(policy, HEAD_ON, setpoint_mode="yaw", set_guided_mode=True)
+    h.send(h.vehicle.heartbeat((2, 5)))  # copter in LOITER
+    h.run(1.0)
+    longs = h.sent("COMMAND_LONG")
+    assert longs[0].command == 176 and longs[0].param2 == 4  # DO_SET_MODE GUIDED, only because enabled
+    yaws = [c for c in longs if c.command == 115]
+    assert yaws and yaws[0].param1 == pytest.approx(100.0) and yaws[0].param4 == 0  # absolute
+
+
+def test_default_mode_from_vehicle_type(tmp_path):
+    policy = fixed_action_policy(tmp_path / "p")
+    h = Harness(policy, HEAD_ON)
+    h.send(h.vehicle.heartbeat(PLANE_GUIDED))
+    h.run(1.0)
+    assert h.sent("COMMAND_INT") and not h.sent("SET_POSITION_TARGET_LOCAL_NED")
+
+
+def test_garbage_and_extreme_input_never_kills_the_service(right_turner):
+    h = Harness(right_turner, HEAD_ON)
+    rng = np.random.default_rng(1)
+    for _ in range(300):
+        h.send(bytes(rng.integers(0, 256, size=int(rng.integers(1, 300)), dtype=np.uint8)))
+    extreme = h.vehicle.receiver
+    for value in (0, 2**31 - 1, -(2**31)):
+        frame = extreme.adsb_vehicle_encode(
+            1, value, value, 0, value, 65535, 65535, -32768, b"", 0, 255, 65535, 0
+        )
+        h.send(frame.pack(extreme))
+    h.run(3.0)
+    assert h.service.engagement.engaged  # still avoiding the real encounter
+    dropped = h.service.stats()["dropped"]
+    assert sum(dropped.values()) > 0 and h.service.counters["handler_error"] == 0
+
+
+def test_vehicle_time_going_back_resets_the_picture(right_turner):
+    h = Harness(right_turner, HEAD_ON)
+    h.run(3.0)
+    assert h.service.engagement.engaged and len(h.service.tracks) == 1
+    h.time_s = 0.0  # the vehicle rebooted
+    h.intruders = []
+    h.run(1.0)
+    assert not h.service.engagement.engaged and len(h.service.tracks) == 0
+
+
+def test_observation_equals_the_simulators(tmp_path):
+    """The service's observation, built from MAVLink tracks, equals the simulator's for the same geometry."""
+    from sim.scenarios import make_scenario
+    from sim.simulator import EncounterSimulator
+
+    scenario = make_scenario("head-on-crossing")
+    encounters = scenario.sample(np.random.default_rng(7), 1)
+    sim = EncounterSimulator(scenario, 1)
+    sim.load(encounters)
+    for spec in (RelativePositionSpec(max_intruders=2), RelativeStateSpec(max_intruders=3)):
+        policy = fixed_action_policy(tmp_path / spec.kind, spec=spec)
+        expected = spec.build(sim.picture())[0]
+        own = encounters.ownship[0]  # [x, vx, y, vy]
+        intruders = [((i[0], i[2]), (i[1], i[3])) for i in encounters.intruders[0]]
+        h = Harness(policy, [], own_velocity=(own[1], own[3]), decision_log=tmp_path / f"{spec.kind}.jsonl")
+        h.own = np.array([own[0], own[2]])
+        h.intruders = [(np.asarray(p), np.asarray(v)) for p, v in intruders]
+        h.step()
+        (record,) = [json.loads(line) for line in (tmp_path / f"{spec.kind}.jsonl").read_text().splitlines()]
+        # MAVLink quantisation: positions to 1e-7 deg (~1 cm), velocities to 1 cm/s
+        np.testing.assert_allclose(record["observation"], expected, atol=2e-4)
+
+
+def test_geodesy_of_the_harness_is_consistent():
+    east, north = east_north_offset(LAT0, LON0, *offset_to_lat_lon(LAT0, LON0, 500.0, -300.0))
+    assert (float(east), float(north)) == (pytest.approx(500.0, abs=1e-3), pytest.approx(-300.0, abs=1e-3))
+
+
+def test_runtime_imports_no_gymnasium_and_no_sim():
+    code = (
+        "import sys, importlib, pkgutil, daa_service\n"
+        "for m in pkgutil.walk_packages(daa_service.__path__, 'daa_service.'):\n"
+        "    importlib.import_module(m.name)\n"
+        "bad = [n for n in sys.modules if n == 'gymnasium' or n.startswith(('gymnasium.', 'sim.')) or n == 'sim']\n"
+        "print(len(sys.modules)); assert not bad, bad\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert int(result.stdout) > 100  # the whole runtime was imported
