@@ -10,8 +10,8 @@ from daa_service.alerting import (
     CpaDetector,
     Engagement,
     EngagementEvent,
-    Threshold,
     ThreatLevel,
+    Threshold,
 )
 from daa_service.core.geometry import closest_approach
 from daa_service.tracks import Projection
@@ -76,7 +76,8 @@ def test_levels_from_thresholds():
             )
         )
     )
-    # head-on in 25 s: HIGH; 200 m miss: LOW; CPA in 80 s (400 m off at the horizon): NONE; 400 m miss: NONE; opening at 300 m: LOW
+    # head-on in 25 s: HIGH; 200 m miss: LOW; CPA in 80 s (400 m off at the horizon): NONE;
+    # 400 m miss: NONE; opening at 300 m: LOW
     assert levels.tolist() == [2, 1, 0, 0, 1]
 
 
