@@ -1,0 +1,189 @@
+"""The trainer's configuration: one typed pydantic model, read from TOML and overridden by flags.
+
+Defaults are the paper's protocol (Table I and §IV) where the paper states a value; the values
+it leaves unstated are chosen here and say so in their description.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from daa_service.core.actions import ActionSet
+from daa_service.core.observation import ObservationSpec
+from daa_service.core.validation import describe_validation_error
+from daa_service.policy.network import PAPER_HIDDEN_LAYERS
+from sim.scenarios import SCENARIO_NAMES, HeadOnScenario, Scenario
+from sim.simulator import RewardConfig
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be used; the message is meant for the user."""
+
+
+class TrainConfig(BaseModel):
+    """Everything that determines a training run; the same config and seed give the same run."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    # What is learnt
+    scenario: Scenario = Field(
+        default_factory=HeadOnScenario,
+        description="Training scenario: a name, or a table with `name` and scenario parameters.",
+    )
+    observation: ObservationSpec | None = Field(
+        default=None,
+        description="Observation spec; unset means the scenario's default (the paper's relative "
+        "positions for head-on / head-on-crossing, relative_state otherwise).",
+    )
+    actions: ActionSet = Field(default_factory=ActionSet, description="Heading changes (deg).")
+    reward: RewardConfig = Field(
+        default_factory=RewardConfig, description="Episode rewards (paper: -200 / +1 / 0, no costs)."
+    )
+    seed: int = Field(default=0, ge=0, description="Seeds numpy and torch; same seed, same run.")
+
+    # Protocol (paper)
+    episodes: int = Field(default=200, ge=1, description="Training episodes (paper: 200).")
+    simulations_per_episode: int = Field(
+        default=20, ge=1, description="Encounters flown together per episode (paper: 20)."
+    )
+    learning_rate: float = Field(default=1e-3, gt=0, description="Adam learning rate (paper: 0.001).")
+    replay_capacity: int = Field(default=2500, ge=1, description="Replay memory, transitions (paper: 2500).")
+    epsilon_start: float = Field(default=1.0, ge=0, le=1, description="Initial ε (paper: 1).")
+    epsilon_end: float = Field(default=0.01, ge=0, le=1, description="Final ε (paper: 0.01).")
+    epsilon_step_episodes: int = Field(
+        default=5, ge=1, description="ε changes every this many episodes (paper: 5)."
+    )
+    epsilon_decay_episodes: int = Field(
+        default=50,
+        ge=0,
+        description="Episode from which ε stays at epsilon_end (unstated; chosen 50 so that "
+        "exploration ends well before the paper's convergence near episode 30-80).",
+    )
+
+    # Unstated by the paper: chosen here
+    gamma: float = Field(default=0.99, ge=0, le=1, description="Discount factor (unstated; chosen 0.99).")
+    batch_size: int = Field(default=64, ge=1, description="Minibatch size (unstated; chosen 64).")
+    learning_starts: int = Field(
+        default=256, ge=1, description="Transitions stored before the first update (unstated; chosen 256)."
+    )
+    train_frequency: int = Field(
+        default=1,
+        ge=1,
+        description="Simulator steps (each adds up to simulations_per_episode transitions) between "
+        "gradient updates (unstated; chosen 1).",
+    )
+    updates_per_train: int = Field(
+        default=1, ge=1, description="Gradient updates each time training happens (unstated; chosen 1)."
+    )
+    target_update_period: int = Field(
+        default=100, ge=1, description="Gradient updates between target-network updates (unstated; 100)."
+    )
+    tau: float = Field(
+        default=1.0, gt=0, le=1, description="Target update weight: 1 copies, <1 is Polyak (unstated; 1)."
+    )
+    loss: Literal["mse", "huber"] = Field(
+        default="mse", description="TD loss: squared error (the paper's eq. 9) or Huber."
+    )
+    double_dqn: bool = Field(default=False, description="Double DQN targets (beyond the paper).")
+    max_grad_norm: float | None = Field(
+        default=None, gt=0, description="Clip the gradient norm to this (unset: no clipping)."
+    )
+    hidden_layers: tuple[int, ...] = Field(
+        default=PAPER_HIDDEN_LAYERS,
+        min_length=1,
+        description="Hidden layer widths (paper: 200-400-400-100-10).",
+    )
+    activation: Literal["relu", "tanh"] = Field(default="relu", description="Activation (unstated; ReLU).")
+    dueling: bool = Field(default=False, description="Dueling head (beyond the paper).")
+
+    # Outputs
+    out: Path | None = Field(
+        default=None, description="Output directory (unset: runs/<scenario>-seed<seed>)."
+    )
+    policy_dir: Path | None = Field(
+        default=None, description="Where to save the policy (unset: <out>/policy)."
+    )
+    eval_encounters: int = Field(
+        default=1000, ge=0, description="Greedy evaluation encounters after training (0: none)."
+    )
+    eval_seed: int = Field(default=12345, ge=0, description="Seed of the evaluation encounters.")
+    torch_threads: int = Field(default=1, ge=1, description="torch intra-op threads.")
+
+    @field_validator("scenario", mode="before")
+    @classmethod
+    def _scenario_by_name(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            if value not in SCENARIO_NAMES:
+                raise ValueError(f"unknown scenario {value!r} (choose from {', '.join(SCENARIO_NAMES)})")
+            return {"name": value}
+        if isinstance(value, dict) and "name" not in value:  # parameters alone: of the default scenario
+            return {"name": HeadOnScenario().name, **value}
+        return value
+
+    @model_validator(mode="after")
+    def _consistent(self) -> TrainConfig:
+        if self.epsilon_end > self.epsilon_start:
+            raise ValueError("epsilon_end must not exceed epsilon_start")
+        return self
+
+    @property
+    def output_dir(self) -> Path:
+        return self.out or Path("runs") / f"{self.scenario.name}-seed{self.seed}"
+
+    @property
+    def policy_path(self) -> Path:
+        return self.policy_dir or self.output_dir / "policy"
+
+
+def build_config(base: dict[str, Any] | None = None, **overrides: Any) -> TrainConfig:
+    """Validate ``base`` (e.g. a TOML table) updated by ``overrides``; raise :class:`ConfigError`.
+
+    Overrides use dotted keys for nested tables (``reward.collision``). A scenario name override
+    keeps the base's scenario parameters only when it names the same scenario.
+    """
+    data: dict[str, Any] = _deep_copy(base or {})
+    for key, value in overrides.items():
+        if key == "scenario" and isinstance(value, str):
+            current = data.get("scenario")
+            name = current if isinstance(current, str) else (current or {}).get("name")
+            if name != value:
+                data["scenario"] = value
+            continue
+        _set_dotted(data, key, value)
+    try:
+        return TrainConfig.model_validate(data)
+    except ValidationError as error:
+        raise ConfigError(f"invalid configuration: {describe_validation_error(error)}") from None
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The table of a TOML config file; raise :class:`ConfigError` naming what is wrong."""
+    path = Path(path)
+    try:
+        with path.open("rb") as file:
+            return tomllib.load(file)
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path}: no such file") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
+        raise ConfigError(f"config file {path}: not valid TOML ({error})") from None
+
+
+def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
+    *parents, leaf = key.split(".")
+    for part in parents:
+        child = data.get(part)
+        if isinstance(child, str):  # a scenario given by name becomes a table
+            child = {"name": child}
+        if not isinstance(child, dict):
+            child = {}
+        data[part] = child
+        data = child
+    data[leaf] = value
+
+
+def _deep_copy(data: dict[str, Any]) -> dict[str, Any]:
+    return {k: _deep_copy(v) if isinstance(v, dict) else v for k, v in data.items()}

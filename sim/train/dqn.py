@@ -1,0 +1,168 @@
+"""The DQN algorithm, apart from the network: ε schedule, replay memory, TD target, learner.
+
+Everything here is small and testable on its own; :mod:`sim.train.loop` wires it to the simulator.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from daa_service.policy.network import QNetwork
+
+
+def epsilon_at(episode: int, start: float, end: float, decay_episodes: int, step_episodes: int) -> float:
+    """ε of ``episode``: linear from ``start`` to ``end`` over ``decay_episodes``, held for ``step_episodes``.
+
+    ε changes only at multiples of ``step_episodes`` (the paper steps it every 5 episodes) and stays
+    at ``end`` from episode ``decay_episodes`` on.
+    """
+    stepped = (episode // step_episodes) * step_episodes
+    fraction = min(1.0, stepped / decay_episodes) if decay_episodes > 0 else 1.0
+    return start + fraction * (end - start)
+
+
+@dataclass(frozen=True)
+class Batch:
+    """A minibatch of transitions as tensors."""
+
+    observation: torch.Tensor  # (B, size) float32
+    action: torch.Tensor  # (B,) int64
+    reward: torch.Tensor  # (B,) float32
+    next_observation: torch.Tensor  # (B, size) float32
+    terminal: torch.Tensor  # (B,) float32, 1 where the episode ended (no bootstrap)
+
+
+class ReplayBuffer:
+    """A ring buffer of the last ``capacity`` transitions, sampled uniformly with replacement."""
+
+    def __init__(self, capacity: int, observation_size: int, rng: np.random.Generator) -> None:
+        self.capacity = capacity
+        self.rng = rng
+        self.observation = np.zeros((capacity, observation_size), dtype=np.float32)
+        self.next_observation = np.zeros((capacity, observation_size), dtype=np.float32)
+        self.action = np.zeros(capacity, dtype=np.int64)
+        self.reward = np.zeros(capacity, dtype=np.float32)
+        self.terminal = np.zeros(capacity, dtype=np.float32)
+        self._next = 0
+        self._size = 0
+
+    def __len__(self) -> int:
+        return self._size
+
+    def add(
+        self,
+        observation: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        next_observation: np.ndarray,
+        terminal: np.ndarray,
+    ) -> None:
+        """Append a batch of transitions (first axis), overwriting the oldest when full."""
+        count = len(action)
+        if count > self.capacity:  # only the newest ``capacity`` would survive
+            keep = slice(count - self.capacity, count)
+            observation, action, reward = observation[keep], action[keep], reward[keep]
+            next_observation, terminal = next_observation[keep], terminal[keep]
+            count = self.capacity
+        index = (self._next + np.arange(count)) % self.capacity
+        self.observation[index] = observation
+        self.action[index] = action
+        self.reward[index] = reward
+        self.next_observation[index] = next_observation
+        self.terminal[index] = terminal
+        self._next = (self._next + count) % self.capacity
+        self._size = min(self.capacity, self._size + count)
+
+    def sample(self, batch_size: int) -> Batch:
+        """``batch_size`` transitions drawn uniformly (with replacement) from those stored."""
+        if self._size == 0:
+            raise ValueError("cannot sample an empty replay buffer")
+        index = self.rng.integers(0, self._size, size=batch_size)
+        return Batch(
+            observation=torch.from_numpy(self.observation[index]),
+            action=torch.from_numpy(self.action[index]),
+            reward=torch.from_numpy(self.reward[index]),
+            next_observation=torch.from_numpy(self.next_observation[index]),
+            terminal=torch.from_numpy(self.terminal[index]),
+        )
+
+
+def td_target(
+    reward: torch.Tensor,
+    terminal: torch.Tensor,
+    next_q_target: torch.Tensor,
+    gamma: float,
+    next_q_online: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """``r + γ (1 - terminal) Q̂(s', a*)``.
+
+    DQN: ``a* = argmax Q_target(s')``. Double DQN (``next_q_online`` given): ``a*`` is chosen by
+    the online network and evaluated by the target network, which curbs overestimation.
+    """
+    chooser = next_q_target if next_q_online is None else next_q_online
+    best = chooser.argmax(dim=1, keepdim=True)
+    next_value = next_q_target.gather(1, best).squeeze(1)
+    return reward + gamma * (1.0 - terminal) * next_value
+
+
+@torch.no_grad()
+def update_target(target: nn.Module, online: nn.Module, tau: float) -> None:
+    """Polyak update ``θ⁻ ← τ θ + (1 - τ) θ⁻``; ``tau = 1`` copies the online weights."""
+    for target_param, param in zip(target.parameters(), online.parameters(), strict=True):
+        target_param.mul_(1.0 - tau).add_(param, alpha=tau)
+
+
+class DQNLearner:
+    """Online and target Q-networks, Adam, and one gradient step on a minibatch."""
+
+    def __init__(
+        self,
+        network: QNetwork,
+        learning_rate: float,
+        gamma: float,
+        double_dqn: bool = False,
+        loss: Literal["mse", "huber"] = "mse",
+        max_grad_norm: float | None = None,
+        target_update_period: int = 100,
+        tau: float = 1.0,
+    ) -> None:
+        self.online = network
+        self.target = copy.deepcopy(network).requires_grad_(False)
+        self.optimizer = torch.optim.Adam(network.parameters(), lr=learning_rate, fused=True)
+        self.gamma = gamma
+        self.double_dqn = double_dqn
+        self.loss_fn = F.smooth_l1_loss if loss == "huber" else F.mse_loss
+        self.max_grad_norm = max_grad_norm
+        self.target_update_period = target_update_period
+        self.tau = tau
+        self.updates = 0
+
+    def update(self, batch: Batch) -> float:
+        """One gradient step on ``batch``; updates the target network every period. Returns the loss."""
+        with torch.no_grad():
+            next_q_target = self.target(batch.next_observation)
+            next_q_online = self.online(batch.next_observation) if self.double_dqn else None
+            target = td_target(batch.reward, batch.terminal, next_q_target, self.gamma, next_q_online)
+        q = self.online(batch.observation).gather(1, batch.action[:, None]).squeeze(1)
+        loss = self.loss_fn(q, target)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.max_grad_norm is not None:
+            nn.utils.clip_grad_norm_(self.online.parameters(), self.max_grad_norm)
+        self.optimizer.step()
+        self.updates += 1
+        if self.updates % self.target_update_period == 0:
+            update_target(self.target, self.online, self.tau)
+        return float(loss.detach())
+
+    @torch.no_grad()
+    def q_values(self, observation: np.ndarray) -> np.ndarray:
+        """Online Q-values (N, actions) of observations (N, size)."""
+        return self.online(torch.from_numpy(observation)).numpy()

@@ -1,0 +1,28 @@
+"""A complete training run: train, evaluate the greedy policy with ``sim.evaluate``, write outputs."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from daa_service.policy.policy_file import Policy
+from sim.controllers import PolicyController
+from sim.evaluate import evaluate
+from sim.train.config import TrainConfig
+from sim.train.loop import TrainResult, train
+from sim.train.report import policy_metadata, write_outputs
+
+
+def evaluate_result(result: TrainResult) -> dict[str, Any]:
+    """``daa-eval``'s figures for the trained network on ``eval_encounters`` fresh encounters."""
+    config = result.config
+    if config.eval_encounters == 0:
+        return {}
+    policy = Policy(result.network, policy_metadata(result, {}, {}))
+    report = evaluate(PolicyController(policy), result.scenario, config.eval_encounters, config.eval_seed)
+    return {"seed": config.eval_seed, **report.model_dump(mode="json")}
+
+
+def run(config: TrainConfig, progress: bool = False) -> dict[str, Any]:
+    """Train as ``config`` says and write the run directory and the policy; return the report."""
+    result = train(config, progress=progress)
+    return write_outputs(result, evaluate_result(result))
