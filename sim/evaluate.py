@@ -69,6 +69,7 @@ class Outcomes:
     collision: np.ndarray
     collision_after_resolution: np.ndarray
     resolved: np.ndarray
+    steps: np.ndarray  # steps flown, recovery included
     min_separation_m: np.ndarray
     distance_flown_m: np.ndarray
     along_course_m: np.ndarray
@@ -161,6 +162,7 @@ def rollout(
         collision=collision,
         collision_after_resolution=late_collision,
         resolved=resolved_at >= 0,
+        steps=sim.steps.copy(),
         min_separation_m=sim.min_separation_m.copy(),
         distance_flown_m=np.asarray(sim.distance_flown_m, dtype=np.float64).copy(),
         along_course_m=np.asarray(sim.along_course_m, dtype=np.float64).copy(),
