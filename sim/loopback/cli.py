@@ -1,0 +1,132 @@
+"""``daa-sim``: fly one simulator encounter over MAVLink against a detect-and-avoid service.
+
+Exit status: 0 no collision, 1 collision, 2 bad input (one message, no traceback), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+from pathlib import Path
+
+from sim.loopback.link import LinkError
+from sim.loopback.runner import ARDUPILOT_SITL_HOME, LoopbackConfig, LoopbackRun
+from sim.loopback.vehicle import VehicleLimits
+from sim.loopback.world import select_encounter
+from sim.scenarios import SCENARIO_NAMES, ScenarioError, load_encounter_file, make_scenario
+
+
+class UsageError(Exception):
+    """Bad input: the message is for the user."""
+
+
+def _origin(text: str) -> tuple[float, float, float]:
+    try:
+        lat, lon, alt = (float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not LAT,LON,ALT (degrees, degrees, metres)") from None
+    if not (abs(lat) <= 89.0 and abs(lon) <= 180.0 and math.isfinite(alt)):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: latitude within ±89°, longitude within ±180°, altitude finite"
+        )
+    return lat, lon, alt
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a positive number")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    return 0.0 if text.strip() in ("0", "0.0") else _positive(text)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="daa-sim",
+        description="Play the ownship's autopilot and ADS-B receiver over MAVLink for one simulator "
+        "encounter, fly the setpoints a detect-and-avoid service sends, and print the outcome as JSON.",
+    )
+    parser.add_argument("--mavlink", default="udpout:127.0.0.1:14550", help="pymavlink connection string")
+    parser.add_argument("--scenario", default="head-on", choices=[n for n in SCENARIO_NAMES if n != "file"])
+    parser.add_argument(
+        "--seed", type=int, default=0, help="encounter seed (as EncounterEnv.reset(seed=...))"
+    )
+    parser.add_argument("--encounters-file", type=Path, help="fly an encounter of this file instead")
+    parser.add_argument("--index", type=int, default=0, help="which encounter of --encounters-file")
+    parser.add_argument("--speedup", type=_positive, default=1.0, help="vehicle seconds per wall second")
+    parser.add_argument("--vehicle", choices=("copter", "plane"), default="copter")
+    parser.add_argument(
+        "--origin",
+        type=_origin,
+        default=ARDUPILOT_SITL_HOME,
+        help="LAT,LON,ALT of the encounter's (0, 0) (default: ArduPilot SITL's home)",
+    )
+    parser.add_argument("--turn-rate-deg-s", type=_positive, default=10.0, help="vehicle's largest turn rate")
+    parser.add_argument("--system-id", type=int, default=1, help="vehicle's MAVLink system id (1-255)")
+    parser.add_argument(
+        "--wait-for-service",
+        type=_non_negative,
+        default=5.0,
+        help="seconds to wait for the service's heartbeat",
+    )
+    parser.add_argument("--tracks-file", type=Path, help="write the tracks flown (JSON) here")
+    parser.add_argument("--json", action="store_true", help="print only the result, as one JSON line")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    log = (lambda line: None) if args.json else (lambda line: print(f"daa-sim: {line}", file=sys.stderr))
+    try:
+        if not 1 <= args.system_id <= 255:
+            raise UsageError(f"--system-id {args.system_id} is not within 1-255")
+        if args.seed < 0:
+            raise UsageError(f"--seed {args.seed} is negative")
+        if args.encounters_file is not None:
+            scenario = load_encounter_file(args.encounters_file)
+            encounter = select_encounter(scenario, args.seed, args.index)
+        else:
+            scenario = make_scenario(args.scenario)
+            encounter = select_encounter(scenario, args.seed)
+        config = LoopbackConfig(
+            mavlink=args.mavlink,
+            speedup=args.speedup,
+            vehicle=args.vehicle,
+            origin=args.origin,
+            limits=VehicleLimits(turn_rate_rad_s=math.radians(args.turn_rate_deg_s)),
+            system_id=args.system_id,
+            wait_for_service_s=args.wait_for_service,
+        )
+        run = LoopbackRun(config, scenario, encounter, log)
+        signal.signal(signal.SIGTERM, _interrupt)
+        result = run.run()
+    except (ScenarioError, UsageError, LinkError) as error:
+        print(f"daa-sim: {error}", file=sys.stderr)
+        return 2
+    identity = {"scenario": scenario.name, "seed": None if args.encounters_file else args.seed}
+    if args.encounters_file is not None:
+        identity |= {"encounters_file": str(args.encounters_file), "index": args.index}
+    result = identity | result
+    if args.tracks_file is not None:
+        args.tracks_file.write_text(json.dumps(identity | run.tracks()) + "\n")
+    print(json.dumps(result) if args.json else json.dumps(result, indent=2))
+    if result["outcome"] == "interrupted":
+        return 130
+    return 1 if result["collision"] else 0
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+if __name__ == "__main__":
+    sys.exit(main())

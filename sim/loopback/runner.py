@@ -1,0 +1,278 @@
+"""The loopback's main loop: simulated time, the reports it sends, the commands it flies.
+
+Time base. The simulation advances in ticks of 0.1 s of *vehicle* time. Vehicle time is what
+GLOBAL_POSITION_INT.time_boot_ms carries (``boot_time_s`` plus the encounter's time); the
+service stamps tracks, alerts and decisions with it, so the decisions fall at the same vehicle
+times whatever the wall clock does. ``speedup`` only sets how much wall time a tick gets
+(0.1 s / speedup). Each tick:
+
+1. on whole seconds, a HEARTBEAT and one ADSB_VEHICLE per intruder, carrying where the intruder
+   was ``tslc`` (1 s) before the latest vehicle time the service has seen (the one it stamps the
+   report with); then GLOBAL_POSITION_INT and ATTITUDE of this tick;
+2. *lockstep*: on the service's decision instants (vehicle time a multiple of its decision
+   period) the loop waits for the setpoint that answers the report: up to ``lockstep_timeout_s``
+   of wall time while the service is commanding (a setpoint within the last 1.5 periods), and up
+   to ``decision_grace_s`` otherwise, so that an engagement's first setpoint lands on time too;
+3. everything that arrives until the tick's wall deadline is applied, then the world moves one
+   tick (the vehicle turns within its rate limit).
+
+So a setpoint answering the report of vehicle time t acts from t on, as a heading change of the
+encounter simulator does, at speedup 1 or 100; without lockstep a slow answer would act one or
+more ticks later, and more often the faster the simulation runs. ``speedup`` is therefore an upper
+bound: every decision instant without an answer costs up to ``decision_grace_s`` of wall time.
+
+The encounter starts one tick early with a report of where the ownship was then, so that the
+first ADS-B reports can be stamped and the service can decide at t = 0 as the simulator's policy
+does.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim.loopback.link import ADSB_TSLC_S, Alert, CancelOverride, CourseCommand, ServiceHeartbeat, VehicleLink
+from sim.loopback.vehicle import VehicleLimits
+from sim.loopback.world import LoopbackWorld
+from sim.scenarios import Encounters, Scenario
+
+TICK_S = 0.1
+"""Integration step and report period of the autopilot: 10 Hz of vehicle time."""
+ARDUPILOT_SITL_HOME = (-35.363261, 149.165230, 584.0)
+"""ArduPilot SITL's default home (lat, lon deg, alt m MSL): the default origin of the local plane."""
+
+
+@dataclass(frozen=True)
+class LoopbackConfig:
+    """Everything about a loopback run except the encounter."""
+
+    mavlink: str = "udpout:127.0.0.1:14550"
+    """pymavlink connection string towards the service (``udpout:`` to a service on ``udp:``)."""
+    speedup: float = 1.0
+    """Vehicle seconds per wall second."""
+    vehicle: str = "copter"
+    """``copter`` (MAV_TYPE_QUADROTOR) or ``plane`` (MAV_TYPE_FIXED_WING)."""
+    origin: tuple[float, float, float] = ARDUPILOT_SITL_HOME
+    """Latitude, longitude (deg) and altitude (m MSL) of the encounter's (0, 0); everyone flies at it."""
+    limits: VehicleLimits = field(default_factory=VehicleLimits)
+    system_id: int = 1
+    """MAVLink system id of the vehicle."""
+    boot_time_s: float = 10.0
+    """Vehicle time (time since boot) at the start of the encounter; a whole number of seconds."""
+    wait_for_service_s: float = 5.0
+    """Wall time to wait for the service's heartbeat before starting (0: start at once)."""
+    lockstep_timeout_s: float = 0.25
+    """Longest wall wait for the setpoint answering a decision instant while the service commands."""
+    decision_grace_s: float = 0.05
+    """Longest wall wait for an answer at a decision instant while the service is not commanding."""
+    decision_period_s: float | None = None
+    """Period of the service's decisions; the scenario's ``dt_s`` when unset."""
+
+
+@dataclass
+class _Tally:
+    """What the vehicle saw from the service."""
+
+    service_heard: bool = False
+    setpoints: dict[str, int] = field(
+        default_factory=lambda: {"velocity": 0, "change_heading": 0, "condition_yaw": 0, "cancel": 0}
+    )
+    first_setpoint_s: float | None = None
+    last_setpoint_s: float | None = None
+    commanding: bool = False
+    collision_reports: int = 0
+    max_threat_level: int = 0
+    statustext: list[dict] = field(default_factory=list)
+    latency_ms: list[float] = field(default_factory=list)
+    lockstep_timeouts: int = 0
+    setpoint_log: list[dict] = field(default_factory=list)
+
+
+class LoopbackRun:
+    """One encounter flown over MAVLink against whatever listens at ``config.mavlink``."""
+
+    def __init__(
+        self,
+        config: LoopbackConfig,
+        scenario: Scenario,
+        encounter: Encounters,
+        log: Callable[[str], None] = lambda line: None,
+    ) -> None:
+        self.config = config
+        self.world = LoopbackWorld(scenario, encounter, config.limits, TICK_S)
+        self.tally = _Tally()
+        self.log = log
+        self._decision_ms = round(1000 * (config.decision_period_s or scenario.dt_s))
+        self._report_wall = 0.0
+        self._answered = True
+        self._max_deviation_rad = 0.0
+        self.link: VehicleLink | None = None
+
+    def vehicle_time_s(self, world_time_s: float) -> float:
+        return self.config.boot_time_s + world_time_s
+
+    def run(self) -> dict:
+        """Fly the encounter to its end (or until interrupted) and return the result."""
+        started = time.monotonic()
+        outcome = "interrupted"
+        self.link = VehicleLink(
+            self.config.mavlink, self.config.system_id, self.config.vehicle, self.config.origin
+        )
+        try:
+            self._wait_for_service()
+            outcome = self._fly()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.link.close()
+        return self._result(outcome, time.monotonic() - started)
+
+    def _wait_for_service(self) -> None:
+        limit = time.monotonic() + self.config.wait_for_service_s
+        while not self.tally.service_heard and time.monotonic() < limit:
+            self.link.send_heartbeat()
+            self._receive_until(min(limit, time.monotonic() + 0.5))
+        if self.tally.service_heard:
+            self.log("service heard; starting the encounter")
+        elif self.config.wait_for_service_s > 0:
+            self.log(f"no service heard within {self.config.wait_for_service_s:g} s; flying without it")
+
+    def _fly(self) -> str:
+        world, link, vehicle = self.world, self.link, self.world.vehicle
+        link.send_heartbeat()
+        pre_roll = vehicle.position - vehicle.velocity * TICK_S
+        link.send_ownship(self.vehicle_time_s(-TICK_S), pre_roll, vehicle.course_rad, vehicle.speed_mps, 0.0)
+        tick_wall = TICK_S / self.config.speedup
+        deadline = time.monotonic()
+        while True:
+            vehicle_ms = round(1000 * self.vehicle_time_s(world.time_s))
+            if vehicle_ms % 1000 == 0:
+                link.send_heartbeat()
+                ages = TICK_S + ADSB_TSLC_S
+                for j, position in enumerate(world.intruder_positions_at_age(ages)):
+                    link.send_adsb(j, position, world.intruder_velocity[j])
+            link.send_ownship(
+                self.vehicle_time_s(world.time_s),
+                vehicle.position,
+                vehicle.course_rad,
+                vehicle.speed_mps,
+                vehicle.yaw_rate_rad_s,
+            )
+            self._report_wall = time.monotonic()
+            self._answered = False
+            if vehicle_ms % self._decision_ms == 0:
+                self._lockstep(world.time_s)
+            deadline = max(deadline + tick_wall, time.monotonic())
+            self._receive_until(deadline)
+            outcome = world.advance()
+            deviation = abs(math.remainder(vehicle.course_rad - vehicle.mission_course_rad, 2 * math.pi))
+            self._max_deviation_rad = max(self._max_deviation_rad, deviation)
+            if outcome is not None:
+                self.log(f"t={world.time_s:6.1f} s {outcome}, min separation {world.min_separation_m:.1f} m")
+                return outcome
+
+    def _lockstep(self, now_s: float) -> None:
+        commanding = self.tally.commanding
+        wait = self.config.lockstep_timeout_s if commanding else self.config.decision_grace_s
+        self._receive_until(time.monotonic() + wait, stop_when_answered=True)
+        if commanding and not self._answered:
+            self.tally.lockstep_timeouts += 1
+            self.tally.commanding = bool(
+                self.tally.last_setpoint_s is not None
+                and now_s - self.tally.last_setpoint_s <= 1.5 * self._decision_ms / 1000
+            )
+
+    def _receive_until(self, deadline: float, stop_when_answered: bool = False) -> None:
+        while (event := self.link.receive(deadline)) is not None:
+            self._handle(event)
+            if stop_when_answered and self._answered:
+                return
+
+    def _handle(self, event) -> None:
+        tally, vehicle, now = self.tally, self.world.vehicle, self.world.time_s
+        if isinstance(event, ServiceHeartbeat):
+            tally.service_heard = True
+            return
+        if isinstance(event, Alert):
+            if event.kind == "collision":
+                tally.collision_reports += 1
+                tally.max_threat_level = max(tally.max_threat_level, event.threat_level)
+            else:
+                tally.statustext.append(
+                    {"t_s": round(now, 1), "severity": event.severity, "text": event.text}
+                )
+                self.log(f"t={now:6.1f} s STATUSTEXT {event.severity}: {event.text}")
+            return
+        if isinstance(event, CourseCommand):
+            course = vehicle.course_rad + event.course_rad if event.relative else event.course_rad
+            vehicle.command(course, event.speed_mps, event.rate_rad_s)
+            tally.setpoints[event.source] += 1
+            tally.commanding = True
+        elif isinstance(event, CancelOverride):
+            vehicle.cancel_override()
+            tally.setpoints["cancel"] += 1
+            tally.commanding = False
+        if tally.first_setpoint_s is None:
+            self.log(f"t={now:6.1f} s first setpoint ({type(event).__name__})")
+            tally.first_setpoint_s = now
+        tally.last_setpoint_s = now
+        tally.setpoint_log.append(
+            {
+                "t_s": round(now, 1),
+                "kind": type(event).__name__,
+                "course_deg": round(math.degrees(vehicle.commanded_course_rad), 2),
+            }
+        )
+        if not self._answered:
+            self._answered = True
+            tally.latency_ms.append(1000.0 * (time.monotonic() - self._report_wall))
+
+    def _result(self, outcome: str, wall_s: float) -> dict:
+        world, tally = self.world, self.tally
+        latency = np.array(tally.latency_ms)
+        return {
+            "outcome": outcome,
+            "collision": outcome == "collision",
+            "min_separation_m": round(world.min_separation_m, 3),
+            "min_separation_at_steps_m": round(world.min_separation_at_steps_m, 3),
+            "path_stretch": round(world.path_stretch, 5),
+            "distance_flown_m": round(world.distance_flown_m, 2),
+            "max_course_change_deg": round(math.degrees(self._max_deviation_rad), 2),
+            "duration_s": round(world.time_s, 1),
+            "wall_s": round(wall_s, 3),
+            "speedup": self.config.speedup,
+            "vehicle": self.config.vehicle,
+            "service_heard": tally.service_heard,
+            "setpoints": {
+                **tally.setpoints,
+                "first_s": tally.first_setpoint_s,
+                "last_s": tally.last_setpoint_s,
+            },
+            "alerts": {
+                "collision_reports": tally.collision_reports,
+                "max_threat_level": tally.max_threat_level,
+                "statustext": tally.statustext,
+            },
+            "decision_latency_ms": {
+                "count": int(latency.size),
+                "p50": round(float(np.percentile(latency, 50)), 3) if latency.size else None,
+                "p95": round(float(np.percentile(latency, 95)), 3) if latency.size else None,
+                "max": round(float(latency.max()), 3) if latency.size else None,
+            },
+            "lockstep_timeouts": tally.lockstep_timeouts,
+            "ignored_messages": self.link.ignored if self.link else 0,
+        }
+
+    def tracks(self) -> dict:
+        """The tracks flown (10 Hz) and the setpoints taken, for plotting."""
+        trail = np.stack(self.world.trail)
+        return {
+            "tick_s": TICK_S,
+            "ownship": trail[:, 0].round(3).tolist(),
+            "intruders": trail[:, 1:].round(3).tolist(),
+            "setpoints": self.tally.setpoint_log,
+        }
