@@ -9,13 +9,16 @@ action set, so they are compared on equal terms.
     No avoidance: the unequipped aircraft.
 ``geometric``
     The classic non-learned strategy. Each step, for every action, predict the closest approach to
-    each intruder over ``horizon_s`` if the ownship took that heading change and then flew at
-    constant velocity (:func:`~daa_service.core.geometry.closest_approach`). An action is *safe*
-    when its predicted miss distance to every intruder is at least ``separation_m``. Among safe
-    actions it takes the one that brings the heading closest to the intended course (so it flies
-    straight when nothing threatens and returns to its course afterwards); when none is safe, the
-    one with the largest predicted miss distance. Ties (within 1 mm or 1e-9 rad) go to the smallest
-    turn, then to the right turn (the rules of the air turn right in a head-on).
+    each intruder over ``horizon_s`` (30 s) if the ownship took that heading change and then flew
+    at constant velocity (:func:`~daa_service.core.geometry.closest_approach`). An action is
+    *safe* when its predicted miss distance to every intruder is at least ``separation_m`` (twice
+    the collision distance). Among safe actions it takes the one that brings the heading closest
+    to the intended course (so it flies straight when nothing threatens and returns to its course
+    afterwards); when none is safe, the one whose nearest predicted miss is largest, then the
+    second nearest, and so on (leximin over intruders). The look-ahead is one heading change, so
+    it is myopic: an intruder whose miss distance hardly depends on the next 10° can beat it.
+    Ties (within 1 mm or 1e-9 rad) go to the smallest turn, then to the right turn (the rules of
+    the air turn right in a head-on).
 ``oracle``
     Knows the intruders' futures (they fly straight) and plans the whole flight once, at reset,
     scoring a plan by its exact minimum range at the simulator's step times over the infinite
@@ -27,9 +30,12 @@ action set, so they are compared on equal terms.
        length ``horizon_s / dt`` (beam width ``beam_width``), each prefix scored by completing it
        with straight flight.
 
-    It flies the clear plan of family 1 with the smallest total heading change (then fewest turning
+    It takes the clear plan of family 1 with the smallest total heading change (then fewest turning
     steps, then right before left); else the clear plan the beam found; else the plan with the
-    largest minimum range (and collides). The search is not exhaustive over all sequences, so the
+    largest minimum range (and collides). To a clear plan it then appends the earliest turn back
+    to the intended course that keeps the whole flight clear (hold the heading h steps, then turn
+    back at the largest rate that does not overshoot, for the smallest h), so it also shows how
+    little deviation avoidance needs. The search is not exhaustive over all sequences, so the
     oracle's collision rate is an upper bound on the fraction of encounters no controller can
     avoid; ``tests/test_controllers.py`` compares it with brute force on short encounters.
 ``policy``
@@ -165,6 +171,11 @@ class _Flight:
         self.present = present  # (..., K)
         self.dt_s = dt_s
 
+    def map(self, transform) -> _Flight:
+        """The same flight with ``transform`` applied to every array (to select, repeat, reshape)."""
+        arrays = (self.own_pos, self.own_vel, self.intr_pos, self.intr_vel, self.present)
+        return _Flight(*(transform(x) for x in arrays), self.dt_s)
+
     def step(self, turn_rad: np.ndarray) -> np.ndarray:
         """Turn by ``turn_rad`` (...), move one step; return the nearest range (...) after the move."""
         self.own_vel = rotate_clockwise(self.own_vel, turn_rad)
@@ -194,34 +205,83 @@ class OracleController:
         self._straight = 0
 
     def reset(self, sim: EncounterSimulator) -> None:
-        own_pos, own_vel, intr_pos, intr_vel = _own_state(sim)
-        flight = _Flight(own_pos, own_vel, intr_pos, intr_vel, sim.present, sim.scenario.dt_s)
-        self._straight = sim.actions.no_turn_index
-        plan, value = self._family(flight, sim.actions, sim.scenario.collision_distance_m)
-        stuck = np.nonzero(value < sim.scenario.collision_distance_m)[0]
+        flight = _Flight(*_own_state(sim), sim.present, sim.scenario.dt_s)
+        actions, clear_m = sim.actions, sim.scenario.collision_distance_m
+        self._straight = actions.no_turn_index
+        plan, value = self._family(flight, actions, clear_m)
+        stuck = np.nonzero(value < clear_m)[0]
         if len(stuck):
-            depth = max(1, math.ceil(self.horizon_s / sim.scenario.dt_s))
-            sub = _Flight(
-                own_pos[stuck],
-                own_vel[stuck],
-                intr_pos[stuck],
-                intr_vel[stuck],
-                sim.present[stuck],
-                flight.dt_s,
-            )
-            beam_plan, beam_value = self._beam(sub, sim.actions, depth)
+            depth = max(1, math.ceil(self.horizon_s / flight.dt_s))
+            beam_plan, beam_value = self._beam(flight.map(lambda x: x[stuck]), actions, depth)
             better = beam_value > value[stuck]
-            width = max(plan.shape[1], depth)
-            plan = np.pad(plan, ((0, 0), (0, width - plan.shape[1])), constant_values=self._straight)
+            plan = self._widen(plan, depth)
             plan[stuck[better]] = self._straight
             plan[stuck[better], :depth] = beam_plan[better]
             value[stuck[better]] = beam_value[better]
-        self.plan, self.predicted_min_separation_m = plan, value
+        self.plan, self.predicted_min_separation_m = self._with_return(
+            flight, plan, value, sim.intended_course_rad, actions, clear_m
+        )
 
     def act(self, sim: EncounterSimulator) -> np.ndarray:
         index = np.minimum(sim.steps, self.plan.shape[1] - 1)
         action = self.plan[np.arange(sim.num_encounters), index]
         return np.where(sim.steps < self.plan.shape[1], action, self._straight)
+
+    def _widen(self, plan: np.ndarray, width: int) -> np.ndarray:
+        """``plan`` padded with straight flight to at least ``width`` steps."""
+        return np.pad(plan, ((0, 0), (0, max(0, width - plan.shape[1]))), constant_values=self._straight)
+
+    def _with_return(
+        self,
+        flight: _Flight,
+        plan: np.ndarray,
+        value: np.ndarray,
+        course_rad: np.ndarray,
+        actions: ActionSet,
+        clear_m: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Append to each clear plan the earliest turn back to the intended course that stays clear.
+
+        After a plan's last turn the ownship holds its heading for h = 0, 1, ... steps (up to the
+        look-ahead), then turns back at the largest rate that does not overshoot the intended
+        course, then flies straight; the first h whose whole flight stays clear is kept. Plans
+        with no such h are left as they are. Returns the new plans and their values.
+        """
+        rows = np.nonzero(value >= clear_m)[0]
+        flight, course_rad = flight.map(lambda x: x[rows]), course_rad[rows]
+        turn = np.deg2rad(np.asarray(actions.heading_changes_deg))
+        back_steps = math.ceil(math.pi / np.abs(turn).max()) + 1
+        own = plan[rows]
+        turning = own != self._straight
+        last_turn = np.where(turning.any(axis=1), own.shape[1] - np.argmax(turning[:, ::-1], axis=1), 0)
+        start = np.full(len(rows), -1)
+        back = np.full((len(rows), back_steps), self._straight)
+        returned = np.zeros(len(rows))
+        prefix = np.full(len(rows), np.inf)
+        for t in range(own.shape[1] + math.ceil(self.horizon_s / flight.dt_s) + 1):
+            trying = np.nonzero((t >= last_turn) & (start < 0))[0]
+            if len(trying):
+                trial = flight.map(lambda x, trying=trying: x[trying])
+                low = prefix[trying]
+                for r in range(back_steps):
+                    offset = wrap_angle_rad(velocity_heading_rad(trial.own_vel) - course_rad[trying])
+                    miss = np.abs(offset[:, None] + turn[None, :]) + 1e-9 * np.abs(turn)[None, :]
+                    back[trying, r] = np.argmin(miss, axis=1)
+                    low = np.minimum(low, trial.step(turn[back[trying, r]]))
+                low = np.minimum(low, trial.straight_tail())
+                found = trying[low >= clear_m]
+                start[found], returned[found] = t, low[low >= clear_m]
+            if (start >= 0).all():
+                break
+            action = own[:, t] if t < own.shape[1] else np.full(len(rows), self._straight)
+            prefix = np.minimum(prefix, flight.step(turn[action]))
+        found = np.nonzero(start >= 0)[0]
+        plan = self._widen(plan, int(start.max(initial=0)) + back_steps)
+        columns = start[found, None] + np.arange(back_steps)[None, :]
+        plan[rows[found, None], columns] = back[found]
+        value = value.copy()
+        value[rows[found]] = returned[found]
+        return plan, value
 
     def _family(self, flight: _Flight, actions: ActionSet, clear_m: float) -> tuple[np.ndarray, np.ndarray]:
         """Best plan (N, L) of "hold action a for m steps, then straight" and its minimum range (N,)."""
@@ -259,13 +319,7 @@ class OracleController:
         def expand(x: np.ndarray) -> np.ndarray:  # (n, B, ...) -> (n, B, A, ...)
             return np.repeat(x[:, :, None], na, axis=2)
 
-        nodes = _Flight(
-            *(
-                np.repeat(x[:, None], b, axis=1)
-                for x in (flight.own_pos, flight.own_vel, flight.intr_pos, flight.intr_vel, flight.present)
-            ),
-            flight.dt_s,
-        )
+        nodes = flight.map(lambda x: np.repeat(x[:, None], b, axis=1))
         prefix = np.full((n, b), -np.inf)
         prefix[:, 0] = np.inf  # only the root is alive at first
         history = np.full((n, b, depth), self._straight, dtype=np.int64)
@@ -273,13 +327,7 @@ class OracleController:
         best_plan = np.full((n, depth), self._straight, dtype=np.int64)
         rows = np.arange(n)[:, None]
         for d in range(depth):
-            children = _Flight(
-                *(
-                    expand(x)
-                    for x in (nodes.own_pos, nodes.own_vel, nodes.intr_pos, nodes.intr_vel, nodes.present)
-                ),
-                flight.dt_s,
-            )
+            children = nodes.map(expand)
             child_prefix = np.minimum(expand(prefix), children.step(np.broadcast_to(turn, (n, b, na))))
             child_value = np.minimum(child_prefix, children.straight_tail()).reshape(n, b * na)
             top = np.argsort(-child_value, axis=1, kind="stable")[:, :b]
@@ -290,17 +338,7 @@ class OracleController:
             improved = winner > best_value
             best_value[improved] = winner[improved]
             best_plan[improved] = history[improved, 0]
-            flat = [
-                x.reshape(n, b * na, *x.shape[3:])
-                for x in (
-                    children.own_pos,
-                    children.own_vel,
-                    children.intr_pos,
-                    children.intr_vel,
-                    children.present,
-                )
-            ]
-            nodes = _Flight(*(x[rows, top] for x in flat), flight.dt_s)
+            nodes = children.map(lambda x, top=top: x.reshape(n, b * na, *x.shape[3:])[rows, top])
             prefix = child_prefix.reshape(n, b * na)[rows, top]
         return best_plan, best_value
 

@@ -72,6 +72,7 @@ def test_oracle_avoids_every_paper_encounter_and_its_prediction_holds():
         oracle = OracleController()
         outcomes = rollout(oracle, scenario, sample_encounters(scenario, 500, seed=4))
         assert not outcomes.collision.any(), name
+        assert (outcomes.time_to_course_s <= 30.0).all(), name  # it turns back to its course
         np.testing.assert_allclose(outcomes.min_separation_m, oracle.predicted_min_separation_m, atol=1e-6)
 
 
