@@ -1,5 +1,8 @@
 """Evaluation speed: encounters per second of each controller on 10,000 encounters (1 torch thread).
 
+Each figure is wall-clock (``seconds``) next to the process's CPU time (``cpu_seconds``), since the
+machine may be shared; every evaluation includes the default 30 s recovery flight.
+
 The policy controller flies ``policies/head-on`` when it exists, otherwise a randomly initialised
 Q-network of the paper's architecture (which rarely resolves, so it flies every encounter to the
 step limit or out of the area: a pessimistic figure). Prints one JSON object.
@@ -56,11 +59,12 @@ def main() -> None:
                 if name == "policy" and scenario_name != "head-on":
                     continue
                 controller = make_controller(name, policy)
-                began = time.perf_counter()
+                began, cpu_began = time.perf_counter(), time.process_time()
                 report, outcomes = evaluate_outcomes(controller, scenario, encounters=encounters)
                 seconds = time.perf_counter() - began
                 figures[name] = {
                     "seconds": round(seconds, 3),
+                    "cpu_seconds": round(time.process_time() - cpu_began, 3),
                     "encounters_per_s": round(ENCOUNTERS / seconds),
                     "collision_rate": report.collision_rate,
                     "mean_steps": round(float(outcomes.steps.mean()), 2),
