@@ -242,3 +242,14 @@ def test_bad_input_in_a_real_process_has_no_traceback(tmp_path):
     assert result.stderr.strip().splitlines() == [
         f"daa-eval: error: policy {tampered}: policy.json must hold a JSON object"
     ]
+
+
+@pytest.mark.parametrize("name", ["head-on", "head-on-crossing"])
+def test_shipped_policy_avoids_its_scenario(name, capsys):
+    shipped = ROOT / "policies" / name
+    if name != "head-on" and not (shipped / "policy.json").is_file():
+        pytest.skip(f"policies/{name} is not shipped yet")
+    args = ["--policy", str(shipped), "--scenario", name, "--encounters", "300", "--seed", "11", "--json"]
+    assert main(args) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["collisions"] == 0 and report["success_rate"] == 1.0
