@@ -167,8 +167,10 @@ def save_comparison_plot(
     names = [report.controller for report, _ in results]
     rates = np.array([100 * report.collision_rate for report, _ in results])
     ci = np.array([[100 * v for v in report.collision_rate_ci95] for report, _ in results])
-    bars.bar(names, rates, yerr=[rates - ci[:, 0], ci[:, 1] - rates], capsize=4, color="tab:red")
-    bars.set_ylabel("collision rate (%), 95% Wilson interval")
+    drawn = bars.bar(names, rates, yerr=[rates - ci[:, 0], ci[:, 1] - rates], capsize=4, color="tab:red")
+    bars.bar_label(drawn, labels=[f"{report.collisions}" for report, _ in results], padding=3)
+    bars.set_ylim(0, max(1.0, 1.15 * ci[:, 1].max()))
+    bars.set_ylabel("collision rate (%), 95% Wilson interval; label: collisions")
     bars.set_title(f"{results[0][0].scenario}: {results[0][0].encounters} encounters")
     for report, outcomes in results:
         values = np.sort(outcomes.min_separation_m)
