@@ -199,7 +199,8 @@ def summarise(
         collision_rate=collisions / n,
         collision_rate_ci95=wilson_interval(collisions, n),
         min_separation_m=Percentiles(p1=float(p1), p50=float(p50)),
-        mean_path_stretch=float((outcomes.distance_flown_m.sum() - along) / along),
+        # Never below 0 (progress along a line cannot exceed the distance flown) but for rounding.
+        mean_path_stretch=max(0.0, float((outcomes.distance_flown_m.sum() - along) / along)),
         mean_heading_deviation_deg=float(np.degrees(outcomes.mean_heading_deviation_rad.mean())),
         mean_manoeuvres=float(outcomes.manoeuvres.mean()),
         success_rate=float(success.mean()),
