@@ -62,12 +62,22 @@ class Threshold:
 
 
 @dataclass(frozen=True)
-class Alert:
-    level: ThreatLevel
-    time_s: float
-    distance_m: float
-    vertical_m: float  # at closest approach; NaN when unknown
-    vertically_close: bool
+class Alerts:
+    """Threat level and closest approach of every track, in the projection's order."""
+
+    keys: list[tuple[int, int]]
+    level: np.ndarray  # (K,) ThreatLevel values
+    time_s: np.ndarray  # (K,)
+    distance_m: np.ndarray  # (K,)
+    vertical_m: np.ndarray  # (K,) at closest approach; NaN when unknown
+    vertically_close: np.ndarray  # (K,) bool
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    @property
+    def worst(self) -> ThreatLevel:
+        return ThreatLevel(int(self.level.max())) if len(self.keys) else ThreatLevel.NONE
 
 
 class Alerter:
@@ -75,9 +85,9 @@ class Alerter:
 
     def __init__(self, detector: CpaDetector, low: Threshold, high: Threshold, hold_s: float) -> None:
         self.detector = detector
-        self.thresholds = ((ThreatLevel.HIGH, high), (ThreatLevel.LOW, low))
+        self.thresholds = ((ThreatLevel.LOW, low), (ThreatLevel.HIGH, high))
         self.hold_s = hold_s
-        self._level: dict[tuple[int, int], ThreatLevel] = {}
+        self._level: dict[tuple[int, int], int] = {}
         self._since: dict[tuple[int, int], float] = {}  # last time the current level was supported
 
     def reset(self) -> None:
@@ -87,36 +97,31 @@ class Alerter:
     def raw_levels(self, detection: Detection) -> np.ndarray:
         """Levels (K,) without hysteresis."""
         levels = np.full(len(detection.time_s), int(ThreatLevel.NONE))
-        for level, limit in reversed(self.thresholds):
+        for level, limit in self.thresholds:
             hit = (detection.time_s <= limit.time_s) & (detection.distance_m <= limit.distance_m)
             levels = np.where(hit & detection.vertically_close, int(level), levels)
         return levels
 
-    def update(self, now_s: float, projection: Projection) -> dict[tuple[int, int], Alert]:
+    def update(self, now_s: float, projection: Projection) -> Alerts:
+        """A level rises at once; it falls once the lower level has held for ``hold_s``."""
         detection = self.detector.detect(projection)
         raw = self.raw_levels(detection)
-        alerts = {}
-        for i, key in enumerate(projection.keys):
-            level = ThreatLevel(int(raw[i]))
-            held = self._level.get(key, ThreatLevel.NONE)
-            if level >= held:
-                self._since[key] = now_s
-            elif now_s - self._since.get(key, now_s) < self.hold_s:
-                level = held
-            else:
-                self._since[key] = now_s
-            self._level[key] = level
-            alerts[key] = Alert(
-                level,
-                float(detection.time_s[i]),
-                float(detection.distance_m[i]),
-                float(detection.vertical_m[i]),
-                bool(detection.vertically_close[i]),
-            )
-        for key in self._level.keys() - alerts.keys():
-            del self._level[key]
-            self._since.pop(key, None)
-        return alerts
+        keys = projection.keys
+        held = np.array([self._level.get(key, 0) for key in keys], dtype=raw.dtype)
+        since = np.array([self._since.get(key, now_s) for key in keys], dtype=np.float64)
+        change = (raw >= held) | (now_s - since >= self.hold_s)
+        level = np.where(change, raw, held)
+        since = np.where(change, now_s, since)
+        self._level = dict(zip(keys, level.tolist(), strict=True))
+        self._since = dict(zip(keys, since.tolist(), strict=True))
+        return Alerts(
+            keys,
+            level,
+            detection.time_s,
+            detection.distance_m,
+            detection.vertical_m,
+            detection.vertically_close,
+        )
 
 
 class EngagementEvent(IntEnum):
@@ -136,8 +141,8 @@ class Engagement:
         self.engaged = False
         self._clear_since = None
 
-    def update(self, now_s: float, levels: list[ThreatLevel]) -> EngagementEvent | None:
-        worst = max(levels, default=ThreatLevel.NONE)
+    def update(self, now_s: float, worst: ThreatLevel) -> EngagementEvent | None:
+        """``worst``: the highest threat level of all tracks now."""
         if not self.engaged:
             if worst == ThreatLevel.HIGH:
                 self.engaged = True

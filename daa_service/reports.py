@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from daa_service.alerting import Alert, ThreatLevel
+from daa_service.alerting import Alerts, ThreatLevel
 
 MAV_COLLISION_ACTION_MOVE_HORIZONTALLY = 3
 MAV_SEVERITY_CRITICAL = 2
@@ -34,34 +36,34 @@ class CollisionReporter:
         self._last_sent.clear()
         self._last_threat.clear()
 
-    def due(self, now_s: float, alerts: dict[tuple[int, int], Alert]) -> list[Any]:
+    def due(self, now_s: float, alerts: Alerts) -> list[Any]:
+        """The reports to send now; tracks that are gone are forgotten."""
+        index = {key: i for i, key in enumerate(alerts.keys)}
+        for i in np.flatnonzero(alerts.level > ThreatLevel.NONE):
+            self._last_threat[alerts.keys[i]] = now_s
+        self._last_threat = {
+            key: at for key, at in self._last_threat.items() if key in index and now_s - at <= self.linger_s
+        }
         messages = []
-        for key, alert in alerts.items():
-            if alert.level > ThreatLevel.NONE:
-                self._last_threat[key] = now_s
-            threat_at = self._last_threat.get(key)
-            if threat_at is None or now_s - threat_at > self.linger_s:
-                continue
-            if now_s - self._last_sent.get(key, -float("inf")) >= self.period_s:
+        for key in self._last_threat:
+            if now_s - self._last_sent.get(key, -math.inf) >= self.period_s:
                 self._last_sent[key] = now_s
-                messages.append(collision(key, alert))
-        for key in self._last_threat.keys() - alerts.keys():  # tracks gone
-            del self._last_threat[key]
-            self._last_sent.pop(key, None)
+                messages.append(collision(key, alerts, index[key]))
+        self._last_sent = {key: at for key, at in self._last_sent.items() if key in self._last_threat}
         return messages
 
 
-def collision(key: tuple[int, int], alert: Alert) -> Any:
+def collision(key: tuple[int, int], alerts: Alerts, i: int) -> Any:
     source, ident = key
-    vertical = alert.vertical_m if alert.vertical_m == alert.vertical_m else 0.0  # NaN: unknown
+    vertical = float(alerts.vertical_m[i])
     return mavlink2.MAVLink_collision_message(
         source,
         ident,
         MAV_COLLISION_ACTION_MOVE_HORIZONTALLY,
-        int(alert.level),
-        alert.time_s,
-        vertical,
-        alert.distance_m,
+        int(alerts.level[i]),
+        float(alerts.time_s[i]),
+        vertical if math.isfinite(vertical) else 0.0,  # unknown altitude
+        float(alerts.distance_m[i]),
     )
 
 

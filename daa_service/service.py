@@ -26,8 +26,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from daa_service.actuation import Actuator, Setpoint, SetpointMode, default_mode
 from daa_service.alerting import (
-    Alert,
     Alerter,
+    Alerts,
     CpaDetector,
     Engagement,
     EngagementEvent,
@@ -97,7 +97,7 @@ class Service:
         self.decision_log = DecisionLog(s.decision_log)
         self.counters: Counter[str] = Counter()
         self.heartbeat: Heartbeat | None = None
-        self.alerts: dict[tuple[int, int], Alert] = {}
+        self.alerts: Alerts | None = None
         self.vehicle_time_s: float | None = None
         self.stale = False
         self._start_wall = clock()
@@ -110,6 +110,7 @@ class Service:
         self._last_setpoint_time = -math.inf
         self._last_refusal: tuple[tuple[int, int], float] | None = None
         self._errors_logged: set[str] = set()
+        self._actuator_cache: Actuator | None = None
 
     # ---- input --------------------------------------------------------------------------
 
@@ -185,35 +186,37 @@ class Service:
         own = self.ownship.fix(fix)
         projection = self.tracks.project(own)
         self.alerts = self.alerter.update(now, projection)
-        for report in self.collisions.due(now, self.alerts):
-            self._send(report, "collision_reports")
-        event = self.engagement.update(now, [alert.level for alert in self.alerts.values()])
+        event = self.engagement.update(now, self.alerts.worst)
         if event is EngagementEvent.ENGAGE:
             self._engage(own)
         elif event is EngagementEvent.RELEASE:
             self._release(own, "clear")
         if self.engagement.engaged:
             self._fly(own, projection)
+        for report in self.collisions.due(now, self.alerts):  # after the setpoint: it is the urgent one
+            self._send(report, "collision_reports")
 
     # ---- engagement ---------------------------------------------------------------------
 
     def _engage(self, own: OwnshipState) -> None:
         self._intended_course = self._commanded_heading = own.course_rad
         self._decision_step = None
-        threats = [a for a in self.alerts.values() if a.level is ThreatLevel.HIGH]
-        nearest = min(threats, key=lambda a: a.distance_m)
+        alerts = self.alerts
+        high = np.flatnonzero(alerts.level == ThreatLevel.HIGH)
+        nearest = high[np.argmin(alerts.distance_m[high])]
+        distance, cpa_time = float(alerts.distance_m[nearest]), float(alerts.time_s[nearest])
         self.counters["engagements"] += 1
         self.log.warning(
             "engaged",
             vehicle_time_s=own.time_s,
-            threats=len(threats),
-            cpa_time_s=round(nearest.time_s, 1),
-            cpa_distance_m=round(nearest.distance_m, 1),
+            threats=len(high),
+            cpa_time_s=round(cpa_time, 1),
+            cpa_distance_m=round(distance, 1),
             course_deg=round(math.degrees(own.course_rad), 1),
         )
         self._status(
             MAV_SEVERITY_WARNING,
-            f"DAA engaged: {len(threats)} threat, CPA {nearest.distance_m:.0f}m in {nearest.time_s:.0f}s",
+            f"DAA engaged: {len(high)} threat, CPA {distance:.0f}m in {cpa_time:.0f}s",
         )
         hb = self.heartbeat
         if self.settings.set_guided_mode and hb is not None and not hb.guided and hb.guided_mode is not None:
@@ -250,10 +253,10 @@ class Service:
 
     def _decide(self, own: OwnshipState, projection: Projection) -> None:
         """One policy step: fly the policy while a threat is HIGH, else hold the commanded heading."""
-        alerts = [self.alerts[key] for key in projection.keys]
+        alerts = self.alerts
         decision = None
-        if any(alert.level is ThreatLevel.HIGH for alert in alerts):
-            close = np.array([alert.vertically_close for alert in alerts], dtype=bool)
+        if alerts.worst is ThreatLevel.HIGH:
+            close = alerts.vertically_close
             picture = traffic_picture(
                 own, projection.position[close], projection.velocity[close], self._intended_course
             )
@@ -268,15 +271,17 @@ class Service:
     # ---- output -------------------------------------------------------------------------
 
     def _actuator(self) -> Actuator:
+        """The actuator for the current setpoint mode and autopilot (they follow the heartbeat)."""
         mode = self.settings.setpoint_mode
         if mode == "auto":
             mode = default_mode(self.heartbeat) if self.heartbeat is not None else SetpointMode.VELOCITY
-        return Actuator(
-            SetpointMode(mode),
-            self.decoder.autopilot_system or 1,
-            self.settings.yaw_rate_deg_s,
-            self.settings.plane_turn_accel_mps2,
-        )
+        target = self.decoder.autopilot_system or 1
+        actuator = self._actuator_cache
+        if actuator is None or actuator.mode != mode or actuator.target_system != target:
+            actuator = self._actuator_cache = Actuator(
+                SetpointMode(mode), target, self.settings.yaw_rate_deg_s, self.settings.plane_turn_accel_mps2
+            )
+        return actuator
 
     def _send_setpoint(self, setpoint: Setpoint, vehicle_time_s: float) -> None:
         boot_ms = int((self.clock() - self._start_wall) * 1000.0)
@@ -339,7 +344,7 @@ class Service:
         self.alerter.reset()
         self.collisions.reset()
         self.engagement.reset()
-        self.alerts = {}
+        self.alerts = None
         self._last_setpoint = None
         self._decision_step = None
 
@@ -347,10 +352,11 @@ class Service:
         self,
         own: OwnshipState,
         projection: Projection,
-        alerts: list[Alert],
+        alerts: Alerts,
         decision: Decision | None,
         setpoint: Setpoint,
     ) -> dict[str, Any]:
+        levels = [ThreatLevel(level).name for level in alerts.level.tolist()]
         tracks = [
             {
                 "source": key[0],
@@ -359,11 +365,11 @@ class Service:
                 "north_m": round(float(projection.position[i, 1]), 2),
                 "v_east_mps": round(float(projection.velocity[i, 0]), 2),
                 "v_north_mps": round(float(projection.velocity[i, 1]), 2),
-                "level": alert.level.name,
-                "cpa_time_s": round(alert.time_s, 2),
-                "cpa_distance_m": round(alert.distance_m, 2),
+                "level": levels[i],
+                "cpa_time_s": round(float(alerts.time_s[i]), 2),
+                "cpa_distance_m": round(float(alerts.distance_m[i]), 2),
             }
-            for i, (key, alert) in enumerate(zip(projection.keys, alerts, strict=True))
+            for i, key in enumerate(projection.keys)
         ]
         record: dict[str, Any] = {
             "vehicle_time_s": own.time_s,

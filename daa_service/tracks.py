@@ -115,7 +115,8 @@ class TrackTable:
         self.vertical_threshold_m = vertical_threshold_m
         self.tracks: dict[tuple[int, int], TrafficReport] = {}
         self.dropped: Counter[str] = Counter()
-        self._scores: dict[tuple[int, int], float] = {}
+        self._scores: dict[tuple[int, int], float] | None = None
+        self._projection: Projection | None = None
         self._ownship: OwnshipState | None = None
 
     def __len__(self) -> int:
@@ -123,8 +124,7 @@ class TrackTable:
 
     def clear(self) -> None:
         self.tracks.clear()
-        self._scores.clear()
-        self._ownship = None
+        self._scores = self._projection = self._ownship = None
 
     def update(self, report: TrafficReport) -> bool:
         """Take a report; False if it was dropped (older than the track, or the table is full)."""
@@ -144,26 +144,33 @@ class TrackTable:
 
     def project(self, ownship: OwnshipState) -> Projection:
         """Drop stale tracks, then every track at the ownship's time relative to the ownship."""
-        self._ownship = ownship
         now = ownship.time_s
         stale = [key for key, r in self.tracks.items() if now - r.time_s > self.stale_s]
         for key in stale:
             del self.tracks[key]
-            self._scores.pop(key, None)
         if stale:
             self.dropped["stale"] += len(stale)
-        projection = _project(list(self.tracks.values()), ownship)
-        scores = self._threat_scores(projection)
-        self._scores = dict(zip(projection.keys, scores.tolist(), strict=True))
-        return projection
+        self._ownship = ownship
+        self._projection = _project(list(self.tracks.values()), ownship)
+        self._scores = None
+        return self._projection
 
     def _make_room(self, report: TrafficReport) -> bool:
-        """Evict the least threatening track if ``report`` is more threatening than it."""
-        if self._ownship is None or not self._scores:
+        """Evict the least threatening track if ``report`` is more threatening than it.
+
+        Scores come from the latest projection (computed when first needed after it).
+        """
+        if self._ownship is None or self._projection is None:
             return False
-        worst = max(self._scores, key=self._scores.__getitem__)
+        if self._scores is None:
+            scores = self._threat_scores(self._projection).tolist()
+            self._scores = dict(zip(self._projection.keys, scores, strict=True))
+        candidates = {key: score for key, score in self._scores.items() if key in self.tracks}
+        if not candidates:
+            return False
+        worst = max(candidates, key=candidates.__getitem__)
         newcomer = float(self._threat_scores(_project([report], self._ownship))[0])
-        if newcomer >= self._scores[worst]:
+        if newcomer >= candidates[worst]:
             return False
         del self.tracks[worst]
         del self._scores[worst]

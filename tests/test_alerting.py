@@ -81,6 +81,11 @@ def test_levels_from_thresholds():
     assert levels.tolist() == [2, 1, 0, 0, 1]
 
 
+def level(alerter, now_s, projection):
+    (value,) = alerter.update(now_s, projection).level
+    return ThreatLevel(int(value))
+
+
 def test_hysteresis_upgrades_at_once_downgrades_after_hold():
     a = alerter(hold_s=2.0)
     high, low, none = (
@@ -88,27 +93,28 @@ def test_hysteresis_upgrades_at_once_downgrades_after_hold():
         projection([500.0, 200.0], [-20.0, 0.0]),
         projection([5000.0, 0.0], [-20.0, 0.0]),
     )
-    assert a.update(0.0, low)[(0, 0)].level is ThreatLevel.LOW
-    assert a.update(0.1, high)[(0, 0)].level is ThreatLevel.HIGH  # at once
-    assert a.update(1.0, none)[(0, 0)].level is ThreatLevel.HIGH
-    assert a.update(2.0, none)[(0, 0)].level is ThreatLevel.HIGH  # 1.9 s < hold
-    assert a.update(2.2, none)[(0, 0)].level is ThreatLevel.NONE  # held 2.1 s
-    assert a.update(2.3, high)[(0, 0)].level is ThreatLevel.HIGH
-    assert a.update(2.4, low)[(0, 0)].level is ThreatLevel.HIGH
-    assert a.update(3.0, high)[(0, 0)].level is ThreatLevel.HIGH  # support renewed at 3.0
-    assert a.update(4.5, low)[(0, 0)].level is ThreatLevel.HIGH
-    assert a.update(5.0, low)[(0, 0)].level is ThreatLevel.LOW
-    assert a.update(5.1, projection(np.zeros((0, 2)), np.zeros((0, 2)))) == {}  # track gone: state dropped
-    assert a.update(5.2, low)[(0, 0)].level is ThreatLevel.LOW
+    assert level(a, 0.0, low) is ThreatLevel.LOW
+    assert level(a, 0.1, high) is ThreatLevel.HIGH  # at once
+    assert level(a, 1.0, none) is ThreatLevel.HIGH
+    assert level(a, 2.0, none) is ThreatLevel.HIGH  # 1.9 s < hold
+    assert level(a, 2.2, none) is ThreatLevel.NONE  # held 2.1 s
+    assert level(a, 2.3, high) is ThreatLevel.HIGH
+    assert level(a, 2.4, low) is ThreatLevel.HIGH
+    assert level(a, 3.0, high) is ThreatLevel.HIGH  # support renewed at 3.0
+    assert level(a, 4.5, low) is ThreatLevel.HIGH
+    assert level(a, 5.0, low) is ThreatLevel.LOW
+    gone = projection(np.zeros((0, 2)), np.zeros((0, 2)))
+    assert len(a.update(5.1, gone)) == 0  # the track is gone: its state is dropped
+    assert level(a, 5.2, low) is ThreatLevel.LOW
 
 
 def test_engagement_from_high_until_none_for_hold():
     e = Engagement(hold_s=2.0)
-    assert e.update(0.0, [ThreatLevel.LOW]) is None and not e.engaged
-    assert e.update(1.0, [ThreatLevel.LOW, ThreatLevel.HIGH]) is EngagementEvent.ENGAGE
-    assert e.update(2.0, [ThreatLevel.LOW]) is None and e.engaged
-    assert e.update(3.0, [ThreatLevel.NONE]) is None
-    assert e.update(4.0, [ThreatLevel.LOW]) is None  # not clear yet: the hold restarts
-    assert e.update(5.0, []) is None
-    assert e.update(6.9, []) is None
-    assert e.update(7.0, []) is EngagementEvent.RELEASE and not e.engaged
+    assert e.update(0.0, ThreatLevel.LOW) is None and not e.engaged
+    assert e.update(1.0, ThreatLevel.HIGH) is EngagementEvent.ENGAGE
+    assert e.update(2.0, ThreatLevel.LOW) is None and e.engaged
+    assert e.update(3.0, ThreatLevel.NONE) is None
+    assert e.update(4.0, ThreatLevel.LOW) is None  # not clear yet: the hold restarts
+    assert e.update(5.0, ThreatLevel.NONE) is None
+    assert e.update(6.9, ThreatLevel.NONE) is None
+    assert e.update(7.0, ThreatLevel.NONE) is EngagementEvent.RELEASE and not e.engaged

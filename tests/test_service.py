@@ -316,7 +316,8 @@ def test_runtime_imports_no_gymnasium_and_no_sim():
     code = (
         "import sys, importlib, pkgutil, daa_service\n"
         "for m in pkgutil.walk_packages(daa_service.__path__, 'daa_service.'):\n"
-        "    importlib.import_module(m.name)\n"
+        "    if not m.name.endswith('__main__'):\n"
+        "        importlib.import_module(m.name)\n"
         "bad = [n for n in sys.modules if n.split('.')[0] in ('gymnasium', 'sim')]\n"
         "print(len(sys.modules)); assert not bad, bad\n"
     )

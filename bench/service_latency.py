@@ -1,0 +1,150 @@
+"""Decision latency of daa-service: from an ownship fix (tracks in the table) to the setpoint's bytes.
+
+The service runs with a memory link and an injected clock; every fix falls on a policy time step
+while engaged, so each timed ``handle`` projects every track, updates the alerts, builds the
+observation, runs the policy and packs the setpoint. Latency is measured up to the moment the
+setpoint's MAVLink bytes exist (COLLISION reports, sent after it, are not counted). ADS-B updates
+between fixes are not timed. Usage: ``python bench/service_latency.py [--decisions N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from bench._machine import machine_info
+from daa_service.core.observation import RelativePositionSpec, RelativeStateSpec
+from daa_service.geodesy import offset_to_lat_lon
+from daa_service.link import MemoryLink
+from daa_service.policy import Policy, PolicyMetadata, load_policy
+from daa_service.policy.network import NetworkSpec, QNetwork
+from daa_service.service import Service
+from daa_service.settings import ServiceSettings
+from daa_service.testing import ScriptedVehicle
+
+SHIPPED = Path(__file__).resolve().parent.parent / "policies" / "head-on"
+LAT0, LON0, ALT = 47.0, 8.0, 100.0
+
+
+class TimedLink(MemoryLink):
+    """Notes when the setpoint's bytes are packed."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.setpoint_at: tuple[float, float] | None = None
+
+    def send(self, message) -> None:
+        super().send(message)
+        if message.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and self.setpoint_at is None:
+            self.setpoint_at = (time.perf_counter(), time.thread_time())
+
+
+def paper_sized_policy(spec) -> Policy:
+    network = QNetwork(NetworkSpec(input_size=spec.size, output_size=5))
+    return Policy(network, PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec))
+
+
+def measure(policy: Policy, tracks: int, decisions: int, seed: int) -> dict[str, float]:
+    rng = np.random.default_rng(seed)
+    clock = [0.0]
+    link = TimedLink()
+    settings = ServiceSettings(max_tracks=max(tracks, 1), setpoint_mode="velocity")
+    service = Service(settings, policy, link, clock=lambda: clock[0])
+    vehicle = ScriptedVehicle()
+    # Every intruder closes on the ownship to a closest approach 22-28 s after each 20 s cycle
+    # starts (the geometry restarts), so every track stays a HIGH threat.
+    bearing = rng.uniform(0, 2 * np.pi, tracks)
+    closing = rng.uniform(10.0, 40.0, tracks)
+    relative_velocity = -closing[:, None] * np.stack([np.sin(bearing), np.cos(bearing)], axis=1)
+    start = -relative_velocity * rng.uniform(22.0, 28.0, (tracks, 1))
+    own_velocity = np.array([12.0, 0.0])
+    velocity = relative_velocity + own_velocity
+
+    def feed(frame: bytes) -> None:
+        link.inject(frame)
+        for message in link.recv(0.0):
+            service.handle(message)
+
+    def fix_frame(t: float) -> bytes:
+        lat, lon = offset_to_lat_lon(LAT0, LON0, own_velocity[0] * t, 0.0)
+        return vehicle.position(t, float(lat), float(lon), ALT, *own_velocity)
+
+    feed(vehicle.heartbeat())
+    feed(fix_frame(0.0))
+    latencies = []
+    for step in range(decisions + 5):
+        t = float(step + 1)
+        clock[0] = t / 10.0  # well within the stale limit
+        phase = (t % 20.0) - 1.0  # reports are 1 s old (tslc)
+        relative = start + relative_velocity * phase
+        own_east = own_velocity[0] * (t - 1.0)
+        lat, lon = offset_to_lat_lon(LAT0, LON0, own_east + relative[:, 0], relative[:, 1])
+        for i in range(tracks):
+            feed(vehicle.adsb(0x100000 + i, float(lat[i]), float(lon[i]), ALT, *velocity[i]))
+        frame = fix_frame(t)
+        link.inject(frame)
+        (message,) = link.recv(0.0)
+        link.setpoint_at = None
+        begin = (time.perf_counter(), time.thread_time())
+        service.handle(message)
+        if step >= 5 and link.setpoint_at is not None:  # the first few warm up
+            latencies.append((link.setpoint_at[0] - begin[0], link.setpoint_at[1] - begin[1]))
+    assert len(service.tracks) == tracks, "every track must be in the table"
+    wall, cpu = (np.array(latencies) * 1e3).T
+    return {
+        "tracks": tracks,
+        "decisions": len(wall),
+        "p50_ms": round(float(np.percentile(wall, 50)), 4),
+        "p99_ms": round(float(np.percentile(wall, 99)), 4),
+        "max_ms": round(float(wall.max()), 4),
+        "cpu_p50_ms": round(float(np.percentile(cpu, 50)), 4),
+        "cpu_p99_ms": round(float(np.percentile(cpu, 99)), 4),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--decisions", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    policies = {"paper-sized relative_state (3 slots), untrained": paper_sized_policy(RelativeStateSpec())}
+    if (SHIPPED / "policy.json").is_file():
+        policies = {"shipped policies/head-on": load_policy(SHIPPED)} | policies
+    else:
+        policies["paper-sized relative_position, untrained"] = paper_sized_policy(RelativePositionSpec())
+    results = {
+        name: [measure(policy, n, args.decisions, args.seed) for n in (1, 10, 100)]
+        for name, policy in policies.items()
+    }
+    worst_p99 = max(row["p99_ms"] for rows in results.values() for row in rows if row["tracks"] == 100)
+    print(
+        json.dumps(
+            {
+                "benchmark": "service_latency",
+                "what": "ownship fix -> setpoint bytes, engaged, one decision per fix",
+                "results": results,
+                "target": "p99 < 1 ms at 100 tracks",
+                "p99_ms_at_100_tracks": worst_p99,
+                "target_met": worst_p99 < 1.0,
+                "note": "wall latency includes time the process waits for a CPU; cpu_* is the time the "
+                "service thread itself ran (time.thread_time). Compare load_average with cpu_count.",
+                "load_average": os.getloadavg(),
+                "machine": machine_info(),
+            },
+            indent=2,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
