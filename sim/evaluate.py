@@ -145,7 +145,7 @@ def rollout(
         resolved_at[newly] = sim.steps[newly]
         resolved = resolved_at >= 0
         collision |= result.collision
-        late_collision |= result.collision & resolved & ~newly
+        late_collision |= result.collision & resolved
 
         heading = velocity_heading_rad(sim.picture().own_velocity)
         on_course = np.degrees(np.abs(wrap_angle_rad(heading - course))) <= tolerance
