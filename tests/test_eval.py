@@ -20,6 +20,7 @@ from sim.controllers import GeometricController, StraightController
 from sim.eval_cli import main
 from sim.evaluate import evaluate, evaluate_outcomes, wilson_interval
 from sim.scenarios import Encounters, make_scenario
+from sim.simulator import EncounterSimulator
 
 torch.set_num_threads(1)
 HEAD_ON = make_scenario("head-on")
@@ -67,6 +68,22 @@ def test_figures_of_a_known_flight():
     assert report.mean_path_stretch == pytest.approx(4 / np.cos(headings).sum() - 1)
     assert report.back_on_course_rate == 0.0 and math.isnan(outcomes.time_to_course_s[0])
     assert report.mean_final_cross_track_m == pytest.approx(10.0 * np.sin(headings).sum())
+
+
+def test_a_collision_in_the_recovery_flight_counts():
+    """A parked intruder behind the ownship resolves at once; circling then flies into it."""
+    circling, one = _AlwaysRight(), np.ones((1, 1), dtype=bool)
+    ownship = np.array([[500.0, 10.0, 500.0, 0.0]])
+    sim = EncounterSimulator(HEAD_ON, 1)
+    sim.load(Encounters(ownship, np.array([[[5000.0, 0.0, 5000.0, 0.0]]]), one))
+    for _ in range(27):  # three quarters of the circle: its west point
+        sim.done[:] = False  # the far intruder resolves at once; keep circling
+        sim.step(circling.act(sim))
+    x, y = sim.picture().own_position[0]
+    parked = Encounters(ownship, np.array([[[x, 0.0, y, 0.0]]]), one)
+    report, outcomes = evaluate_outcomes(circling, HEAD_ON, encounters=parked, recovery_s=60.0)
+    assert outcomes.resolved[0] and report.collisions == report.collisions_after_resolution == 1
+    assert report.success_rate == 0.0 and report.back_on_course_rate == 0.0
 
 
 def test_straight_in_head_on_collides_every_time():
