@@ -352,6 +352,11 @@ class PolicyController:
         self.policy = policy
         self.label = label
 
+    @property
+    def actions(self) -> ActionSet:
+        """The action set the policy was trained with (the evaluation's default)."""
+        return self.policy.actions
+
     def reset(self, sim: EncounterSimulator) -> None:
         meta = self.policy.metadata
         if not math.isclose(meta.dt_s, sim.scenario.dt_s, rel_tol=1e-9):

@@ -240,7 +240,9 @@ def evaluate_outcomes(
     """Evaluate ``controller`` on ``encounters``, or on ``num_encounters`` sampled with ``seed``.
 
     Encounters are flown in simulators of ``batch_size`` slots; ``progress`` shows a tqdm bar.
+    ``actions`` defaults to the policy's action set for a policy controller, else the paper's.
     """
+    actions = actions or getattr(controller, "actions", None)
     sampled_with = seed if encounters is None else None
     if encounters is None:
         encounters = sample_encounters(scenario, num_encounters, seed)

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from daa_service.core.actions import ActionSet
-from daa_service.core.observation import RelativePositionSpec
+from daa_service.core.observation import RelativePositionSpec, RelativeStateSpec
 from daa_service.policy import PolicyMetadata, load_policy, save_policy
 from daa_service.policy.network import NetworkSpec, QNetwork
 from sim.controllers import (
@@ -22,7 +22,7 @@ from sim.controllers import (
     StraightController,
     make_controller,
 )
-from sim.evaluate import rollout, sample_encounters
+from sim.evaluate import evaluate, rollout, sample_encounters
 from sim.scenarios import Encounters, make_scenario
 from sim.simulator import EncounterSimulator
 
@@ -154,6 +154,18 @@ def test_policy_controller_acts_greedily_on_its_observation(tmp_path):
         action = controller.act(sim)
         np.testing.assert_array_equal(action[~sim.done], expected[~sim.done])
         sim.step(action)
+
+
+def test_policy_controller_brings_its_action_set_and_flies_the_general_observation(tmp_path):
+    actions = ActionSet(heading_changes_deg=(-15.0, -5.0, 0.0, 5.0, 15.0, 30.0))
+    spec = RelativeStateSpec(max_intruders=3)
+    network_spec = NetworkSpec(input_size=spec.size, output_size=actions.size)
+    metadata = PolicyMetadata(observation=spec, actions=actions, dt_s=1.0, network=network_spec)
+    controller = make_controller(
+        "policy", load_policy(save_policy(tmp_path / "g", QNetwork(network_spec), metadata))
+    )
+    report = evaluate(controller, make_scenario("random"), 100, seed=8, recovery_s=0.0)
+    assert report.encounters == 100 and report.mean_manoeuvres > 0
 
 
 def test_policy_controller_refuses_a_mismatched_time_step_or_action_set(tmp_path):
