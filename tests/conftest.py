@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CHILD_ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def udp_port():
     """A function returning a UDP port on 127.0.0.1 that was free a moment ago."""
 
@@ -26,21 +26,39 @@ def udp_port():
     return pick
 
 
-@pytest.fixture
-def spawn():
-    """Start child processes in their own process groups; teardown ends every group it started."""
-    started: list[subprocess.Popen] = []
+class Processes:
+    """Child processes, each in its own process group; ``stop_all`` ends every group started."""
 
-    def start(args: list[str], **kwargs) -> subprocess.Popen:
+    def __init__(self) -> None:
+        self.started: list[subprocess.Popen] = []
+
+    def __call__(self, args: list[str], **kwargs) -> subprocess.Popen:
         kwargs.setdefault("stdout", subprocess.PIPE)
         kwargs.setdefault("stderr", subprocess.PIPE)
-        process = subprocess.Popen(args, cwd=ROOT, env=CHILD_ENV, text=True, start_new_session=True, **kwargs)
-        started.append(process)
+        kwargs.setdefault("cwd", ROOT)
+        process = subprocess.Popen(args, env=CHILD_ENV, text=True, start_new_session=True, **kwargs)
+        self.started.append(process)
         return process
 
-    yield start
-    for process in started:
-        stop(process)
+    def stop_all(self) -> None:
+        for process in self.started:
+            stop(process)
+
+
+@pytest.fixture
+def spawn():
+    """Start a child process (``spawn(args, **popen_kwargs)``); it ends with the test."""
+    processes = Processes()
+    yield processes
+    processes.stop_all()
+
+
+@pytest.fixture(scope="module")
+def module_spawn():
+    """As ``spawn``, for processes shared by the tests of one module."""
+    processes = Processes()
+    yield processes
+    processes.stop_all()
 
 
 def stop(process: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float = 5.0) -> None:
@@ -54,6 +72,6 @@ def stop(process: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float 
             process.wait(timeout_s)
         except ProcessLookupError:
             pass
-    for stream in (process.stdout, process.stderr):
+    for stream in (process.stdin, process.stdout, process.stderr):
         if stream is not None:
             stream.close()

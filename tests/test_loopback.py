@@ -1,6 +1,7 @@
 """daa-sim on its own: the vehicle model, the episode rules, and the real process over UDP with a
 scripted pymavlink peer standing in for the service (reports decoded back, setpoints flown under
-the turn-rate limit, acknowledgements, bad input, and speedup independence)."""
+the turn-rate limit, acknowledgements, bad input, signals). Speedup independence and parity with
+the in-process rollout are tested against the real service in test_e2e.py."""
 
 from __future__ import annotations
 
@@ -206,7 +207,7 @@ def peer(udp_port):
 def test_reports_decode_back_to_the_encounter_and_an_unprotected_head_on_collides(spawn, peer):
     truth = select_encounter(make_scenario("head-on"), 3)
     own, intruder = truth.ownship[0], truth.intruders[0, 0]
-    process = _daa_sim(spawn, peer.port, "--scenario", "head-on", "--seed", "3", "--speedup", "10")
+    process = _daa_sim(spawn, peer.port, "--scenario", "head-on", "--seed", "3", "--speedup", "30")
     heartbeats, fixes, adsb, last_fix_t = [], [], [], None
     for msg in peer.messages(process):
         kind = msg.get_type()
@@ -251,7 +252,7 @@ def test_velocity_setpoint_flown_at_ten_degrees_per_second(spawn, peer, tmp_path
     path = tmp_path / "far.json"
     path.write_text(json.dumps({"area_m": [5000, 5000], "max_steps": 14,
                                 "encounters": [_spec(2500, 2500, 10, 0, 2500, -30000, 0, 40)]}))  # fmt: skip
-    process = _daa_sim(spawn, peer.port, "--encounters-file", str(path), "--speedup", "10")
+    process = _daa_sim(spawn, peer.port, "--encounters-file", str(path), "--speedup", "30")
     headings = []
     for msg in peer.messages(process):
         if msg.get_type() == "GLOBAL_POSITION_INT":
@@ -276,7 +277,7 @@ def test_plane_takes_change_heading_cancel_and_condition_yaw_with_acks(spawn, pe
     path.write_text(json.dumps({"area_m": [5000, 5000], "max_steps": 22,
                                 "encounters": [_spec(2500, 2500, 20, 0, 2500, -30000, 0, 40)]}))  # fmt: skip
     process = _daa_sim(
-        spawn, peer.port, "--encounters-file", str(path), "--speedup", "10", "--vehicle", "plane"
+        spawn, peer.port, "--encounters-file", str(path), "--speedup", "30", "--vehicle", "plane"
     )
     script = {
         1.0: ("int", 43002, 0, 45.0),  # course 45°: a left turn of 45°
@@ -314,33 +315,6 @@ def test_plane_takes_change_heading_cancel_and_condition_yaw_with_acks(spawn, pe
     }  # fmt: skip
 
 
-def _turn_while_close(peer, process):
-    """A deterministic controller in the loop: at each whole second from 2 s to 8 s turn 10° right of the
-    heading the last fix reports, then fly back to 90°; as a service it answers the fix it decides on."""
-    for msg in peer.messages(process):
-        if msg.get_type() == "GLOBAL_POSITION_INT" and msg.time_boot_ms % 1000 == 0:
-            t = _world_time(msg)
-            if 2.0 <= t <= 8.0:
-                peer.velocity(msg.hdg / 100.0 + 10.0, math.hypot(msg.vx, msg.vy) / 100.0)
-            elif t == 9.0:
-                peer.velocity(90.0, math.hypot(msg.vx, msg.vy) / 100.0)
-
-
-def test_outcome_does_not_depend_on_the_speedup(spawn, peer):
-    results = []
-    for speedup in ("5", "50"):
-        process = _daa_sim(spawn, peer.port, "--seed", "3", "--speedup", speedup, "--json")
-        _turn_while_close(peer, process)
-        code, result, _ = _finish(process)
-        assert code == 0 and result["outcome"] == "safe"
-        results.append(result)
-    slow, fast = results
-    assert fast["wall_s"] < slow["wall_s"] / 2
-    for key in ("min_separation_m", "path_stretch", "duration_s", "max_course_change_deg"):
-        assert fast[key] == pytest.approx(slow[key], abs=1e-3), key
-    assert slow["min_separation_m"] > 50.0
-
-
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -371,8 +345,11 @@ def test_bad_input_as_a_process_has_no_traceback(spawn, tmp_path):
 
 
 def test_sigterm_ends_the_run_with_a_result(spawn, udp_port):
-    process = _daa_sim(spawn, udp_port(), "--wait-for-service", "0", "--json")
-    time.sleep(2.0)
+    process = _daa_sim(spawn, udp_port(), "--wait-for-service", "0")
+    for line in process.stderr:  # the pytest timeout bounds the wait
+        if "encounter started" in line:
+            break
+    time.sleep(0.5)
     process.send_signal(signal.SIGTERM)
     code, result, _ = _finish(process)
     assert code == 130 and result["outcome"] == "interrupted" and 0.0 < result["duration_s"] < 15.0

@@ -117,13 +117,14 @@ class LoopbackRun:
 
     def run(self) -> dict:
         """Fly the encounter to its end (or until interrupted) and return the result."""
-        started = time.monotonic()
         outcome = "interrupted"
         self.link = VehicleLink(
             self.config.mavlink, self.config.system_id, self.config.vehicle, self.config.origin
         )
+        started = time.monotonic()
         try:
             self._wait_for_service()
+            started = time.monotonic()
             outcome = self._fly()
         except KeyboardInterrupt:
             pass
@@ -148,6 +149,9 @@ class LoopbackRun:
         link.send_ownship(self.vehicle_time_s(-TICK_S), pre_roll, vehicle.course_rad, vehicle.speed_mps, 0.0)
         tick_wall = TICK_S / self.config.speedup
         deadline = time.monotonic()
+        self.log(
+            f"encounter started: {len(world.intruder_position)} intruder(s), speedup {self.config.speedup:g}"
+        )
         while True:
             vehicle_ms = round(1000 * self.vehicle_time_s(world.time_s))
             if vehicle_ms % 1000 == 0:

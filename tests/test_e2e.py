@@ -1,0 +1,151 @@
+"""End to end: daa-service and daa-sim over real UDP on 127.0.0.1, ephemeral ports, hard timeouts.
+
+The service runs as a real process (``python -m daa_service``) with a shipped policy. The sweeps
+fly daa-sim's loop in this process (saving an interpreter start per encounter); the restart and
+MAVProxy tests run the ``daa-sim`` command as a process too.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from daa_service.policy import load_policy
+from sim.loopback.parity import PARITY_TOLERANCE_M, in_process_outcome
+from sim.loopback.runner import LoopbackConfig, LoopbackRun
+from sim.loopback.world import select_encounter
+from sim.scenarios import make_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.timeout(150)
+
+SEEDS = {"copter": (0, 1), "plane": (2, 3)}
+MODE = {"copter": "velocity", "plane": "change_heading"}
+SPEEDUP = 20.0
+SPEEDUP_TOLERANCE_M = 1.0
+"""Largest allowed difference of the minimum separation between two speedups (lockstep makes it ~0)."""
+
+
+def _policy_dir(scenario: str):
+    path = ROOT / "policies" / scenario
+    if not (path / "policy.json").is_file():
+        pytest.skip(f"policies/{scenario} is not shipped yet")
+    return path
+
+
+def _service(spawn, port: int, policy_dir) -> subprocess.Popen:
+    args = [
+        sys.executable,
+        "-m",
+        "daa_service",
+        "--mavlink",
+        f"udp:127.0.0.1:{port}",
+        "--policy",
+        str(policy_dir),
+    ]
+    return spawn(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def _fly(port: int, scenario: str, seed: int, vehicle: str, **config) -> dict:
+    config = {"speedup": SPEEDUP, "wait_for_service_s": 30.0} | config
+    loopback = LoopbackConfig(mavlink=f"udpout:127.0.0.1:{port}", vehicle=vehicle, **config)
+    encounter_scenario = make_scenario(scenario)
+    run = LoopbackRun(loopback, encounter_scenario, select_encounter(encounter_scenario, seed))
+    return run.run()
+
+
+@pytest.fixture(scope="module")
+def service_port(module_spawn, udp_port):
+    """A function: the port of a running service for a scenario's shipped policy (started once)."""
+    ports: dict[str, int] = {}
+
+    def port_for(scenario: str) -> int:
+        if scenario not in ports:
+            policy_dir = _policy_dir(scenario)
+            ports[scenario] = udp_port()
+            _service(module_spawn, ports[scenario], policy_dir)
+        return ports[scenario]
+
+    return port_for
+
+
+@pytest.mark.parametrize("vehicle", ["copter", "plane"])
+@pytest.mark.parametrize("scenario", ["head-on", "head-on-crossing"])
+def test_paper_scenarios_end_safe_match_in_process_and_collide_without_service(
+    service_port, udp_port, scenario, vehicle
+):
+    port = service_port(scenario)
+    policy = load_policy(_policy_dir(scenario))
+    for seed in SEEDS[vehicle]:
+        result = _fly(port, scenario, seed, vehicle)
+        assert result["service_heard"] and result["setpoints"][MODE[vehicle]] > 0, result
+        assert result["outcome"] == "safe", result
+        assert result["alerts"]["collision_reports"] > 0 and result["alerts"]["max_threat_level"] == 2
+
+        reference = in_process_outcome(policy, make_scenario(scenario), seed)
+        assert reference["collision"] is False
+        assert abs(result["min_separation_m"] - reference["min_separation_m"]) <= PARITY_TOLERANCE_M
+
+        unprotected = _fly(udp_port(), scenario, seed, vehicle, speedup=50.0, wait_for_service_s=0.0)
+        assert not unprotected["service_heard"] and unprotected["collision"], unprotected
+
+
+def test_outcome_is_the_same_at_speedup_2_and_20(service_port):
+    port = service_port("head-on")
+    slow = _fly(port, "head-on", 5, "copter", speedup=2.0)
+    fast = _fly(port, "head-on", 5, "copter", speedup=20.0)
+    assert slow["outcome"] == fast["outcome"] == "safe"
+    assert fast["wall_s"] < slow["wall_s"] / 3
+    assert abs(fast["min_separation_m"] - slow["min_separation_m"]) <= SPEEDUP_TOLERANCE_M
+    assert abs(fast["path_stretch"] - slow["path_stretch"]) <= 0.01
+
+
+def test_through_mavproxy_the_encounter_still_ends_safe(service_port, udp_port, spawn, tmp_path):
+    service = service_port("head-on")
+    front = udp_port()
+    spawn(
+        [str(ROOT / ".venv/bin/mavproxy.py"), "--master", f"udpin:127.0.0.1:{front}",
+         "--out", f"udpout:127.0.0.1:{service}", "--daemon", "--non-interactive"],
+        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    sim = spawn(
+        [sys.executable, "-m", "sim.loopback", "--mavlink", f"udpout:127.0.0.1:{front}", "--seed", "6",
+         "--speedup", "10", "--wait-for-service", "30", "--json"]
+    )  # fmt: skip
+    out, err = sim.communicate(timeout=90)
+    result = json.loads(out)
+    assert sim.returncode == 0 and result["outcome"] == "safe" and result["service_heard"], err
+    assert result["setpoints"]["velocity"] > 0 and result["ignored_messages"] > 0  # MAVProxy's own requests
+    reference = in_process_outcome(load_policy(_policy_dir("head-on")), make_scenario("head-on"), 6)
+    assert abs(result["min_separation_m"] - reference["min_separation_m"]) <= PARITY_TOLERANCE_M
+
+
+def test_service_restarted_mid_encounter_re_engages_and_the_encounter_ends_safe(spawn, udp_port):
+    policy_dir = _policy_dir("head-on")
+    port = udp_port()
+    first = _service(spawn, port, policy_dir)
+    sim = spawn(
+        [sys.executable, "-m", "sim.loopback", "--mavlink", f"udpout:127.0.0.1:{port}", "--seed", "3",
+         "--speedup", "2", "--wait-for-service", "30"]
+    )  # fmt: skip
+    for line in sim.stderr:  # progress lines; the pytest timeout bounds the wait
+        if "first setpoint" in line:
+            break
+    time.sleep(1.0)  # 2 s of the encounter at speedup 2
+    first.send_signal(signal.SIGTERM)  # it releases: back to the old course, towards the intruder
+    assert first.wait(10) == 0
+    _service(spawn, port, policy_dir)
+    out, err = sim.communicate(timeout=60)
+    result = json.loads(out)
+    texts = [(s["t_s"], s["text"].split(":")[0].split(" (")[0]) for s in result["alerts"]["statustext"]]
+    engaged = [t for t, text in texts if text == "DAA engaged"]
+    released = [t for t, text in texts if text == "DAA released"]
+    assert sim.returncode == 0 and result["outcome"] == "safe", (result, err)
+    assert len(engaged) == 2 and len(released) == 1 and engaged[0] < released[0] < engaged[1], texts
+    assert engaged[1] - released[0] < 15.0  # the new service's start-up (~3 s wall) is ~6 s of encounter
