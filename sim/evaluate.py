@@ -123,8 +123,12 @@ def rollout(
     actions: ActionSet | None = None,
     recovery_s: float = 30.0,
     course_tolerance_deg: float = 5.0,
+    bar: tqdm | None = None,
 ) -> Outcomes:
-    """Fly ``controller`` through ``encounters`` in one simulator; per-encounter outcomes."""
+    """Fly ``controller`` through ``encounters`` in one simulator; per-encounter outcomes.
+
+    ``bar`` (a tqdm progress bar) advances by each encounter whose flight ends.
+    """
     n = len(encounters)
     sim = EncounterSimulator(scenario, n, actions)
     sim.load(encounters)
@@ -153,7 +157,10 @@ def rollout(
         first = resolved & ~finished & ~collision & on_course & np.isnan(time_to_course)
         time_to_course[first] = since[first] * scenario.dt_s
 
-        finished |= result.collision | result.truncated | (resolved & (since >= recovery_steps))
+        ending = ~finished & (result.collision | result.truncated | (resolved & (since >= recovery_steps)))
+        finished |= ending
+        if bar is not None:
+            bar.update(int(ending.sum()))
         sim.done[resolved & ~finished] = False  # keep flying the recovery
 
     flown_to = sim.picture().own_position - start
@@ -250,12 +257,17 @@ def evaluate_outcomes(
         raise ValueError("no encounters to evaluate")
     began = time.perf_counter()
     parts = []
-    starts = range(0, len(encounters), batch_size)
-    for first in tqdm(
-        starts, desc=controller.name, unit="batch", disable=None if progress else True, leave=False
-    ):
-        batch = encounters.take(slice(first, first + batch_size))
-        parts.append(rollout(controller, scenario, batch, actions, recovery_s, course_tolerance_deg))
+    bar = tqdm(
+        total=len(encounters),
+        desc=controller.name,
+        unit="enc",
+        disable=None if progress else True,
+        leave=False,
+    )
+    with bar:
+        for first in range(0, len(encounters), batch_size):
+            batch = encounters.take(slice(first, first + batch_size))
+            parts.append(rollout(controller, scenario, batch, actions, recovery_s, course_tolerance_deg, bar))
     outcomes = Outcomes.concatenate(parts)
     seconds = time.perf_counter() - began
     report = summarise(
