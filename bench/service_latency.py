@@ -22,6 +22,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench._machine import machine_info
+from daa_service.cli import configure_logging
 from daa_service.core.observation import RelativePositionSpec, RelativeStateSpec
 from daa_service.geodesy import offset_to_lat_lon
 from daa_service.link import MemoryLink
@@ -117,6 +118,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     torch.set_num_threads(1)
+    configure_logging(ServiceSettings(log_level="error"))  # logs to stderr; stdout is the JSON
     policies = {"paper-sized relative_state (3 slots), untrained": paper_sized_policy(RelativeStateSpec())}
     if (SHIPPED / "policy.json").is_file():
         policies = {"shipped policies/head-on": load_policy(SHIPPED)} | policies

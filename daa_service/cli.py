@@ -92,7 +92,9 @@ def _serve(settings: ServiceSettings) -> int:
     except PolicyError as error:
         raise StartupError(str(error)) from None
     try:
-        link = MavlinkLink(settings.mavlink, settings.system_id, settings.component_id)
+        link = MavlinkLink(
+            settings.mavlink, settings.system_id, settings.component_id, settings.receive_buffer_bytes
+        )
     except LinkError as error:
         raise StartupError(str(error)) from None
 

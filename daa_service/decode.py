@@ -15,7 +15,7 @@ import math
 from collections import Counter
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Any
+from typing import Any, NamedTuple
 
 from daa_service.mavlink_units import (
     INT32_MAX,
@@ -58,9 +58,12 @@ class TrafficSource(IntEnum):
     MAVLINK = 1
 
 
-@dataclass(frozen=True, slots=True)
-class TrafficReport:
-    """One position report of another aircraft, valid at ``time_s`` (vehicle time)."""
+class TrafficReport(NamedTuple):
+    """One position report of another aircraft, valid at ``time_s`` (vehicle time).
+
+    A named tuple rather than a frozen dataclass: it is built for every ADS-B message, and
+    constructing a tuple is several times cheaper.
+    """
 
     source: TrafficSource
     id: int  # ICAO address, or system id for MAVLink traffic

@@ -8,6 +8,7 @@ A link gives the service decoded pymavlink messages (``recv``) and sends the mes
 from __future__ import annotations
 
 import os
+import socket
 from collections import deque
 from typing import Any, Protocol
 
@@ -36,7 +37,9 @@ class Link(Protocol):
 class MavlinkLink:
     """A pymavlink connection (``udp:``, ``udpin:``, ``udpout:``, ``tcp:``, serial, …)."""
 
-    def __init__(self, connection: str, system_id: int, component_id: int) -> None:
+    def __init__(
+        self, connection: str, system_id: int, component_id: int, receive_buffer_bytes: int | None = None
+    ) -> None:
         try:
             self._conn = mavutil.mavlink_connection(
                 connection,
@@ -47,6 +50,10 @@ class MavlinkLink:
             )
         except (OSError, ValueError) as error:
             raise LinkError(f"cannot open MAVLink connection {connection!r}: {error}") from None
+        sock = getattr(self._conn, "port", None)
+        self._datagrams = isinstance(self._conn, mavutil.mavudp)
+        if receive_buffer_bytes is not None and isinstance(sock, socket.socket):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer_bytes)
         self.sent = 0
 
     def recv(self, timeout_s: float) -> list[Any]:
@@ -63,7 +70,16 @@ class MavlinkLink:
         self._conn.close()
 
     def _drain(self) -> list[Any]:
-        messages = []
+        messages: list[Any] = []
+        if self._datagrams:
+            # One datagram at a time straight into the parser: pymavlink's per-message
+            # bookkeeping in recv_msg (which we do not use) costs as much as the parsing.
+            while len(messages) < MAX_BATCH:
+                data = self._conn.recv()
+                if not data:
+                    break
+                messages.extend(self._conn.mav.parse_buffer(data) or ())
+            return messages
         while len(messages) < MAX_BATCH:
             message = self._conn.recv_msg()
             if message is None:

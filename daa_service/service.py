@@ -293,7 +293,12 @@ class Service:
         self._send(statustext(severity, text), "statustexts")
 
     def _send(self, message: Any, counter: str) -> None:
-        self.link.send(message)
+        try:
+            self.link.send(message)
+        except OSError as error:
+            self.counters["send_errors"] += 1
+            self.log.warning("send_failed", error=str(error), message=message.get_type())
+            return
         self.counters[counter] += 1
 
     # ---- wall clock ---------------------------------------------------------------------
@@ -319,7 +324,14 @@ class Service:
     def run(self, should_stop: Callable[[], bool], poll_s: float = 0.05) -> None:
         """Receive and handle messages, and do the wall-clock duties, until ``should_stop()``."""
         while not should_stop():
-            for message in self.link.recv(poll_s):
+            try:
+                messages = self.link.recv(poll_s)
+            except OSError as error:  # e.g. a serial port unplugged: keep the heartbeat, retry
+                self.counters["link_errors"] += 1
+                self.log.warning("link_error", error=str(error))
+                time.sleep(poll_s)
+                messages = []
+            for message in messages:
                 self.handle(message)
             self.tick()
 

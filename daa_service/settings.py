@@ -94,6 +94,9 @@ class ServiceSettings(BaseSettings):
     plane_turn_accel_mps2: float = Field(
         default=10.0, gt=0, description="Lateral acceleration limit of GUIDED_CHANGE_HEADING (m/s²)."
     )
+    receive_buffer_bytes: int = Field(
+        default=4 * 1024 * 1024, ge=65536, description="Socket receive buffer of UDP links (bytes)."
+    )
     decision_log: Path | None = Field(default=None, description="JSON-lines decision log file.")
     log_format: Literal["keyvalue", "json"] = Field(default="keyvalue", description="Log lines on stderr.")
     log_level: Literal["debug", "info", "warning", "error"] = Field(default="info", description="Log level.")
