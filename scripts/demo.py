@@ -1,0 +1,123 @@
+"""``make demo``: the detect-and-avoid service flying both paper encounters over real MAVLink.
+
+For each paper scenario it starts ``daa-service`` with the scenario's shipped policy on an
+ephemeral UDP port of 127.0.0.1, flies the encounter of ``--seed`` with ``daa-sim`` (a copter,
+then a plane) against it, prints each outcome beside the in-process rollout of the same encounter
+and policy, and draws the tracks flown over MAVLink into ``demo-out/loopback-tracks.png``.
+Service logs, decision logs and the tracks (JSON) are kept in ``demo-out/`` too.
+Exit status 1 if any encounter collided.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from daa_service.policy import load_policy  # noqa: E402
+from sim.loopback.parity import PARITY_TOLERANCE_M, in_process_outcome  # noqa: E402
+from sim.plots import save_tracks_figure  # noqa: E402
+from sim.scenarios import make_scenario  # noqa: E402
+
+SCENARIOS = ("head-on", "head-on-crossing")
+VEHICLES = ("copter", "plane")
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def policy_for(scenario: str) -> Path | None:
+    """The scenario's shipped policy, or None to let the service pick its default."""
+    path = ROOT / "policies" / scenario
+    return path if (path / "policy.json").is_file() else None
+
+
+def fly(scenario: str, vehicle: str, port: int, seed: int, speedup: float, out: Path) -> dict:
+    tracks = out / f"{scenario}-{vehicle}-tracks.json"
+    command = [
+        sys.executable, "-m", "sim.loopback", "--mavlink", f"udpout:127.0.0.1:{port}",
+        "--scenario", scenario, "--seed", str(seed), "--vehicle", vehicle, "--speedup", str(speedup),
+        "--wait-for-service", "30", "--json", "--tracks-file", str(tracks),
+    ]  # fmt: skip
+    done = subprocess.run(command, cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=300)
+    if done.returncode not in (0, 1):
+        raise SystemExit(f"demo: daa-sim failed ({done.returncode}): {done.stderr.strip()}")
+    return json.loads(done.stdout) | {"tracks": json.loads(tracks.read_text())}
+
+
+def run_scenario(scenario: str, seed: int, speedup: float, out: Path) -> list[dict]:
+    port = free_udp_port()
+    policy = policy_for(scenario)
+    command = [sys.executable, "-m", "daa_service", "--mavlink", f"udp:127.0.0.1:{port}"]
+    command += ["--decision-log", str(out / f"{scenario}-decisions.jsonl")]
+    if policy is not None:
+        command += ["--policy", str(policy)]
+    with open(out / f"{scenario}-service.log", "w") as log:
+        service = subprocess.Popen(command, cwd=ROOT, env=ENV, stdout=log, stderr=subprocess.STDOUT)
+        try:
+            results = [fly(scenario, vehicle, port, seed, speedup, out) for vehicle in VEHICLES]
+        finally:
+            service.terminate()
+            service.wait(10)
+    reference = None
+    if policy is not None:
+        reference = in_process_outcome(load_policy(policy), make_scenario(scenario), seed)
+    for result in results:
+        result["policy"] = str(policy.relative_to(ROOT)) if policy else "service default"
+        result["in_process"] = reference
+    return results
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed", type=int, default=0, help="encounter seed of both scenarios")
+    parser.add_argument("--speedup", type=float, default=10.0, help="vehicle seconds per wall second")
+    parser.add_argument("--out", type=Path, default=ROOT / "demo-out")
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    results = [r for scenario in SCENARIOS for r in run_scenario(scenario, args.seed, args.speedup, args.out)]
+    header = (
+        f"{'scenario':<17} {'vehicle':<7} {'policy':<26} {'outcome':<10} {'min sep (m)':>11} "
+        f"{'in-process':>10} {'setpoints':>9} {'alerts':>6} {'latency p50':>11}"
+    )
+    print(f"daa-service + daa-sim over MAVLink on 127.0.0.1, seed {args.seed}, speedup {args.speedup:g}")
+    print(header)
+    panels = []
+    for r in results:
+        setpoints = sum(v for k, v in r["setpoints"].items() if k not in ("first_s", "last_s"))
+        reference = f"{r['in_process']['min_separation_m']:.1f}" if r["in_process"] else "-"
+        latency = r["decision_latency_ms"]["p50"]
+        print(
+            f"{r['scenario']:<17} {r['vehicle']:<7} {r['policy']:<26} {r['outcome']:<10} "
+            f"{r['min_separation_m']:>11.1f} {reference:>10} {setpoints:>9} "
+            f"{r['alerts']['collision_reports']:>6} {(f'{latency:.1f} ms' if latency else '-'):>11}"
+        )
+        tracks = r["tracks"]
+        title = f"{r['scenario']}, {r['vehicle']}: {r['outcome']}, min {r['min_separation_m']:.0f} m"
+        panels.append(
+            (title, make_scenario(r["scenario"]), np.array(tracks["ownship"]), np.array(tracks["intruders"]))
+        )
+    figure = save_tracks_figure(args.out / "loopback-tracks.png", panels)
+    print(
+        f"in-process: the same encounter and policy flown by the simulator (parity ±{PARITY_TOLERANCE_M:g} m)"
+    )
+    print(f"tracks flown over MAVLink: {figure.relative_to(ROOT) if figure.is_relative_to(ROOT) else figure}")
+    return 1 if any(r["collision"] for r in results) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
