@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from daa_service.core.actions import ActionSet
 from daa_service.policy import Policy, PolicyError, load_policy
@@ -195,12 +196,13 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         )
     if args.plot is not None and args.compare is None:
         parser.error("--plot draws a --compare run")
+    plot = args.plot or Path(DEFAULT_PLOT)
+    if args.compare is not None and not plot.parent.is_dir():
+        parser.error(f"--plot {plot}: the directory {plot.parent} does not exist")
     scenario, encounters = _encounters(args, parser)
     policy: Policy | None = None
     actions = ActionSet()
     if args.policy is not None:
-        import torch
-
         torch.set_num_threads(args.threads)
         policy = load_policy(args.policy)
         actions = policy.actions
@@ -222,7 +224,7 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     seed = None if args.encounters_file else (args.seed or 0)
     reports = [report.model_copy(update={"seed": seed}) for report, _ in results]
     if args.compare is not None:
-        plot = save_comparison_plot(args.plot or Path(DEFAULT_PLOT), results, scenario.collision_distance_m)
+        save_comparison_plot(plot, results, scenario.collision_distance_m)
         print(f"daa-eval: plot written to {plot}", file=sys.stderr)
     if args.json:
         if args.compare is None:

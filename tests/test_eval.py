@@ -234,6 +234,10 @@ def test_bad_input_gives_one_message_and_exit_2(tmp_path, capsys):
         "zero encounters": (["--controller", "straight", "--encounters", "0"], "at least 1"),
         "negative recovery": (["--controller", "straight", "--recovery-s", "-1"], ">= 0"),
         "unknown compare": (["--compare", "straight,magic"], "unknown controller magic"),
+        "plot directory": (
+            ["--compare", "straight", "--plot", str(tmp_path / "no" / "x.png")],
+            "does not exist",
+        ),
         "plot without compare": (
             ["--controller", "straight", "--plot", str(tmp_path / "x.png")],
             "--compare",
