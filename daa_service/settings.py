@@ -12,7 +12,7 @@ import os
 import tomllib
 from contextvars import ContextVar
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args, get_origin
 
 from pydantic import BeforeValidator, Field, ValidationError, model_validator
 from pydantic_settings import BaseSettings, InitSettingsSource, SettingsConfigDict
@@ -122,12 +122,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--config", type=Path, help="TOML settings file (or DAA_CONFIG).")
     for name, field in ServiceSettings.model_fields.items():
         flag = "--" + name.replace("_", "-")
+        choices = get_args(field.annotation) if get_origin(field.annotation) is Literal else ()
+        shown = f" One of: {', '.join(choices)}." if choices else ""
+        text = f"{field.description}{shown} Default: {field.default}. Env: DAA_{name.upper()}."
         if field.annotation is bool:
-            parser.add_argument(
-                flag, dest=name, action=argparse.BooleanOptionalAction, help=field.description
-            )
+            parser.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction, help=text)
         else:
-            parser.add_argument(flag, dest=name, metavar=name.upper(), help=field.description)
+            parser.add_argument(flag, dest=name, metavar=name.upper(), help=text)
     return parser
 
 
