@@ -22,7 +22,8 @@ import torch
 from daa_service.core.actions import ActionSet
 from daa_service.policy import Policy, PolicyError, load_policy
 from sim.controllers import CONTROLLER_NAMES, ControllerError, make_controller
-from sim.evaluate import EvaluationReport, Outcomes, evaluate_outcomes, sample_encounters
+from sim.evaluate import EvaluationReport, Outcomes, encounter_tracks, evaluate_outcomes, sample_encounters
+from sim.plots import save_tracks_figure
 from sim.scenarios import (
     SCENARIO_NAMES,
     Encounters,
@@ -87,6 +88,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--compare", type=_controller_list, help="Comma-separated controllers to run on the same encounters."
     )
     parser.add_argument("--plot", type=Path, help=f"PNG of a --compare run (default {DEFAULT_PLOT}).")
+    parser.add_argument(
+        "--tracks", type=Path, help="PNG of the tracks every controller flies in one encounter."
+    )
+    parser.add_argument(
+        "--track-encounter", type=int, default=0, help="Index of the encounter --tracks draws."
+    )
     parser.add_argument("--json", action="store_true", help="Print one JSON object instead of a table.")
     parser.add_argument(
         "--recovery-s", type=_non_negative, default=30.0, help="Seconds flown on after the conflict resolves."
@@ -197,9 +204,12 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.plot is not None and args.compare is None:
         parser.error("--plot draws a --compare run")
     plot = args.plot or Path(DEFAULT_PLOT)
-    if args.compare is not None and not plot.parent.is_dir():
-        parser.error(f"--plot {plot}: the directory {plot.parent} does not exist")
+    for flag, path in (("--plot", plot if args.compare else None), ("--tracks", args.tracks)):
+        if path is not None and not path.parent.is_dir():
+            parser.error(f"{flag} {path}: the directory {path.parent} does not exist")
     scenario, encounters = _encounters(args, parser)
+    if args.tracks is not None and not 0 <= args.track_encounter < len(encounters):
+        parser.error(f"--track-encounter {args.track_encounter}: there are {len(encounters)} encounters")
     policy: Policy | None = None
     actions = ActionSet()
     if args.policy is not None:
@@ -221,6 +231,18 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 progress=True,
             )
         )
+    if args.tracks is not None:
+        chosen = encounters.take(slice(args.track_encounter, args.track_encounter + 1))
+        panels = [
+            (
+                f"{name}: encounter {args.track_encounter}",
+                scenario,
+                *encounter_tracks(make_controller(name, policy), scenario, chosen, actions, args.recovery_s),
+            )
+            for name in names
+        ]
+        save_tracks_figure(args.tracks, panels)
+        print(f"daa-eval: tracks written to {args.tracks}", file=sys.stderr)
     seed = None if args.encounters_file else (args.seed or 0)
     reports = [report.model_copy(update={"seed": seed}) for report, _ in results]
     if args.compare is not None:

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -124,15 +124,19 @@ def rollout(
     recovery_s: float = 30.0,
     course_tolerance_deg: float = 5.0,
     bar: tqdm | None = None,
+    on_step: Callable[[EncounterSimulator], None] | None = None,
 ) -> Outcomes:
     """Fly ``controller`` through ``encounters`` in one simulator; per-encounter outcomes.
 
-    ``bar`` (a tqdm progress bar) advances by each encounter whose flight ends.
+    ``bar`` (a tqdm progress bar) advances by each encounter whose flight ends; ``on_step`` sees
+    the simulator after loading and after every step.
     """
     n = len(encounters)
     sim = EncounterSimulator(scenario, n, actions)
     sim.load(encounters)
     controller.reset(sim)
+    if on_step is not None:
+        on_step(sim)
     start = sim.picture().own_position.copy()
     course = sim.intended_course_rad.copy()
     recovery_steps = math.ceil(recovery_s / scenario.dt_s - 1e-9)
@@ -162,6 +166,8 @@ def rollout(
         if bar is not None:
             bar.update(int(ending.sum()))
         sim.done[resolved & ~finished] = False  # keep flying the recovery
+        if on_step is not None:
+            on_step(sim)
 
     flown_to = sim.picture().own_position - start
     normal = heading_to_unit(course + math.pi / 2)
@@ -274,3 +280,24 @@ def evaluate_outcomes(
         outcomes, controller.name, scenario.name, sampled_with, seconds, recovery_s, course_tolerance_deg
     )
     return report, outcomes
+
+
+def encounter_tracks(
+    controller: Controller,
+    scenario: Scenario,
+    encounter: Encounters,
+    actions: ActionSet | None = None,
+    recovery_s: float = 30.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The evaluation flight of one encounter: ownship track (T, 2) and present intruders' (T, K, 2)."""
+    own: list[np.ndarray] = []
+    intruders: list[np.ndarray] = []
+
+    def record(sim: EncounterSimulator) -> None:
+        picture = sim.picture()
+        own.append(picture.own_position[0].copy())
+        intruders.append(picture.intruder_position[0][picture.present[0]].copy())
+
+    actions = actions or getattr(controller, "actions", None)
+    rollout(controller, scenario, encounter.take(slice(0, 1)), actions, recovery_s, on_step=record)
+    return np.stack(own), np.stack(intruders)

@@ -18,7 +18,14 @@ from daa_service.policy import PolicyMetadata, save_policy
 from daa_service.policy.network import NetworkSpec, QNetwork
 from sim.controllers import GeometricController, StraightController
 from sim.eval_cli import main
-from sim.evaluate import evaluate, evaluate_outcomes, wilson_interval
+from sim.evaluate import (
+    encounter_tracks,
+    evaluate,
+    evaluate_outcomes,
+    rollout,
+    sample_encounters,
+    wilson_interval,
+)
 from sim.scenarios import Encounters, make_scenario
 from sim.simulator import EncounterSimulator
 
@@ -150,6 +157,20 @@ def test_compare_prints_one_markdown_table_and_writes_a_plot(tmp_path, capsys):
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_tracks_follow_the_evaluation_flight(tmp_path, capsys):
+    encounters = sample_encounters(HEAD_ON, 1, seed=4)
+    own, intruders = encounter_tracks(GeometricController(), HEAD_ON, encounters)
+    outcomes = rollout(GeometricController(), HEAD_ON, encounters)
+    assert own.shape == (outcomes.steps[0] + 1, 2) and intruders.shape == (outcomes.steps[0] + 1, 1, 2)
+    np.testing.assert_allclose(own[0], encounters.ownship[0, [0, 2]])
+    ranges = np.hypot(*(intruders[:, 0] - own).T)
+    assert ranges.min() == pytest.approx(outcomes.min_separation_m[0])
+    tracks = tmp_path / "tracks.png"
+    args = ["--compare", "straight,oracle", "--encounters", "5", "--plot", str(tmp_path / "p.png")]
+    assert main([*args, "--tracks", str(tracks), "--track-encounter", "4"]) == 0
+    assert tracks.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_compare_json_has_every_controller_on_the_same_encounters(tmp_path, capsys):
     args = ["--compare", "straight,oracle", "--encounters", "40", "--json", "--plot", str(tmp_path / "p.png")]
     assert main(args) == 0
@@ -237,6 +258,19 @@ def test_bad_input_gives_one_message_and_exit_2(tmp_path, capsys):
         "plot directory": (
             ["--compare", "straight", "--plot", str(tmp_path / "no" / "x.png")],
             "does not exist",
+        ),
+        "track index": (
+            [
+                "--controller",
+                "straight",
+                "--encounters",
+                "3",
+                "--tracks",
+                str(tmp_path / "t.png"),
+                "--track-encounter",
+                "3",
+            ],
+            "there are 3 encounters",
         ),
         "plot without compare": (
             ["--controller", "straight", "--plot", str(tmp_path / "x.png")],
