@@ -5,7 +5,7 @@ brings every track to the ownship's time under constant velocity and into east/n
 relative to the ownship (WGS-84, :mod:`daa_service.geodesy`). Tracks older than ``stale_s`` are
 dropped. The table holds at most ``max_tracks``; when full, a report of a new aircraft replaces
 the least threatening track (largest predicted miss distance, vertically separated ones first)
-if the newcomer is more threatening, and is dropped otherwise.
+if the newcomer is more threatening, and is dropped otherwise (decided at the next projection).
 """
 
 from __future__ import annotations
@@ -98,9 +98,26 @@ class Projection:
     def __len__(self) -> int:
         return len(self.keys)
 
+    def take(self, index: np.ndarray) -> Projection:
+        """The tracks at ``index``, in that order."""
+        return Projection(
+            keys=[self.keys[i] for i in index.tolist()],
+            position=self.position[index],
+            velocity=self.velocity[index],
+            relative_velocity=self.relative_velocity[index],
+            altitude_delta_m=self.altitude_delta_m[index],
+            vertical_rate_delta_mps=self.vertical_rate_delta_mps[index],
+            age_s=self.age_s[index],
+        )
+
 
 class TrackTable:
-    """At most ``max_tracks`` tracks, one per (source, id), dropped when older than ``stale_s``."""
+    """At most ``max_tracks`` tracks, one per (source, id), dropped when older than ``stale_s``.
+
+    While the table is full, reports of new aircraft wait (at most ``max_tracks`` of them, the
+    latest report of each) for the next :meth:`project`, which ranks tracks and newcomers
+    together in one pass and keeps the ``max_tracks`` most threatening.
+    """
 
     def __init__(
         self,
@@ -115,68 +132,51 @@ class TrackTable:
         self.vertical_threshold_m = vertical_threshold_m
         self.tracks: dict[tuple[int, int], TrafficReport] = {}
         self.dropped: Counter[str] = Counter()
-        self._scores: dict[tuple[int, int], float] | None = None
-        self._projection: Projection | None = None
-        self._ownship: OwnshipState | None = None
+        self._newcomers: dict[tuple[int, int], TrafficReport] = {}
 
     def __len__(self) -> int:
         return len(self.tracks)
 
     def clear(self) -> None:
         self.tracks.clear()
-        self._scores = self._projection = self._ownship = None
+        self._newcomers.clear()
 
     def update(self, report: TrafficReport) -> bool:
-        """Take a report; False if it was dropped (older than the track, or the table is full)."""
+        """Take a report; False if it was dropped (older than what is held, or no room to wait)."""
         key = report.key
-        current = self.tracks.get(key)
-        if current is not None:
-            if report.time_s < current.time_s:
-                self.dropped["out_of_order"] += 1
-                return False
-            self.tracks[key] = report
-            return True
-        if len(self.tracks) >= self.max_tracks and not self._make_room(report):
+        held = self.tracks if key in self.tracks or len(self.tracks) < self.max_tracks else self._newcomers
+        current = held.get(key)
+        if current is not None and report.time_s < current.time_s:
+            self.dropped["out_of_order"] += 1
+            return False
+        if current is None and held is self._newcomers and len(held) >= self.max_tracks:
             self.dropped["table_full"] += 1
             return False
-        self.tracks[key] = report
+        held[key] = report
         return True
 
     def project(self, ownship: OwnshipState) -> Projection:
-        """Drop stale tracks, then every track at the ownship's time relative to the ownship."""
+        """Drop stale tracks, admit newcomers by threat, project every track to the ownship."""
         now = ownship.time_s
-        stale = [key for key, r in self.tracks.items() if now - r.time_s > self.stale_s]
-        for key in stale:
-            del self.tracks[key]
-        if stale:
-            self.dropped["stale"] += len(stale)
-        self._ownship = ownship
-        self._projection = _project(list(self.tracks.values()), ownship)
-        self._scores = None
-        return self._projection
-
-    def _make_room(self, report: TrafficReport) -> bool:
-        """Evict the least threatening track if ``report`` is more threatening than it.
-
-        Scores come from the latest projection (computed when first needed after it).
-        """
-        if self._ownship is None or self._projection is None:
-            return False
-        if self._scores is None:
-            scores = self._threat_scores(self._projection).tolist()
-            self._scores = dict(zip(self._projection.keys, scores, strict=True))
-        candidates = {key: score for key, score in self._scores.items() if key in self.tracks}
-        if not candidates:
-            return False
-        worst = max(candidates, key=candidates.__getitem__)
-        newcomer = float(self._threat_scores(_project([report], self._ownship))[0])
-        if newcomer >= candidates[worst]:
-            return False
-        del self.tracks[worst]
-        del self._scores[worst]
-        self._scores[report.key] = newcomer
-        self.dropped["evicted"] += 1
-        return True
+        for table in (self.tracks, self._newcomers):
+            stale = [key for key, r in table.items() if now - r.time_s > self.stale_s]
+            for key in stale:
+                del table[key]
+            if table is self.tracks and stale:
+                self.dropped["stale"] += len(stale)
+        if not self._newcomers:
+            return _project(list(self.tracks.values()), ownship)
+        reports = [*self.tracks.values(), *self._newcomers.values()]
+        projection = _project(reports, ownship)
+        keep = np.sort(np.argsort(self._threat_scores(projection), kind="stable")[: self.max_tracks])
+        kept = np.zeros(len(reports), dtype=bool)
+        kept[keep] = True
+        old = len(self.tracks)
+        self.dropped["evicted"] += int((~kept[:old]).sum())
+        self.dropped["table_full"] += int((~kept[old:]).sum())
+        self.tracks = {reports[i].key: reports[i] for i in keep.tolist()}
+        self._newcomers.clear()
+        return projection.take(keep)
 
     def _threat_scores(self, projection: Projection) -> np.ndarray:
         """Predicted miss distance within the horizon; vertically separated tracks score higher."""

@@ -55,16 +55,22 @@ def test_full_table_keeps_the_most_threatening():
     table = TrackTable(max_tracks=3, horizon_s=60.0)
     # Ownship east at 10 m/s. Head-on threats at 0 m, 100 m, 400 m miss distance.
     for ident, miss in ((1, 0.0), (2, 100.0), (3, 400.0)):
-        table.update(report(ident, 0.0, 1000.0, miss))
+        assert table.update(report(ident, 0.0, 1000.0, miss))
     table.project(ownship(0.0))
+    # Newcomers wait for the next projection, at most max_tracks of them.
     assert table.update(report(4, 0.0, 1000.0, 50.0))  # more threatening than the 400 m one
-    assert set(table.tracks) == {(0, 1), (0, 2), (0, 4)}
-    assert not table.update(report(5, 0.0, 1000.0, 3000.0))  # less threatening than all: dropped
-    high_above = report(6, 0.0, 1000.0, 20.0, alt=2000.0)  # vertically separated: not a threat
-    assert not table.update(high_above)
-    assert table.dropped == {"evicted": 1, "table_full": 2}
-    assert len(table) == 3
+    assert table.update(report(5, 0.0, 1000.0, 3000.0))  # less threatening than all
+    assert table.update(report(6, 0.0, 1000.0, 20.0, alt=2000.0))  # close, but far above
+    assert not table.update(report(7, 0.0, 1000.0, 10.0))  # no more room to wait
     assert table.update(report(2, 0.1, 1000.0, 100.0))  # known aircraft always update
+    projection = table.project(ownship(0.2))
+    assert set(table.tracks) == {(0, 1), (0, 2), (0, 4)}
+    assert projection.keys == [(0, 1), (0, 2), (0, 4)]
+    assert table.dropped == {"evicted": 1, "table_full": 3}
+    np.testing.assert_allclose(projection.position[2], [1000.0 - 10.0 * 0.2, 50.0], atol=0.05)
+    assert table.update(report(7, 0.5, 1000.0, 10.0))
+    table.project(ownship(0.6))
+    assert (0, 7) in table.tracks and (0, 2) not in table.tracks and len(table) == 3
 
 
 def test_ownship_course_from_velocity_and_fallbacks():
