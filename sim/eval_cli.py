@@ -252,7 +252,9 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         if args.compare is None:
             print(json.dumps(reports[0].model_dump(mode="json")))
         else:
-            print(json.dumps({"controllers": {r.controller: r.model_dump(mode="json") for r in reports}}))
+            by_name = {r.controller: r.model_dump(mode="json") for r in reports}
+            shared = {"scenario": scenario.name, "encounters": len(encounters), "seed": seed}
+            print(json.dumps({**shared, "controllers": by_name}))
     else:
         print(markdown_table(reports) if args.compare is not None else readable_table(reports[0]))
     return 0

@@ -174,7 +174,9 @@ def test_tracks_follow_the_evaluation_flight(tmp_path, capsys):
 def test_compare_json_has_every_controller_on_the_same_encounters(tmp_path, capsys):
     args = ["--compare", "straight,oracle", "--encounters", "40", "--json", "--plot", str(tmp_path / "p.png")]
     assert main(args) == 0
-    reports = json.loads(capsys.readouterr().out)["controllers"]
+    output = json.loads(capsys.readouterr().out)
+    assert (output["scenario"], output["encounters"], output["seed"]) == ("head-on", 40, 0)
+    reports = output["controllers"]
     assert set(reports) == {"straight", "oracle"}
     assert reports["straight"]["encounters"] == reports["oracle"]["encounters"] == 40
 
