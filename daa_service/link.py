@@ -21,6 +21,10 @@ MAX_BATCH = 256
 """Most messages one ``recv`` returns, so the service keeps its wall-clock duties under a flood."""
 
 
+UDP_PEER_TIMEOUT_S = 10.0
+"""A listening UDP link stops answering a peer it has not heard from for this long (one is kept)."""
+
+
 class LinkError(Exception):
     """The connection cannot be opened; the message is meant for the user."""
 
@@ -47,6 +51,7 @@ class MavlinkLink:
                 source_component=component_id,
                 dialect="ardupilotmega",
                 autoreconnect=True,
+                udp_timeout=UDP_PEER_TIMEOUT_S,
             )
         except (OSError, ValueError) as error:
             raise LinkError(f"cannot open MAVLink connection {connection!r}: {error}") from None

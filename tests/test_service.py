@@ -42,8 +42,9 @@ def fixed_action_policy(directory, action=RIGHT_TURN, spec=None):
 class Harness:
     """A scripted vehicle flying the service's velocity setpoints at once; time in 0.1 s ticks."""
 
-    def __init__(self, policy, intruders, own_velocity=(12.0, 0.0), **settings):
+    def __init__(self, policy, intruders, own_velocity=(12.0, 0.0), wall_per_tick=0.1, **settings):
         self.wall = 0.0
+        self.wall_per_tick = wall_per_tick
         config = ServiceSettings(**settings)
         self.link = MemoryLink(config.system_id, config.component_id)
         self.service = Service(config, policy, self.link, clock=lambda: self.wall)
@@ -100,7 +101,7 @@ class Harness:
             [self.min_range] + [float(np.linalg.norm(p - self.own)) for p, _ in self.intruders]
         )
         self.time_s = round(self.time_s + 0.1, 6)
-        self.wall += 0.1
+        self.wall += self.wall_per_tick
 
     def run(self, seconds, feed=True):
         for _ in range(round(seconds * 10)):
@@ -158,6 +159,26 @@ def test_engage_setpoints_release(right_turner, tmp_path):
     assert all(len(r["q_values"]) == 5 and len(r["observation"]) == 2 for r in decided)
     assert [r["vehicle_time_s"] for r in records] == sorted({r["vehicle_time_s"] for r in records})
     assert all(float(r["vehicle_time_s"]).is_integer() for r in records)  # decisions on multiples of dt
+
+
+def test_decisions_do_not_depend_on_the_wall_clock(tmp_path):
+    """Vehicle time drives decisions: at 10x and 0.5x real time the service sends the same commands."""
+    policy = fixed_action_policy(tmp_path / "p", action=1)  # -5°
+    outputs = []
+    for wall_per_tick in (0.01, 0.2):
+        h = Harness(policy, HEAD_ON, wall_per_tick=wall_per_tick, ownship_stale_s=5.0)
+        h.run(40.0)
+        outputs.append(
+            [
+                (m.get_type(), round(m.vx, 4), round(m.vy, 4))
+                if m.get_type() != "COLLISION"
+                else (m.get_type(), m.threat_level, round(m.time_to_minimum_delta, 3))
+                for m in h.link.sent_messages
+                if m.get_type() in ("SET_POSITION_TARGET_LOCAL_NED", "COLLISION")
+            ]
+        )
+    assert len(outputs[0]) > 40
+    assert outputs[0] == outputs[1]
 
 
 def test_collision_reports_every_second_and_after_clearing(right_turner):
