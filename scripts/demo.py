@@ -23,8 +23,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from daa_service.policy import load_policy  # noqa: E402
-from sim.loopback.parity import PARITY_TOLERANCE_M, in_process_outcome  # noqa: E402
+from sim.loopback.parity import PARITY_TOLERANCE_M  # noqa: E402
 from sim.plots import save_tracks_figure  # noqa: E402
 from sim.scenarios import make_scenario  # noqa: E402
 
@@ -47,11 +46,14 @@ def policy_for(scenario: str) -> Path | None:
 
 def fly(scenario: str, vehicle: str, port: int, seed: int, speedup: float, out: Path) -> dict:
     tracks = out / f"{scenario}-{vehicle}-tracks.json"
+    policy = policy_for(scenario)
     command = [
         sys.executable, "-m", "sim.loopback", "--mavlink", f"udpout:127.0.0.1:{port}",
         "--scenario", scenario, "--seed", str(seed), "--vehicle", vehicle, "--speedup", str(speedup),
         "--wait-for-service", "30", "--json", "--tracks-file", str(tracks),
     ]  # fmt: skip
+    if policy is not None:
+        command += ["--reference-policy", str(policy)]
     done = subprocess.run(command, cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=300)
     if done.returncode not in (0, 1):
         raise SystemExit(f"demo: daa-sim failed ({done.returncode}): {done.stderr.strip()}")
@@ -72,12 +74,8 @@ def run_scenario(scenario: str, seed: int, speedup: float, out: Path) -> list[di
         finally:
             service.terminate()
             service.wait(10)
-    reference = None
-    if policy is not None:
-        reference = in_process_outcome(load_policy(policy), make_scenario(scenario), seed)
     for result in results:
         result["policy"] = str(policy.relative_to(ROOT)) if policy else "service default"
-        result["in_process"] = reference
     return results
 
 
@@ -99,7 +97,7 @@ def main() -> int:
     panels = []
     for r in results:
         setpoints = sum(v for k, v in r["setpoints"].items() if k not in ("first_s", "last_s"))
-        reference = f"{r['in_process']['min_separation_m']:.1f}" if r["in_process"] else "-"
+        reference = f"{r['in_process']['min_separation_m']:.1f}" if "in_process" in r else "-"
         latency = r["decision_latency_ms"]["p50"]
         print(
             f"{r['scenario']:<17} {r['vehicle']:<7} {r['policy']:<26} {r['outcome']:<10} "

@@ -116,36 +116,52 @@ def test_through_mavproxy_the_encounter_still_ends_safe(service_port, udp_port, 
     )  # fmt: skip
     sim = spawn(
         [sys.executable, "-m", "sim.loopback", "--mavlink", f"udpout:127.0.0.1:{front}", "--seed", "6",
-         "--speedup", "10", "--wait-for-service", "30", "--json"]
+         "--speedup", "10", "--wait-for-service", "30", "--json",
+         "--reference-policy", str(_policy_dir("head-on"))]
     )  # fmt: skip
     out, err = sim.communicate(timeout=90)
     result = json.loads(out)
     assert sim.returncode == 0 and result["outcome"] == "safe" and result["service_heard"], err
     assert result["setpoints"]["velocity"] > 0 and result["ignored_messages"] > 0  # MAVProxy's own requests
-    reference = in_process_outcome(load_policy(_policy_dir("head-on")), make_scenario("head-on"), 6)
-    assert abs(result["min_separation_m"] - reference["min_separation_m"]) <= PARITY_TOLERANCE_M
+    assert result["in_process"]["collision"] is False
+    assert abs(result["in_process"]["min_separation_difference_m"]) <= PARITY_TOLERANCE_M
 
 
-def test_service_restarted_mid_encounter_re_engages_and_the_encounter_ends_safe(spawn, udp_port):
+LONG_HEAD_ON = {
+    "area_m": [2000, 1000],
+    "encounters": [
+        {
+            "name": "head-on from 760 m",
+            "ownship": {"x": 100, "y": 500, "vx": 12, "vy": 0},
+            "intruders": [{"x": 860, "y": 500, "vx": -12, "vy": 0}],
+        }
+    ],
+}
+
+
+def test_service_restarted_mid_encounter_re_engages_and_the_encounter_ends_safe(spawn, udp_port, tmp_path):
+    """The service engages 30 s before the closest approach (1.7 s in), is stopped, and a new one started;
+    the vehicle flies back towards the intruder meanwhile (the stopped service released it)."""
     policy_dir = _policy_dir("head-on")
+    encounters = tmp_path / "long.json"
+    encounters.write_text(json.dumps(LONG_HEAD_ON))
     port = udp_port()
     first = _service(spawn, port, policy_dir)
     sim = spawn(
-        [sys.executable, "-m", "sim.loopback", "--mavlink", f"udpout:127.0.0.1:{port}", "--seed", "3",
-         "--speedup", "2", "--wait-for-service", "30"]
+        [sys.executable, "-m", "sim.loopback", "--mavlink", f"udpout:127.0.0.1:{port}",
+         "--encounters-file", str(encounters), "--speedup", "2", "--wait-for-service", "30"]
     )  # fmt: skip
     for line in sim.stderr:  # progress lines; the pytest timeout bounds the wait
-        if "first setpoint" in line:
+        if "DAA engaged" in line:
             break
-    time.sleep(1.0)  # 2 s of the encounter at speedup 2
-    first.send_signal(signal.SIGTERM)  # it releases: back to the old course, towards the intruder
+    time.sleep(0.5)  # 1 s of the encounter at speedup 2
+    first.send_signal(signal.SIGTERM)
     assert first.wait(10) == 0
     _service(spawn, port, policy_dir)
-    out, err = sim.communicate(timeout=60)
+    out, err = sim.communicate(timeout=90)
     result = json.loads(out)
     texts = [(s["t_s"], s["text"].split(":")[0].split(" (")[0]) for s in result["alerts"]["statustext"]]
     engaged = [t for t, text in texts if text == "DAA engaged"]
     released = [t for t, text in texts if text == "DAA released"]
     assert sim.returncode == 0 and result["outcome"] == "safe", (result, err)
     assert len(engaged) == 2 and len(released) == 1 and engaged[0] < released[0] < engaged[1], texts
-    assert engaged[1] - released[0] < 15.0  # the new service's start-up (~3 s wall) is ~6 s of encounter

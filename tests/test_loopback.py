@@ -324,6 +324,7 @@ def test_plane_takes_change_heading_cancel_and_condition_yaw_with_acks(spawn, pe
         (["--encounters-file", "/nonexistent.json"], "no such file"),
         (["--mavlink", "udpout:no-port-here"], "cannot open --mavlink"),
         (["--system-id", "300"], "within 1-255"),
+        (["--reference-policy", "/nonexistent"], "not a directory"),
     ],
 )
 def test_bad_input_is_one_message_and_exit_2(capsys, args, message):

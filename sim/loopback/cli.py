@@ -12,7 +12,10 @@ import signal
 import sys
 from pathlib import Path
 
+from daa_service.policy import PolicyError, load_policy
+from sim.controllers import ControllerError
 from sim.loopback.link import LinkError
+from sim.loopback.parity import in_process_outcome
 from sim.loopback.runner import ARDUPILOT_SITL_HOME, LoopbackConfig, LoopbackRun
 from sim.loopback.vehicle import VehicleLimits
 from sim.loopback.world import select_encounter
@@ -79,6 +82,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="seconds to wait for the service's heartbeat",
     )
     parser.add_argument("--tracks-file", type=Path, help="write the tracks flown (JSON) here")
+    parser.add_argument(
+        "--reference-policy",
+        type=Path,
+        help="also fly the encounter in process with this policy and report it as in_process",
+    )
     parser.add_argument("--json", action="store_true", help="print only the result, as one JSON line")
     return parser
 
@@ -92,11 +100,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.seed < 0:
             raise UsageError(f"--seed {args.seed} is negative")
         if args.encounters_file is not None:
-            scenario = load_encounter_file(args.encounters_file)
-            encounter = select_encounter(scenario, args.seed, args.index)
+            scenario, index = load_encounter_file(args.encounters_file), args.index
         else:
-            scenario = make_scenario(args.scenario)
-            encounter = select_encounter(scenario, args.seed)
+            scenario, index = make_scenario(args.scenario), None
+        encounter = select_encounter(scenario, args.seed, index)
         config = LoopbackConfig(
             mavlink=args.mavlink,
             speedup=args.speedup,
@@ -106,16 +113,26 @@ def main(argv: list[str] | None = None) -> int:
             system_id=args.system_id,
             wait_for_service_s=args.wait_for_service,
         )
+        reference = None
+        if args.reference_policy is not None:
+            policy = load_policy(args.reference_policy)
+            reference = in_process_outcome(policy, scenario, args.seed, index)
         run = LoopbackRun(config, scenario, encounter, log)
         signal.signal(signal.SIGTERM, _interrupt)
         result = run.run()
-    except (ScenarioError, UsageError, LinkError) as error:
+    except (ScenarioError, UsageError, LinkError, PolicyError, ControllerError) as error:
         print(f"daa-sim: {error}", file=sys.stderr)
         return 2
     identity = {"scenario": scenario.name, "seed": None if args.encounters_file else args.seed}
     if args.encounters_file is not None:
         identity |= {"encounters_file": str(args.encounters_file), "index": args.index}
     result = identity | result
+    if reference is not None:
+        result["in_process"] = reference | {
+            "min_separation_difference_m": round(
+                result["min_separation_m"] - reference["min_separation_m"], 3
+            )
+        }
     if args.tracks_file is not None:
         args.tracks_file.write_text(json.dumps(identity | run.tracks()) + "\n")
     print(json.dumps(result) if args.json else json.dumps(result, indent=2))

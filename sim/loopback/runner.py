@@ -12,7 +12,8 @@ times whatever the wall clock does. ``speedup`` only sets how much wall time a t
 2. *lockstep*: on the service's decision instants (vehicle time a multiple of its decision
    period) the loop waits for the setpoint that answers the report: up to ``lockstep_timeout_s``
    of wall time while the service is commanding (a setpoint within the last 1.5 periods), and up
-   to ``decision_grace_s`` otherwise, so that an engagement's first setpoint lands on time too;
+   to ``decision_grace_s`` while it is only heard, so that an engagement's first setpoint (and
+   the policy's first, slowest, inference) lands on time too;
 3. everything that arrives until the tick's wall deadline is applied, then the world moves one
    tick (the vehicle turns within its rate limit).
 
@@ -67,8 +68,8 @@ class LoopbackConfig:
     """Wall time to wait for the service's heartbeat before starting (0: start at once)."""
     lockstep_timeout_s: float = 0.25
     """Longest wall wait for the setpoint answering a decision instant while the service commands."""
-    decision_grace_s: float = 0.05
-    """Longest wall wait for an answer at a decision instant while the service is not commanding."""
+    decision_grace_s: float = 0.1
+    """Longest wall wait for an answer at a decision instant while the service is heard but not commanding."""
     decision_period_s: float | None = None
     """Period of the service's decisions; the scenario's ``dt_s`` when unset."""
 
@@ -168,7 +169,7 @@ class LoopbackRun:
             )
             self._report_wall = time.monotonic()
             self._answered = False
-            if vehicle_ms % self._decision_ms == 0:
+            if self.tally.service_heard and vehicle_ms % self._decision_ms == 0:
                 self._lockstep(world.time_s)
             deadline = max(deadline + tick_wall, time.monotonic())
             self._receive_until(deadline)
@@ -222,8 +223,8 @@ class LoopbackRun:
             tally.commanding = False
         if tally.first_setpoint_s is None:
             self.log(f"t={now:6.1f} s first setpoint ({type(event).__name__})")
-            tally.first_setpoint_s = now
-        tally.last_setpoint_s = now
+            tally.first_setpoint_s = round(now, 1)
+        tally.last_setpoint_s = round(now, 1)
         tally.setpoint_log.append(
             {
                 "t_s": round(now, 1),
