@@ -213,6 +213,8 @@ class Service:
             cpa_time_s=round(cpa_time, 1),
             cpa_distance_m=round(distance, 1),
             course_deg=round(math.degrees(own.course_rad), 1),
+            armed=None if self.heartbeat is None else self.heartbeat.armed,
+            guided=None if self.heartbeat is None else self.heartbeat.guided,
         )
         self._status(
             MAV_SEVERITY_WARNING,

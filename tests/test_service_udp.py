@@ -136,3 +136,52 @@ def test_head_on_over_udp(tmp_path):
     assert min_range > COLLISION_M, f"collision: {min_range:.1f} m"
     assert log.read_text().count("\n") >= 10
     assert '"event": "engaged"' in stderr and '"event": "stopped"' in stderr
+
+
+@pytest.mark.timeout(120)
+def test_sigterm_cancels_the_override_and_exits_0(tmp_path):
+    """A plane engaged by the service: on SIGTERM it hands the heading back (HEADING_TYPE_DEFAULT)."""
+    from test_service import fixed_action_policy
+
+    fixed_action_policy(tmp_path / "policy")
+    port = free_udp_port()
+    command = [sys.executable, "-m", "daa_service", "--mavlink", f"udp:127.0.0.1:{port}"]
+    service = subprocess.Popen(
+        [*command, "--policy", str(tmp_path / "policy"), "--log-level", "warning"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    peer = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    vehicle = ScriptedVehicle(system_id=1)
+    plane = (1, 15)  # MAV_TYPE_FIXED_WING in GUIDED
+    try:
+        changes = []
+        t = 50.0
+        deadline = time.monotonic() + 60.0
+        while not changes and time.monotonic() < deadline:
+            assert service.poll() is None, service.communicate()[1]
+            peer.write(vehicle.heartbeat(plane))
+            peer.write(vehicle.position(t - 0.1, LAT0, LON0, ALT, 15.0, 0.0))
+            lat, lon = offset_to_lat_lon(LAT0, LON0, 600.0, 0.0)
+            peer.write(vehicle.adsb(ICAO, float(lat), float(lon), ALT, -15.0, 0.0))
+            peer.write(vehicle.position(t, LAT0, LON0, ALT, 15.0, 0.0))
+            t += 1.0
+            message = peer.recv_match(type="COMMAND_INT", blocking=True, timeout=0.5)
+            if message is not None:
+                changes.append(message)
+        assert changes and changes[0].command == 43002 and changes[0].param1 == 0
+        service.send_signal(signal.SIGTERM)
+        cancel = None
+        end = time.monotonic() + 30.0
+        while cancel is None and time.monotonic() < end:
+            message = peer.recv_match(type="COMMAND_INT", blocking=True, timeout=0.5)
+            if message is not None and message.param1 == 2:
+                cancel = message
+        assert cancel is not None and cancel.command == 43002 and cancel.target_component == 1
+        assert service.wait(timeout=30) == 0
+    finally:
+        if service.poll() is None:
+            service.kill()
+        service.communicate()
+        peer.close()
