@@ -75,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     except StartupError as error:
         print(f"daa-service: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # interrupted while starting: nothing to release yet
+        return 0
 
 
 def _serve(settings: ServiceSettings) -> int:
