@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -23,7 +24,7 @@ from daa_service import mavlink_units as units
 from daa_service.geodesy import east_north_offset
 from sim.evaluate import sample_encounters
 from sim.loopback.cli import main
-from sim.loopback.runner import ARDUPILOT_SITL_HOME
+from sim.loopback.runner import ARDUPILOT_SITL_HOME, LoopbackConfig, LoopbackRun
 from sim.loopback.vehicle import Vehicle, VehicleLimits
 from sim.loopback.world import LoopbackWorld, select_encounter
 from sim.scenarios import ScenarioError, load_encounter_file, make_scenario
@@ -132,8 +133,8 @@ class ScriptedPeer:
         )
         self._last_heartbeat = -math.inf
 
-    def messages(self, process: subprocess.Popen, timeout_s: float = 60.0):
-        """Every message until ``process`` exits (heartbeating meanwhile)."""
+    def messages(self, run: subprocess.Popen | Future, timeout_s: float = 60.0):
+        """Every message until the daa-sim process (or in-process run) ends, heartbeating meanwhile."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if time.monotonic() - self._last_heartbeat > 0.3:
@@ -142,7 +143,7 @@ class ScriptedPeer:
             msg = self.conn.recv_match(blocking=True, timeout=0.05)
             if msg is not None and msg.get_type() != "BAD_DATA":
                 yield msg
-            elif process.poll() is not None:
+            elif run.done() if isinstance(run, Future) else run.poll() is not None:
                 return
         raise AssertionError("daa-sim did not finish in time")
 
@@ -179,6 +180,14 @@ def _file_scenario(*encounters: dict, **fields):
 
 def _daa_sim(spawn, port: int, *args: str) -> subprocess.Popen:
     return spawn([*DAA_SIM, "--mavlink", f"udpout:127.0.0.1:{port}", *args])
+
+
+def _fly_in_thread(port: int, encounters_file, vehicle: str = "copter") -> Future:
+    """daa-sim's loop (not the command) in a thread of this process: saves an interpreter start."""
+    scenario = load_encounter_file(encounters_file)
+    config = LoopbackConfig(mavlink=f"udpout:127.0.0.1:{port}", speedup=30.0, vehicle=vehicle)
+    run = LoopbackRun(config, scenario, select_encounter(scenario, 0, 0))
+    return ThreadPoolExecutor(1).submit(run.run)
 
 
 def _finish(process: subprocess.Popen) -> tuple[int, dict, str]:
@@ -248,20 +257,20 @@ def test_reports_decode_back_to_the_encounter_and_an_unprotected_head_on_collide
         np.testing.assert_allclose(_east_north(msg), [intruder[0] + intruder[1] * at, intruder[2]], atol=0.02)
 
 
-def test_velocity_setpoint_flown_at_ten_degrees_per_second(spawn, peer, tmp_path):
+def test_velocity_setpoint_flown_at_ten_degrees_per_second(peer, tmp_path):
     path = tmp_path / "far.json"
     path.write_text(json.dumps({"area_m": [5000, 5000], "max_steps": 14,
                                 "encounters": [_spec(2500, 2500, 10, 0, 2500, -30000, 0, 40)]}))  # fmt: skip
-    process = _daa_sim(spawn, peer.port, "--encounters-file", str(path), "--speedup", "30")
+    run = _fly_in_thread(peer.port, path)
     headings = []
-    for msg in peer.messages(process):
+    for msg in peer.messages(run):
         if msg.get_type() == "GLOBAL_POSITION_INT":
             t = _world_time(msg)
             headings.append((t, msg.hdg / 100.0, math.hypot(msg.vx, msg.vy) / 100.0))
             if abs(t - 1.0) < 1e-6:
                 peer.velocity(180.0, 10.0)  # a right turn of 90°
-    code, result, _ = _finish(process)
-    assert code == 0 and result["outcome"] == "time-limit" and result["setpoints"]["velocity"] == 1
+    result = run.result(timeout=30)
+    assert result["outcome"] == "time-limit" and result["setpoints"]["velocity"] == 1
 
     t, heading, speed = (np.array(column) for column in zip(*headings, strict=True))
     assert np.all(np.diff(heading) <= 1.0 + 0.011) and np.all(np.diff(heading) >= -0.011)
@@ -272,13 +281,11 @@ def test_velocity_setpoint_flown_at_ten_degrees_per_second(spawn, peer, tmp_path
     assert np.all(heading[t > arrived] == pytest.approx(180.0)) and np.allclose(speed, 10.0, atol=0.02)
 
 
-def test_plane_takes_change_heading_cancel_and_condition_yaw_with_acks(spawn, peer, tmp_path):
+def test_plane_takes_change_heading_cancel_and_condition_yaw_with_acks(peer, tmp_path):
     path = tmp_path / "far.json"
     path.write_text(json.dumps({"area_m": [5000, 5000], "max_steps": 22,
                                 "encounters": [_spec(2500, 2500, 20, 0, 2500, -30000, 0, 40)]}))  # fmt: skip
-    process = _daa_sim(
-        spawn, peer.port, "--encounters-file", str(path), "--speedup", "30", "--vehicle", "plane"
-    )
+    run = _fly_in_thread(peer.port, path, vehicle="plane")
     script = {
         1.0: ("int", 43002, 0, 45.0),  # course 45°: a left turn of 45°
         3.0: ("long", 43002, 5, 45.0),  # an unknown heading type: denied
@@ -287,7 +294,7 @@ def test_plane_takes_change_heading_cancel_and_condition_yaw_with_acks(spawn, pe
         14.0: ("long", 115, 30.0, 0.0, 1.0, 1.0),  # CONDITION_YAW 30° clockwise, relative
     }
     acks, headings, heartbeat = [], {}, None
-    for msg in peer.messages(process):
+    for msg in peer.messages(run):
         kind = msg.get_type()
         if kind == "COMMAND_ACK":
             acks.append((msg.command, msg.result, msg.target_system, msg.target_component))
@@ -298,8 +305,8 @@ def test_plane_takes_change_heading_cancel_and_condition_yaw_with_acks(spawn, pe
             headings[t] = msg.hdg / 100.0
             if t in script:
                 peer.command(*script[t])
-    code, result, _ = _finish(process)
-    assert code == 0 and (heartbeat.type, heartbeat.custom_mode) == (1, 15)  # fixed wing, GUIDED
+    result = run.result(timeout=30)
+    assert result["outcome"] == "time-limit" and (heartbeat.type, heartbeat.custom_mode) == (1, 15)
     assert acks == [
         (43002, 0, 42, 196),
         (43002, 2, 42, 196),

@@ -12,10 +12,7 @@ import signal
 import sys
 from pathlib import Path
 
-from daa_service.policy import PolicyError, load_policy
-from sim.controllers import ControllerError
 from sim.loopback.link import LinkError
-from sim.loopback.parity import in_process_outcome
 from sim.loopback.runner import ARDUPILOT_SITL_HOME, LoopbackConfig, LoopbackRun
 from sim.loopback.vehicle import VehicleLimits
 from sim.loopback.world import select_encounter
@@ -115,12 +112,11 @@ def main(argv: list[str] | None = None) -> int:
         )
         reference = None
         if args.reference_policy is not None:
-            policy = load_policy(args.reference_policy)
-            reference = in_process_outcome(policy, scenario, args.seed, index)
+            reference = _in_process(args.reference_policy, scenario, args.seed, index)
         run = LoopbackRun(config, scenario, encounter, log)
         signal.signal(signal.SIGTERM, _interrupt)
         result = run.run()
-    except (ScenarioError, UsageError, LinkError, PolicyError, ControllerError) as error:
+    except (ScenarioError, UsageError, LinkError) as error:
         print(f"daa-sim: {error}", file=sys.stderr)
         return 2
     identity = {"scenario": scenario.name, "seed": None if args.encounters_file else args.seed}
@@ -139,6 +135,18 @@ def main(argv: list[str] | None = None) -> int:
     if result["outcome"] == "interrupted":
         return 130
     return 1 if result["collision"] else 0
+
+
+def _in_process(policy_dir: Path, scenario, seed: int, index: int | None) -> dict:
+    """The in-process rollout of the same encounter (imports torch, so only when asked for)."""
+    from daa_service.policy import PolicyError, load_policy
+    from sim.controllers import ControllerError
+    from sim.loopback.parity import in_process_outcome
+
+    try:
+        return in_process_outcome(load_policy(policy_dir), scenario, seed, index)
+    except (PolicyError, ControllerError) as error:
+        raise UsageError(str(error)) from None
 
 
 def _interrupt(signum, frame) -> None:
