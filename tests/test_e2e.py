@@ -39,16 +39,9 @@ def _policy_dir(scenario: str):
     return path
 
 
-def _service(spawn, port: int, policy_dir) -> subprocess.Popen:
-    args = [
-        sys.executable,
-        "-m",
-        "daa_service",
-        "--mavlink",
-        f"udp:127.0.0.1:{port}",
-        "--policy",
-        str(policy_dir),
-    ]
+def _service(spawn, port: int, policy_dir, *settings: str) -> subprocess.Popen:
+    mavlink = f"udp:127.0.0.1:{port}"
+    args = [sys.executable, "-m", "daa_service", "--mavlink", mavlink, "--policy", str(policy_dir), *settings]
     return spawn(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
@@ -62,15 +55,16 @@ def _fly(port: int, scenario: str, seed: int, vehicle: str, **config) -> dict:
 
 @pytest.fixture(scope="module")
 def service_port(module_spawn, udp_port):
-    """A function: the port of a running service for a scenario's shipped policy (started once)."""
-    ports: dict[str, int] = {}
+    """A function: the port of a service for a scenario's shipped policy and settings (started once)."""
+    ports: dict[tuple[str, ...], int] = {}
 
-    def port_for(scenario: str) -> int:
-        if scenario not in ports:
+    def port_for(scenario: str, *settings: str) -> int:
+        key = (scenario, *settings)
+        if key not in ports:
             policy_dir = _policy_dir(scenario)
-            ports[scenario] = udp_port()
-            _service(module_spawn, ports[scenario], policy_dir)
-        return ports[scenario]
+            ports[key] = udp_port()
+            _service(module_spawn, ports[key], policy_dir, *settings)
+        return ports[key]
 
     return port_for
 
@@ -94,6 +88,12 @@ def test_paper_scenarios_end_safe_match_in_process_and_collide_without_service(
 
         unprotected = _fly(udp_port(), scenario, seed, vehicle, speedup=50.0, wait_for_service_s=0.0)
         assert not unprotected["service_heard"] and unprotected["collision"], unprotected
+
+
+def test_a_service_in_yaw_mode_is_flown_too(service_port):
+    result = _fly(service_port("head-on", "--setpoint-mode", "yaw"), "head-on", 4, "copter")
+    assert result["outcome"] == "safe" and result["setpoints"]["condition_yaw"] > 0, result
+    assert result["setpoints"]["velocity"] == 0
 
 
 def test_outcome_is_the_same_at_speedup_2_and_20(service_port):
