@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
 from daa_service.policy import load_policy
 from sim.loopback.parity import PARITY_TOLERANCE_M, in_process_outcome
@@ -24,6 +25,7 @@ from sim.scenarios import make_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(150)
+torch.set_num_threads(1)  # the in-process reference rollouts
 
 SEEDS = {"copter": (0, 1), "plane": (2, 3)}
 MODE = {"copter": "velocity", "plane": "change_heading"}

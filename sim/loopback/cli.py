@@ -139,10 +139,13 @@ def main(argv: list[str] | None = None) -> int:
 
 def _in_process(policy_dir: Path, scenario, seed: int, index: int | None) -> dict:
     """The in-process rollout of the same encounter (imports torch, so only when asked for)."""
+    import torch
+
     from daa_service.policy import PolicyError, load_policy
     from sim.controllers import ControllerError
     from sim.loopback.parity import in_process_outcome
 
+    torch.set_num_threads(1)
     try:
         return in_process_outcome(load_policy(policy_dir), scenario, seed, index)
     except (PolicyError, ControllerError) as error:
