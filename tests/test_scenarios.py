@@ -12,8 +12,8 @@ from sim.scenarios import ScenarioError, load_encounter_file, make_scenario
 def test_head_on_follows_the_paper():
     e = make_scenario("head-on").sample(np.random.default_rng(0), 5000)
     assert np.all(e.ownship[:, [0, 2]] == [300.0, 500.0]) and np.all(e.intruders[:, 0, [0, 2]] == [800, 500])
-    assert 10.0 <= e.ownship[:, 1].min() and e.ownship[:, 1].max() <= 15.0
-    assert -16.0 <= e.intruders[:, 0, 1].min() and e.intruders[:, 0, 1].max() <= -10.0
+    assert e.ownship[:, 1].min() >= 10.0 and e.ownship[:, 1].max() <= 15.0
+    assert e.intruders[:, 0, 1].min() >= -16.0 and e.intruders[:, 0, 1].max() <= -10.0
     assert np.all(e.ownship[:, 3] == 0.0) and np.all(e.intruders[:, 0, 3] == 0.0)
     # Uniform: the draws fill the range.
     assert e.ownship[:, 1].min() < 10.1 and e.ownship[:, 1].max() > 14.9
@@ -25,7 +25,7 @@ def test_head_on_crossing_follows_the_paper():
     assert np.all(e.intruders[:, 0, [0, 2]] == [500.0, 600.0])
     assert np.all(e.intruders[:, 1, [0, 2]] == [500.0, 100.0])
     assert np.all(e.intruders[:, 1, 1] == 0.0)
-    assert 9.0 <= e.intruders[:, 1, 3].min() and e.intruders[:, 1, 3].max() <= 15.0
+    assert e.intruders[:, 1, 3].min() >= 9.0 and e.intruders[:, 1, 3].max() <= 15.0
 
 
 def test_seeding_is_deterministic():
@@ -52,7 +52,7 @@ def test_random_encounters_are_real_conflicts():
     assert np.all(np.abs(np.clip(t, 10.0, 60.0) - t)[e.present] <= slack[e.present])
     assert np.linalg.norm(rel_pos, axis=-1)[e.present].min() >= scenario.min_start_range_m
     speeds = np.hypot(e.intruders[..., 1], e.intruders[..., 3])[e.present]
-    assert 5.0 <= speeds.min() and speeds.max() <= 40.0
+    assert speeds.min() >= 5.0 and speeds.max() <= 40.0
     bearings = np.arctan2(rel_pos[..., 0], rel_pos[..., 1])[e.present]
     assert np.histogram(bearings, bins=8)[0].min() > 100  # from every bearing
 
