@@ -87,12 +87,14 @@ class Alerter:
         self.detector = detector
         self.thresholds = ((ThreatLevel.LOW, low), (ThreatLevel.HIGH, high))
         self.hold_s = hold_s
-        self._level: dict[tuple[int, int], int] = {}
-        self._since: dict[tuple[int, int], float] = {}  # last time the current level was supported
+        self._keys: list[tuple[int, int]] = []
+        self._level = np.zeros(0, dtype=np.int64)
+        self._since = np.zeros(0)  # last time each track's current level was supported
 
     def reset(self) -> None:
-        self._level.clear()
-        self._since.clear()
+        self._keys = []
+        self._level = np.zeros(0, dtype=np.int64)
+        self._since = np.zeros(0)
 
     def raw_levels(self, detection: Detection) -> np.ndarray:
         """Levels (K,) without hysteresis."""
@@ -107,13 +109,10 @@ class Alerter:
         detection = self.detector.detect(projection)
         raw = self.raw_levels(detection)
         keys = projection.keys
-        held = np.array([self._level.get(key, 0) for key in keys], dtype=raw.dtype)
-        since = np.array([self._since.get(key, now_s) for key in keys], dtype=np.float64)
+        held, since = self._previous(keys, now_s)
         change = (raw >= held) | (now_s - since >= self.hold_s)
         level = np.where(change, raw, held)
-        since = np.where(change, now_s, since)
-        self._level = dict(zip(keys, level.tolist(), strict=True))
-        self._since = dict(zip(keys, since.tolist(), strict=True))
+        self._keys, self._level, self._since = keys, level, np.where(change, now_s, since)
         return Alerts(
             keys,
             level,
@@ -122,6 +121,19 @@ class Alerter:
             detection.vertical_m,
             detection.vertically_close,
         )
+
+    def _previous(self, keys: list[tuple[int, int]], now_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Held level and its time for each key (NONE, now for tracks not seen before)."""
+        if keys == self._keys:
+            return self._level, self._since
+        row_of = {key: i for i, key in enumerate(self._keys)}
+        rows = np.array([row_of.get(key, -1) for key in keys], dtype=np.int64)
+        known = rows >= 0
+        if not len(self._keys):
+            return np.zeros(len(keys), dtype=np.int64), np.full(len(keys), now_s)
+        held = np.where(known, self._level[rows], 0)
+        since = np.where(known, self._since[rows], now_s)
+        return held, since
 
 
 class EngagementEvent(IntEnum):

@@ -114,9 +114,11 @@ class Projection:
 class TrackTable:
     """At most ``max_tracks`` tracks, one per (source, id), dropped when older than ``stale_s``.
 
-    While the table is full, reports of new aircraft wait (at most ``max_tracks`` of them, the
-    latest report of each) for the next :meth:`project`, which ranks tracks and newcomers
-    together in one pass and keeps the ``max_tracks`` most threatening.
+    Each track is a row of a numpy array, written when its report arrives, so projecting
+    the whole table at every ownship fix needs no Python loop over tracks. While the table is
+    full, reports of new aircraft wait (at most ``max_tracks`` of them, the latest report of each)
+    for the next :meth:`project`, which ranks tracks and newcomers together in one pass and keeps
+    the ``max_tracks`` most threatening.
     """
 
     def __init__(
@@ -130,53 +132,78 @@ class TrackTable:
         self.stale_s = stale_s
         self.horizon_s = horizon_s
         self.vertical_threshold_m = vertical_threshold_m
-        self.tracks: dict[tuple[int, int], TrafficReport] = {}
         self.dropped: Counter[str] = Counter()
+        self._rows = np.empty((max_tracks, len(_FIELDS)))
+        self._keys: list[tuple[int, int]] = []
+        self._row_of: dict[tuple[int, int], int] = {}
         self._newcomers: dict[tuple[int, int], TrafficReport] = {}
 
     def __len__(self) -> int:
-        return len(self.tracks)
+        return len(self._keys)
+
+    def __contains__(self, key: tuple[int, int]) -> bool:
+        return key in self._row_of
+
+    @property
+    def keys(self) -> list[tuple[int, int]]:
+        return list(self._keys)
 
     def clear(self) -> None:
-        self.tracks.clear()
+        self._keys.clear()
+        self._row_of.clear()
         self._newcomers.clear()
 
     def update(self, report: TrafficReport) -> bool:
         """Take a report; False if it was dropped (older than what is held, or no room to wait)."""
         key = report.key
-        held = self.tracks if key in self.tracks or len(self.tracks) < self.max_tracks else self._newcomers
-        current = held.get(key)
-        if current is not None and report.time_s < current.time_s:
+        row = self._row_of.get(key)
+        if row is None and len(self._keys) < self.max_tracks:
+            row = self._row_of[key] = len(self._keys)
+            self._keys.append(key)
+        elif row is None:
+            waiting = self._newcomers.get(key)
+            if waiting is None and len(self._newcomers) >= self.max_tracks:
+                self.dropped["table_full"] += 1
+                return False
+            if waiting is not None and report.time_s < waiting.time_s:
+                self.dropped["out_of_order"] += 1
+                return False
+            self._newcomers[key] = report
+            return True
+        elif report.time_s < self._rows[row, 0]:
             self.dropped["out_of_order"] += 1
             return False
-        if current is None and held is self._newcomers and len(held) >= self.max_tracks:
-            self.dropped["table_full"] += 1
-            return False
-        held[key] = report
+        self._rows[row] = _row(report)
         return True
 
     def project(self, ownship: OwnshipState) -> Projection:
         """Drop stale tracks, admit newcomers by threat, project every track to the ownship."""
         now = ownship.time_s
-        for table in (self.tracks, self._newcomers):
-            stale = [key for key, r in table.items() if now - r.time_s > self.stale_s]
-            for key in stale:
-                del table[key]
-            if table is self.tracks and stale:
-                self.dropped["stale"] += len(stale)
-        if not self._newcomers:
-            return _project(list(self.tracks.values()), ownship)
-        reports = [*self.tracks.values(), *self._newcomers.values()]
-        projection = _project(reports, ownship)
+        rows = self._rows[: len(self._keys)]
+        fresh = now - rows[:, 0] <= self.stale_s
+        if not fresh.all():
+            self.dropped["stale"] += int((~fresh).sum())
+            self._keep(rows[fresh], [key for key, ok in zip(self._keys, fresh.tolist(), strict=True) if ok])
+        self._newcomers = {k: r for k, r in self._newcomers.items() if now - r.time_s <= self.stale_s}
+        if not self._newcomers:  # a copy: the projection must not change with later reports
+            return _project(list(self._keys), self._rows[: len(self._keys)].copy(), ownship)
+        keys = [*self._keys, *self._newcomers]
+        rows = np.concatenate([self._rows[: len(self._keys)], [_row(r) for r in self._newcomers.values()]])
+        projection = _project(keys, rows, ownship)
         keep = np.sort(np.argsort(self._threat_scores(projection), kind="stable")[: self.max_tracks])
-        kept = np.zeros(len(reports), dtype=bool)
+        kept = np.zeros(len(keys), dtype=bool)
         kept[keep] = True
-        old = len(self.tracks)
-        self.dropped["evicted"] += int((~kept[:old]).sum())
-        self.dropped["table_full"] += int((~kept[old:]).sum())
-        self.tracks = {reports[i].key: reports[i] for i in keep.tolist()}
+        held = len(self._keys)
+        self.dropped["evicted"] += int((~kept[:held]).sum())
+        self.dropped["table_full"] += int((~kept[held:]).sum())
         self._newcomers.clear()
+        self._keep(rows[keep], [keys[i] for i in keep.tolist()])
         return projection.take(keep)
+
+    def _keep(self, rows: np.ndarray, keys: list[tuple[int, int]]) -> None:
+        self._rows[: len(keys)] = rows
+        self._keys = keys
+        self._row_of = {key: i for i, key in enumerate(keys)}
 
     def _threat_scores(self, projection: Projection) -> np.ndarray:
         """Predicted miss distance within the horizon; vertically separated tracks score higher."""
@@ -185,30 +212,27 @@ class TrackTable:
         return miss + VERTICAL_PENALTY_M * apart
 
 
-def _project(reports: list[TrafficReport], ownship: OwnshipState) -> Projection:
-    count = len(reports)
-    fields = np.array(
-        [
-            (r.time_s, r.lat_deg, r.lon_deg, _or_nan(r.alt_m), r.v_east_mps, r.v_north_mps, r.v_up_mps)
-            for r in reports
-        ],
-        dtype=np.float64,
-    ).reshape(count, 7)
-    time_s, lat, lon, alt, v_east, v_north, v_up = fields.T
-    age = ownship.time_s - time_s
-    east, north = east_north_offset(ownship.lat_deg, ownship.lon_deg, lat, lon)
-    velocity = np.stack([v_east, v_north], axis=-1)
+_FIELDS = ("time_s", "lat_deg", "lon_deg", "alt_m", "v_east_mps", "v_north_mps", "v_up_mps")
+
+
+def _row(r: TrafficReport) -> tuple[float, ...]:
+    alt = np.nan if r.alt_m is None else r.alt_m
+    return (r.time_s, r.lat_deg, r.lon_deg, alt, r.v_east_mps, r.v_north_mps, r.v_up_mps)
+
+
+def _project(keys: list[tuple[int, int]], rows: np.ndarray, ownship: OwnshipState) -> Projection:
+    """Tracks (rows of ``_FIELDS``) at the ownship's time, relative to the ownship."""
+    age = ownship.time_s - rows[:, 0]
+    east, north = east_north_offset(ownship.lat_deg, ownship.lon_deg, rows[:, 1], rows[:, 2])
+    velocity = rows[:, 4:6]
     position = np.stack([east, north], axis=-1) + velocity * age[:, None]
+    v_up = rows[:, 6]
     return Projection(
-        keys=[r.key for r in reports],
+        keys=keys,
         position=position,
         velocity=velocity,
         relative_velocity=velocity - ownship.velocity,
-        altitude_delta_m=alt + v_up * age - ownship.alt_m,
+        altitude_delta_m=rows[:, 3] + v_up * age - ownship.alt_m,
         vertical_rate_delta_mps=v_up - ownship.v_up_mps,
         age_s=age,
     )
-
-
-def _or_nan(value: float | None) -> float:
-    return np.nan if value is None else value

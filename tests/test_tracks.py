@@ -64,13 +64,13 @@ def test_full_table_keeps_the_most_threatening():
     assert not table.update(report(7, 0.0, 1000.0, 10.0))  # no more room to wait
     assert table.update(report(2, 0.1, 1000.0, 100.0))  # known aircraft always update
     projection = table.project(ownship(0.2))
-    assert set(table.tracks) == {(0, 1), (0, 2), (0, 4)}
+    assert set(table.keys) == {(0, 1), (0, 2), (0, 4)}
     assert projection.keys == [(0, 1), (0, 2), (0, 4)]
     assert table.dropped == {"evicted": 1, "table_full": 3}
     np.testing.assert_allclose(projection.position[2], [1000.0 - 10.0 * 0.2, 50.0], atol=0.05)
     assert table.update(report(7, 0.5, 1000.0, 10.0))
     table.project(ownship(0.6))
-    assert (0, 7) in table.tracks and (0, 2) not in table.tracks and len(table) == 3
+    assert (0, 7) in table and (0, 2) not in table and len(table) == 3
 
 
 def test_ownship_course_from_velocity_and_fallbacks():
