@@ -6,7 +6,7 @@ Everything here is small and testable on its own; :mod:`sim.train.loop` wires it
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Literal
 
 import numpy as np
@@ -15,6 +15,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from daa_service.policy.network import QNetwork
+from sim.train.demonstrations import large_margin_loss
 
 
 def epsilon_at(episode: int, start: float, end: float, decay_episodes: int, step_episodes: int) -> float:
@@ -144,14 +145,32 @@ class DQNLearner:
         self.tau = tau
         self.updates = 0
 
-    def update(self, batch: Batch) -> float:
-        """One gradient step on ``batch``; updates the target network every period. Returns the loss."""
+    def update(
+        self,
+        batch: Batch,
+        demonstrations: Batch | None = None,
+        margin: float = 0.0,
+        margin_weight: float = 0.0,
+    ) -> float:
+        """One gradient step on ``batch``; updates the target network every period. Returns the loss.
+
+        ``demonstrations`` join the TD loss and add ``margin_weight`` times the large-margin loss
+        (:func:`sim.train.demonstrations.large_margin_loss`) towards their actions.
+        """
+        if demonstrations is not None:
+            batch = Batch(
+                *(torch.cat([getattr(batch, f.name), getattr(demonstrations, f.name)]) for f in fields(Batch))
+            )
         with torch.no_grad():
             next_q_target = self.target(batch.next_observation)
             next_q_online = self.online(batch.next_observation) if self.double_dqn else None
             target = td_target(batch.reward, batch.terminal, next_q_target, self.gamma, next_q_online)
-        q = self.online(batch.observation).gather(1, batch.action[:, None]).squeeze(1)
+        q_all = self.online(batch.observation)
+        q = q_all.gather(1, batch.action[:, None]).squeeze(1)
         loss = self.loss_fn(q, target)
+        if demonstrations is not None:
+            expert = q_all[len(batch.action) - len(demonstrations.action) :]
+            loss = loss + margin_weight * large_margin_loss(expert, demonstrations.action, margin)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.max_grad_norm is not None:

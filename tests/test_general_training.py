@@ -1,0 +1,110 @@
+"""The general policy's training devices: shaping, n-step returns, demonstrations."""
+
+import numpy as np
+import pytest
+import torch
+
+from daa_service.core.observation import RelativePositionSpec, RelativeStateSpec, TrafficPicture
+from daa_service.policy.network import NetworkSpec, QNetwork
+from sim.scenarios import make_scenario
+from sim.simulator import EncounterSimulator
+from sim.train.demonstrations import DemonstrationConfig, Demonstrator, large_margin_loss
+from sim.train.dqn import Batch, DQNLearner
+from sim.train.nstep import NStepReturns
+from sim.train.shaping import ShapingConfig, shaping_term, threat_potential
+
+SPEC = RelativeStateSpec(max_intruders=2)
+SHAPING = ShapingConfig(weight=10.0, distance_m=100.0, horizon_s=60.0)
+
+
+def observe(intruder_position, intruder_velocity, own_velocity=(0.0, 20.0)):
+    picture = TrafficPicture.single((0.0, 0.0), own_velocity, intruder_position, intruder_velocity)
+    return SPEC.build(picture)
+
+
+def test_potential_counts_each_intruder_by_its_predicted_miss():
+    head_on = observe([[0.0, 1000.0]], [[0.0, -20.0]])  # dead ahead, closing: miss 0
+    offset = observe([[50.0, 1000.0]], [[0.0, -20.0]])  # passes 50 m abeam
+    clear = observe([[300.0, 1000.0]], [[0.0, -20.0]])
+    both = observe([[0.0, 1000.0], [50.0, 1000.0]], [[0.0, -20.0], [0.0, -20.0]])
+    values = [threat_potential(SHAPING, SPEC, o)[0] for o in (head_on, offset, clear, both)]
+    assert values == pytest.approx([-10.0, -5.0, 0.0, -15.0], abs=1e-4)
+
+
+def test_shaping_pays_for_widening_the_miss_and_ends_at_zero():
+    before, after = observe([[0.0, 1000.0]], [[0.0, -20.0]]), observe([[50.0, 1000.0]], [[0.0, -20.0]])
+    assert shaping_term(SHAPING, SPEC, before, after, np.array([0.0]), 1.0)[0] == pytest.approx(5.0, abs=1e-4)
+    assert shaping_term(SHAPING, SPEC, before, after, np.array([1.0]), 1.0)[0] == pytest.approx(
+        10.0, abs=1e-4
+    )
+
+
+def test_shaping_refuses_the_paper_observation():
+    with pytest.raises(ValueError, match="relative_state"):
+        threat_potential(SHAPING, RelativePositionSpec(), np.zeros((1, 2), dtype=np.float32))
+
+
+def step(returns, live, rewards, ended=(), terminal=()):
+    n = len(live)
+    obs = np.arange(n, dtype=np.float32)[:, None] * np.ones((1, 2), dtype=np.float32)
+    end = np.isin(np.arange(n), ended)
+    term = np.isin(np.arange(n), terminal)
+    return returns.push(
+        np.array(live), obs, np.zeros(n, np.int64), np.array(rewards, float), obs + 100, end, term
+    )
+
+
+def test_n_step_returns_discount_and_flush_at_the_end():
+    returns = NStepReturns(n=3, gamma=0.5, num_slots=2, observation_size=2)
+    assert len(step(returns, [True, True], [1.0, 10.0])[2]) == 0
+    assert len(step(returns, [True, True], [2.0, 20.0])[2]) == 0
+    _, _, ret, _, term = step(returns, [True, True], [4.0, 40.0])
+    assert ret.tolist() == [1.0 + 1.0 + 1.0, 10.0 + 10.0 + 10.0] and term.tolist() == [0.0, 0.0]
+    # slot 0 terminates: all three pending transitions leave, with the rewards up to the end.
+    _, _, ret, _, term = step(returns, [True, True], [8.0, 80.0], ended=[0], terminal=[0])
+    assert sorted(ret.tolist()) == [2.0 + 2.0 + 2.0, 4.0 + 4.0, 8.0, 20.0 + 20.0 + 20.0]
+    assert sorted(term.tolist()) == [0.0, 1.0, 1.0, 1.0]
+    assert returns.length.tolist() == [0, 2]
+    # a done slot pushes nothing; a truncated one flushes without the terminal flag
+    _, _, ret, _, term = step(returns, [False, True], [0.0, 160.0], ended=[1])
+    assert sorted(ret.tolist()) == [40.0 + 40.0 + 40.0, 80.0 + 80.0, 160.0] and term.tolist() == [0.0] * 3
+    assert returns.length.tolist() == [0, 0]
+
+
+def test_one_step_returns_are_the_transitions():
+    returns = NStepReturns(n=1, gamma=0.9, num_slots=2, observation_size=2)
+    obs, _, ret, nxt, term = step(returns, [True, True], [3.0, -1.0], ended=[1], terminal=[1])
+    assert ret.tolist() == [3.0, -1.0] and term.tolist() == [0.0, 1.0] and (nxt == obs + 100).all()
+
+
+def test_large_margin_loss_is_zero_only_when_the_expert_action_leads_by_the_margin():
+    q = torch.tensor([[0.0, 10.0, 4.0], [3.0, 0.0, 0.0]])
+    expert = torch.tensor([1, 0])
+    assert float(large_margin_loss(q, expert, margin=5.0)) == pytest.approx((0.0 + 2.0) / 2)
+    assert float(large_margin_loss(q, expert, margin=1.0)) == 0.0
+
+
+def test_demonstrations_pull_the_greedy_action_towards_the_demonstrated_one():
+    torch.manual_seed(0)
+    network = QNetwork(NetworkSpec(input_size=3, output_size=4, hidden_layers=(16,)))
+    learner = DQNLearner(network, learning_rate=1e-2, gamma=0.9)
+    rng = np.random.default_rng(0)
+    obs = torch.from_numpy(rng.normal(size=(32, 3)).astype(np.float32))
+    expert = torch.full((32,), 2)
+    zeros = torch.zeros(32)
+    shown = Batch(obs, expert, zeros, obs, torch.ones(32))
+    own = Batch(obs, torch.zeros(32, dtype=torch.int64), zeros, obs, torch.ones(32))
+    for _ in range(100):
+        learner.update(own, shown, margin=1.0, margin_weight=1.0)
+    assert (learner.q_values(obs.numpy()).argmax(axis=1) == 2).all()
+
+
+def test_demonstrator_flies_only_its_share_of_the_slots():
+    scenario = make_scenario("random")
+    sim = EncounterSimulator(scenario, 8)
+    sim.load(scenario.sample(np.random.default_rng(0), 8))
+    demonstrator = Demonstrator(DemonstrationConfig(fraction=0.25), 8)
+    demonstrator.begin(sim)
+    action = demonstrator.override(np.full(8, 7))
+    assert demonstrator.slots.tolist() == [True, True] + [False] * 6
+    assert (action[2:] == 7).all() and (action[:2] < 5).all()
