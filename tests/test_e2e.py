@@ -112,7 +112,7 @@ def test_through_mavproxy_the_encounter_still_ends_safe(service_port, udp_port, 
     service = service_port("head-on")
     front = udp_port()
     spawn(
-        [str(ROOT / ".venv/bin/mavproxy.py"), "--master", f"udpin:127.0.0.1:{front}",
+        [str(Path(sys.executable).parent / "mavproxy.py"), "--master", f"udpin:127.0.0.1:{front}",
          "--out", f"udpout:127.0.0.1:{service}", "--daemon", "--non-interactive"],
         cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
