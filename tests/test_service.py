@@ -200,6 +200,22 @@ def test_collision_reports_every_second_and_after_clearing(right_turner):
     assert len(reports) == h.service.counters["collision_reports"]
 
 
+def test_cooperative_traffic_from_another_system(right_turner):
+    """GLOBAL_POSITION_INT of another system id is a track: it engages and is reported as MAVLINK."""
+    h = Harness(right_turner, [])
+    other = ScriptedVehicle(system_id=7)
+    for _ in range(30):
+        position = np.array([500.0, 0.0]) - np.array([13.0, 0.0]) * (h.time_s - START_S)
+        h.send(other.position(5.0, *h.lat_lon(position), ALT, -13.0, 0.0))  # its own boot time
+        h.step()
+    assert h.service.engagement.engaged
+    reports = h.sent("COLLISION")
+    assert reports and {(r.src, r.id) for r in reports} == {
+        (1, 7)
+    }  # MAV_COLLISION_SRC_MAVLINK_GPS_GLOBAL_INT
+    assert reports[0].threat_level == 2
+
+
 def test_heartbeat_identity_at_1hz(right_turner):
     h = Harness(right_turner, [], system_id=42, component_id=196)
     h.run(5.0)
