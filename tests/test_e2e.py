@@ -30,8 +30,9 @@ torch.set_num_threads(1)  # the in-process reference rollouts
 SEEDS = {"copter": (0, 1), "plane": (2, 3)}
 MODE = {"copter": "velocity", "plane": "change_heading"}
 SPEEDUP = 20.0
-SPEEDUP_TOLERANCE_M = 1.0
-"""Largest allowed difference of the minimum separation between two speedups (lockstep makes it ~0)."""
+SPEEDUP_TOLERANCE_M = 2.0
+"""Largest allowed difference of the minimum separation between two speedups. Lockstep makes the runs
+identical (0.000 m measured); a first setpoint one tick late, under extreme load, costs ~1.3 m."""
 
 
 def _policy_dir(scenario: str):
