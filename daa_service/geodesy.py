@@ -20,9 +20,7 @@ def east_north_offset(
     lon_deg: np.ndarray | float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """East and north (m) of points from the reference point; arrays broadcast."""
-    ref_lat, ref_lon, lat, lon = np.broadcast_arrays(
-        *(np.asarray(v, dtype=np.float64) for v in (ref_lat_deg, ref_lon_deg, lat_deg, lon_deg))
-    )
+    ref_lat, ref_lon, lat, lon = _float_arrays(ref_lat_deg, ref_lon_deg, lat_deg, lon_deg)
     azimuth_deg, _, distance_m = _WGS84.inv(ref_lon, ref_lat, lon, lat)
     azimuth = np.radians(azimuth_deg)
     return distance_m * np.sin(azimuth), distance_m * np.cos(azimuth)
@@ -35,9 +33,11 @@ def offset_to_lat_lon(
     north_m: np.ndarray | float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Latitude and longitude (deg) of points east/north (m) of the reference point."""
-    ref_lat, ref_lon, east, north = np.broadcast_arrays(
-        *(np.asarray(v, dtype=np.float64) for v in (ref_lat_deg, ref_lon_deg, east_m, north_m))
-    )
+    ref_lat, ref_lon, east, north = _float_arrays(ref_lat_deg, ref_lon_deg, east_m, north_m)
     azimuth_deg = np.degrees(np.arctan2(east, north))
     lon, lat, _ = _WGS84.fwd(ref_lon, ref_lat, azimuth_deg, np.hypot(east, north))
     return lat, lon
+
+
+def _float_arrays(*values: np.ndarray | float) -> list[np.ndarray]:
+    return np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in values))

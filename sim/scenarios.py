@@ -7,7 +7,6 @@ Every scenario samples :class:`Encounters`: ownship and intruder states in the p
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +22,7 @@ from pydantic import (
     ValidationError,
 )
 
-from daa_service.core.validation import describe_validation_error
+from daa_service.core.validation import describe_validation_error, read_json_object
 
 X, VX, Y, VY = range(4)
 """Indices of the state vector [x, ẋ, y, ẏ] (equation 2 of the paper)."""
@@ -263,13 +262,9 @@ def load_encounter_file(path: str | Path) -> FileScenario:
     """Read an encounter file (JSON); raise :class:`ScenarioError` naming what is wrong."""
     path = Path(path)
     try:
-        raw = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ScenarioError(f"encounter file {path}: no such file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise ScenarioError(f"encounter file {path}: not valid JSON ({error})") from None
-    if not isinstance(raw, dict):
-        raise ScenarioError(f"encounter file {path}: must hold a JSON object")
+        raw = read_json_object(path)
+    except ValueError as error:
+        raise ScenarioError(f"encounter file {path}: {error}") from None
     try:
         return FileScenario.model_validate({**raw, "name": "file"})
     except ValidationError as error:

@@ -90,7 +90,7 @@ def test_missing_or_garbage_files_are_refused(tmp_path):
     with pytest.raises(PolicyError, match="not valid JSON"):
         load_policy(path)
     (path / "policy.json").unlink()
-    with pytest.raises(PolicyError, match=r"policy\.json is missing"):
+    with pytest.raises(PolicyError, match=r"policy\.json: no such file"):
         load_policy(path)
 
 

@@ -107,7 +107,7 @@ def test_cli_bad_policy_exit_2_before_opening_the_link(tmp_path):
         port = busy.getsockname()[1]
         result = run_cli("--mavlink", f"udpin:127.0.0.1:{port}", "--policy", str(corrupt))
         missing = run_cli("--mavlink", f"udpin:127.0.0.1:{port}", "--policy", str(tmp_path / "absent"))
-    assert result.returncode == 2 and "policy.json is not valid JSON" in result.stderr
+    assert result.returncode == 2 and "policy.json: not valid JSON" in result.stderr
     assert missing.returncode == 2 and "not a directory" in missing.stderr
     assert "Traceback" not in result.stderr + missing.stderr
 

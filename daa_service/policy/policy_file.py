@@ -9,7 +9,6 @@ with a :class:`PolicyError` whose message says what is wrong.
 from __future__ import annotations
 
 import hashlib
-import json
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +20,7 @@ from safetensors.torch import load_file, save_file
 
 from daa_service.core.actions import ActionSet
 from daa_service.core.observation import OBSERVATION_CODE_VERSION, ObservationSpec
-from daa_service.core.validation import describe_validation_error
+from daa_service.core.validation import describe_validation_error, read_json_object
 from daa_service.policy.network import NetworkSpec, QNetwork
 
 FORMAT_VERSION = 1
@@ -114,15 +113,10 @@ def load_policy(path: str | Path) -> Policy:
 
 
 def _read_metadata(directory: Path) -> PolicyMetadata:
-    file = directory / METADATA_FILE
     try:
-        raw = json.loads(file.read_text())
-    except FileNotFoundError:
-        raise PolicyError(f"policy {directory}: {METADATA_FILE} is missing") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise PolicyError(f"policy {directory}: {METADATA_FILE} is not valid JSON ({error})") from None
-    if not isinstance(raw, dict):
-        raise PolicyError(f"policy {directory}: {METADATA_FILE} must hold a JSON object")
+        raw = read_json_object(directory / METADATA_FILE)
+    except ValueError as error:
+        raise PolicyError(f"policy {directory}: {METADATA_FILE}: {error}") from None
     if raw.get("format_version") != FORMAT_VERSION:
         raise PolicyError(
             f"policy {directory}: format version {raw.get('format_version')!r} is not "
