@@ -11,11 +11,13 @@ import torch
 
 from daa_service.policy import load_policy
 from daa_service.policy.network import NetworkSpec, QNetwork
+from sim.controllers import PolicyController
+from sim.evaluate import evaluate
 from sim.simulator import RewardConfig
 from sim.train import ConfigError, build_config, train
 from sim.train.cli import main
 from sim.train.dqn import DQNLearner, ReplayBuffer, epsilon_at, td_target, update_target
-from sim.train.loop import greedy_rollout
+from sim.train.loop import as_policy
 from sim.train.report import convergence_episode
 
 
@@ -110,18 +112,22 @@ def test_convergence_episode():
     assert convergence_episode([1.0] * 5, paper) is None
 
 
+def _greedy(result, encounters=300, seed=1):
+    policy = as_policy(result.network, result.observation, result.config)
+    return evaluate(PolicyController(policy), result.scenario, encounters, seed)
+
+
 def test_a_short_training_run_learns_to_avoid_head_on():
-    # Seed 3's untrained network flies into the intruder every time; 25 episodes fix that.
+    # Seed 5's untrained network flies into the intruder every time; 25 episodes fix that.
     config = build_config(
-        scenario="head-on", seed=3, episodes=25, epsilon_decay_episodes=12, epsilon_step_episodes=1
+        scenario="head-on", seed=5, episodes=25, epsilon_decay_episodes=12, epsilon_step_episodes=1
     )
     untrained = train(build_config(config.model_dump(), episodes=1, epsilon_start=0.0, epsilon_end=0.0))
-    before = greedy_rollout(untrained, 300, seed=1)
+    before = _greedy(untrained)
     result = train(config)
-    after = greedy_rollout(result, 300, seed=1)
-    assert before.collision.mean() > 0.9
-    assert after.collision.mean() < 0.5 * before.collision.mean()
-    assert after.returns.mean() > before.returns.mean() + 100
+    after = _greedy(result)
+    assert before.collision_rate > 0.9
+    assert after.collision_rate < 0.1 and after.success_rate > 0.9
     assert len(result.metrics) == 25 and result.env_steps > 25 * 20 * 10
 
 
@@ -199,3 +205,25 @@ def test_random_scenario_with_relative_state_and_shaping_is_configurable():
     result = train(config)
     assert result.observation.kind == "relative_state" and result.network.spec.input_size == 16
     assert result.scenario.max_intruders == 2 and len(result.metrics) == 1
+
+
+def test_checkpoints_keep_the_best_greedy_network(tmp_path):
+    config = build_config(
+        scenario="head-on",
+        seed=5,
+        episodes=6,
+        epsilon_decay_episodes=3,
+        epsilon_step_episodes=1,
+        checkpoint_every_episodes=1,
+        checkpoint_encounters=200,
+    )
+    result = train(config)
+    evaluated = {
+        m.episode: m.checkpoint_collisions for m in result.metrics if not np.isnan(m.checkpoint_collisions)
+    }
+    assert sorted(evaluated) == [3, 4, 5]  # from the end of exploration on
+    assert evaluated[result.best_episode] == min(evaluated.values())
+    # The returned network is that checkpoint: it scores the same on the same encounters.
+    policy = as_policy(result.network, result.observation, config)
+    again = evaluate(PolicyController(policy), result.scenario, 200, seed=config.eval_seed + 1)
+    assert again.collisions == evaluated[result.best_episode]

@@ -11,13 +11,23 @@ import argparse
 import json
 import sys
 import tomllib
-from typing import Any
+from typing import Any, get_args
 
+from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 
 from sim.train.config import ConfigError, TrainConfig, build_config, read_toml
 
-NESTED = ("scenario", "observation", "actions", "reward")
+
+def _is_table(annotation: Any) -> bool:
+    """Whether a field holds a model (a TOML table): set with ``--set`` or in the file."""
+    if isinstance(annotation, type):
+        return issubclass(annotation, BaseModel)
+    return any(_is_table(arg) for arg in get_args(annotation))
+
+
+FLAGS = [name for name, field in TrainConfig.model_fields.items() if not _is_table(field.annotation)]
+"""Fields given as ``--flag``; the others (scenario, observation, actions, reward, ...) are tables."""
 
 
 def _value(text: str) -> Any:
@@ -39,9 +49,8 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--config", metavar="FILE.toml", help="TOML file with TrainConfig fields.")
     p.add_argument("--scenario", help="Scenario name: head-on, head-on-crossing, random or file.")
-    for name, field in TrainConfig.model_fields.items():
-        if name in NESTED:
-            continue
+    for name in FLAGS:
+        field = TrainConfig.model_fields[name]
         flag = "--" + name.replace("_", "-")
         if _is_bool(field):
             p.add_argument(
@@ -66,8 +75,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     overrides: dict[str, Any] = {}
     if args.scenario is not None:
         overrides["scenario"] = args.scenario
-    for name in TrainConfig.model_fields:
-        if name not in NESTED and getattr(args, name, None) is not None:
+    for name in FLAGS:
+        if getattr(args, name) is not None:
             overrides[name] = getattr(args, name)
     for pair in args.set:
         key, sep, text = pair.partition("=")

@@ -18,6 +18,8 @@ from daa_service.core.validation import describe_validation_error
 from daa_service.policy.network import PAPER_HIDDEN_LAYERS
 from sim.scenarios import SCENARIO_NAMES, HeadOnScenario, Scenario
 from sim.simulator import RewardConfig
+from sim.train.demonstrations import DemonstrationConfig
+from sim.train.shaping import ShapingConfig
 
 
 class ConfigError(ValueError):
@@ -60,8 +62,8 @@ class TrainConfig(BaseModel):
     epsilon_decay_episodes: int = Field(
         default=50,
         ge=0,
-        description="Episode from which ε stays at epsilon_end (unstated; chosen 50 so that "
-        "exploration ends well before the paper's convergence near episode 30-80).",
+        description="Episode from which ε stays at epsilon_end (unstated; chosen 50, a quarter of the "
+        "run: the paper's head-on leaves pure exploration near episode 12 and converges near 30).",
     )
 
     # Unstated by the paper: chosen here
@@ -99,6 +101,29 @@ class TrainConfig(BaseModel):
     )
     activation: Literal["relu", "tanh"] = Field(default="relu", description="Activation (unstated; ReLU).")
     dueling: bool = Field(default=False, description="Dueling head (beyond the paper).")
+    n_step: int = Field(
+        default=1, ge=1, description="n-step returns (sim.train.nstep; 1: the one-step TD target)."
+    )
+    shaping: ShapingConfig | None = Field(
+        default=None, description="Threat-potential reward shaping (sim.train.shaping; unset: none)."
+    )
+    demonstrations: DemonstrationConfig | None = Field(
+        default=None, description="Learning from demonstrations (sim.train.demonstrations; unset: none)."
+    )
+
+    # Beyond the paper: keep the best network seen
+    checkpoint_every_episodes: int = Field(
+        default=0,
+        ge=0,
+        description="Every this many episodes once ε has reached epsilon_end (and after the last), "
+        "evaluate the greedy network with sim.evaluate on checkpoint_encounters fixed encounters "
+        "(seed eval_seed + 1) and save the best "
+        "one (fewest collisions, then highest success rate, then largest 1st-percentile separation) "
+        "instead of the last; 0: off, the last network is saved.",
+    )
+    checkpoint_encounters: int = Field(
+        default=500, ge=1, description="Encounters of each checkpoint evaluation."
+    )
 
     # Outputs
     out: Path | None = Field(

@@ -8,9 +8,9 @@ its encounters' returns, as in the paper.
 
 from __future__ import annotations
 
+import copy
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -18,14 +18,17 @@ from tqdm import tqdm
 
 from daa_service.core.observation import ObservationSpec
 from daa_service.policy.network import NetworkSpec, QNetwork
+from daa_service.policy.policy_file import Policy, PolicyMetadata
+from sim.controllers import PolicyController
 from sim.envs import default_observation
+from sim.evaluate import EvaluationReport, evaluate
 from sim.scenarios import Encounters, Scenario
 from sim.simulator import EncounterSimulator, StepResult
 from sim.train.config import TrainConfig
+from sim.train.demonstrations import Demonstrator
 from sim.train.dqn import DQNLearner, ReplayBuffer, epsilon_at
-
-StepHook = Callable[[np.ndarray, np.ndarray, np.ndarray, StepResult, np.ndarray], None]
-"""Called after each step with (live, observation, action, result, next_observation)."""
+from sim.train.nstep import NStepReturns
+from sim.train.shaping import shaping_term
 
 
 @dataclass
@@ -52,6 +55,7 @@ class EpisodeMetrics:
     collision_rate: float
     loss: float  # mean TD loss of the episode's updates (NaN before learning starts)
     steps: int
+    checkpoint_collisions: float = float("nan")  # greedy collisions at a checkpoint evaluation
 
 
 @dataclass
@@ -64,9 +68,10 @@ class TrainResult:
     network: QNetwork
     metrics: list[EpisodeMetrics]
     tracks: dict[int, tuple[np.ndarray, np.ndarray]]  # episode -> (tracks, present) of its encounters
+    best_episode: int  # the episode whose network ``network`` is (the last without checkpoints)
     env_steps: int  # encounter-steps simulated during training
+    gradient_updates: int
     seconds: float
-    extra: dict[str, float] = field(default_factory=dict)
 
 
 def seed_everything(seed: int, threads: int) -> np.random.Generator:
@@ -77,16 +82,86 @@ def seed_everything(seed: int, threads: int) -> np.random.Generator:
     return np.random.default_rng(seed)
 
 
-def fly(
-    sim: EncounterSimulator,
-    observation: ObservationSpec,
-    encounters: Encounters,
-    q_values: Callable[[np.ndarray], np.ndarray],
-    choose: Callable[[np.ndarray], np.ndarray],
-    on_step: StepHook | None = None,
+class _Agent:
+    """ε-greedy acting and learning from each step's transitions, as the config says."""
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        learner: DQNLearner,
+        buffer: ReplayBuffer,
+        rng,
+        observation: ObservationSpec,
+        slots: int,
+    ) -> None:
+        self.config = config
+        self.learner = learner
+        self.buffer = buffer
+        self.rng = rng
+        self.observation = observation
+        self.n_step = NStepReturns(config.n_step, config.gamma, slots, observation.size)
+        self.demonstrator = None
+        if config.demonstrations is not None:
+            self.demonstrator = Demonstrator(config.demonstrations, slots)
+            self.demo_buffer = ReplayBuffer(config.replay_capacity, observation.size, rng)
+            self.demo_n_step = NStepReturns(config.n_step, config.gamma, slots, observation.size)
+        self.epsilon = config.epsilon_start
+        self.losses: list[float] = []
+        self.sim_steps = 0
+
+    def begin(self, sim: EncounterSimulator) -> None:
+        """Called once the episode's encounters are loaded into ``sim``."""
+        if self.demonstrator is not None:
+            self.demonstrator.begin(sim)
+
+    def choose(self, q: np.ndarray) -> np.ndarray:
+        explore = self.rng.random(len(q)) < self.epsilon
+        action = np.where(explore, self.rng.integers(0, q.shape[1], size=len(q)), q.argmax(axis=1))
+        return action if self.demonstrator is None else self.demonstrator.override(action)
+
+    def _store(self, buffer, n_step, live, obs, action, reward, next_obs, result: StepResult) -> None:
+        if self.config.n_step == 1:
+            buffer.add(obs[live], action[live], reward[live], next_obs[live], result.terminated[live])
+        else:
+            ended = result.terminated | result.truncated
+            buffer.add(*n_step.push(live, obs, action, reward, next_obs, ended, result.terminated))
+
+    def observe(self, live, obs, action, result: StepResult, next_obs) -> None:
+        """Store the live slots' transitions (live, obs, action, result, next_obs are per slot);
+        train every ``train_frequency`` simulator steps."""
+        config = self.config
+        reward = result.reward
+        if config.shaping is not None:
+            reward = reward + shaping_term(
+                config.shaping, self.observation, obs, next_obs, result.terminated, config.gamma
+            )
+        demo = config.demonstrations
+        if demo is None:
+            self._store(self.buffer, self.n_step, live, obs, action, reward, next_obs, result)
+        else:
+            shown = self.demonstrator.slots
+            self._store(self.buffer, self.n_step, live & ~shown, obs, action, reward, next_obs, result)
+            self._store(
+                self.demo_buffer, self.demo_n_step, live & shown, obs, action, reward, next_obs, result
+            )
+        self.sim_steps += 1
+        if len(self.buffer) >= config.learning_starts and self.sim_steps % config.train_frequency == 0:
+            for _ in range(config.updates_per_train):
+                if demo is None:
+                    self.losses.append(self.learner.update(self.buffer.sample(config.batch_size)))
+                    continue
+                shown_size = round(demo.batch_fraction * config.batch_size)
+                batch = self.buffer.sample(config.batch_size - shown_size)
+                shown_batch = self.demo_buffer.sample(shown_size)
+                self.losses.append(self.learner.update(batch, shown_batch, demo.margin, demo.loss_weight))
+
+
+def run_episode(
+    sim: EncounterSimulator, observation: ObservationSpec, encounters: Encounters, agent: _Agent
 ) -> Rollout:
-    """Fly ``encounters`` in ``sim`` until all are done, acting with ``choose(q_values(obs))``."""
+    """Fly ``encounters`` in ``sim`` until all are done; the agent acts on and learns from each step."""
     sim.load(encounters)
+    agent.begin(sim)
     n = sim.num_encounters
     returns = np.zeros(n)
     collision = np.zeros(n, dtype=bool)
@@ -96,14 +171,13 @@ def fly(
     obs = observation.build(sim.picture())
     while not sim.done.all():
         live = ~sim.done
-        q = q_values(obs)
+        q = agent.learner.q_values(obs)
         q_sum += float(q.max(axis=1)[live].sum())
         q_count += int(live.sum())
-        action = choose(q)
+        action = agent.choose(q)
         result = sim.step(action)
         next_obs = observation.build(sim.picture())
-        if on_step is not None:
-            on_step(live, obs, action, result, next_obs)
+        agent.observe(live, obs, action, result, next_obs)
         returns += result.reward
         collision |= result.collision
         success |= result.success
@@ -128,32 +202,6 @@ def network_spec(config: TrainConfig, observation: ObservationSpec) -> NetworkSp
     )
 
 
-class _Agent:
-    """ε-greedy acting and learning from each step's transitions, as the config says."""
-
-    def __init__(self, config: TrainConfig, learner: DQNLearner, buffer: ReplayBuffer, rng) -> None:
-        self.config = config
-        self.learner = learner
-        self.buffer = buffer
-        self.rng = rng
-        self.epsilon = config.epsilon_start
-        self.losses: list[float] = []
-        self.sim_steps = 0
-
-    def choose(self, q: np.ndarray) -> np.ndarray:
-        explore = self.rng.random(len(q)) < self.epsilon
-        return np.where(explore, self.rng.integers(0, q.shape[1], size=len(q)), q.argmax(axis=1))
-
-    def observe(self, live, obs, action, result: StepResult, next_obs) -> None:
-        """Store the live slots' transitions; train every ``train_frequency`` simulator steps."""
-        config = self.config
-        self.buffer.add(obs[live], action[live], result.reward[live], next_obs[live], result.terminated[live])
-        self.sim_steps += 1
-        if len(self.buffer) >= config.learning_starts and self.sim_steps % config.train_frequency == 0:
-            for _ in range(config.updates_per_train):
-                self.losses.append(self.learner.update(self.buffer.sample(config.batch_size)))
-
-
 def default_track_episodes(config: TrainConfig) -> tuple[int, ...]:
     """Early (half-way through exploration) and last episode."""
     early = min(config.episodes - 1, config.epsilon_decay_episodes // 2)
@@ -173,18 +221,22 @@ def train(
     learner = DQNLearner(
         network,
         learning_rate=config.learning_rate,
-        gamma=config.gamma,
+        gamma=config.gamma**config.n_step,
         double_dqn=config.double_dqn,
         loss=config.loss,
         max_grad_norm=config.max_grad_norm,
         target_update_period=config.target_update_period,
         tau=config.tau,
     )
-    agent = _Agent(config, learner, ReplayBuffer(config.replay_capacity, observation.size, rng), rng)
+    buffer = ReplayBuffer(config.replay_capacity, observation.size, rng)
+    agent = _Agent(config, learner, buffer, rng, observation, config.simulations_per_episode)
     sim = EncounterSimulator(scenario, config.simulations_per_episode, config.actions, config.reward)
     track_episodes = default_track_episodes(config) if track_episodes is None else track_episodes
     metrics: list[EpisodeMetrics] = []
     tracks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    best: tuple[tuple[float, float, float], int, dict] | None = None
+    checkpoint_rng = np.random.default_rng(config.eval_seed + 1)
+    checkpoint_set = scenario.sample(checkpoint_rng, config.checkpoint_encounters)
     env_steps = 0
     start = time.perf_counter()
 
@@ -199,7 +251,7 @@ def train(
         )
         agent.losses = []
         encounters = scenario.sample(rng, sim.num_encounters)
-        rollout = fly(sim, observation, encounters, learner.q_values, agent.choose, agent.observe)
+        rollout = run_episode(sim, observation, encounters, agent)
         env_steps += int(sim.steps.sum())
         if episode in track_episodes:
             tracks[episode] = (rollout.tracks, sim.present.copy())
@@ -213,22 +265,66 @@ def train(
             loss=float(np.mean(agent.losses)) if agent.losses else float("nan"),
             steps=rollout.steps,
         )
+        if _is_checkpoint(config, episode):
+            policy = as_policy(network, observation, config)
+            report = evaluate(PolicyController(policy), scenario, encounters=checkpoint_set)
+            network.train()
+            row.checkpoint_collisions = report.collisions
+            score = checkpoint_score(report)
+            if best is None or score >= best[0]:  # ties go to the later, longer-trained network
+                best = (score, episode, copy.deepcopy(network.state_dict()))
         metrics.append(row)
         bar.set_postfix(
             eps=f"{row.epsilon:.2f}", reward=f"{row.avg_reward:.1f}", success=f"{row.success_rate:.2f}"
         )
     seconds = time.perf_counter() - start
-    return TrainResult(config, scenario, observation, network.eval(), metrics, tracks, env_steps, seconds)
+    best_episode = config.episodes - 1
+    if best is not None:
+        best_episode = best[1]
+        network.load_state_dict(best[2])
+    return TrainResult(
+        config,
+        scenario,
+        observation,
+        network.eval(),
+        metrics,
+        tracks,
+        best_episode,
+        env_steps,
+        learner.updates,
+        seconds,
+    )
 
 
-def greedy_rollout(result: TrainResult, encounters: int, seed: int) -> Rollout:
-    """Fly ``encounters`` fresh encounters of the training scenario with the greedy policy."""
-    config = result.config
-    sim = EncounterSimulator(result.scenario, encounters, config.actions, config.reward)
-    encounter_set = result.scenario.sample(np.random.default_rng(seed), encounters)
+def _is_checkpoint(config: TrainConfig, episode: int) -> bool:
+    """Every ``checkpoint_every_episodes`` once exploration has ended, and the last episode."""
+    every = config.checkpoint_every_episodes
+    if not every:
+        return False
+    last = episode == config.episodes - 1
+    return last or (episode >= config.epsilon_decay_episodes and (episode + 1) % every == 0)
 
-    @torch.no_grad()
-    def q_values(obs: np.ndarray) -> np.ndarray:
-        return result.network(torch.from_numpy(obs)).numpy()
 
-    return fly(sim, result.observation, encounter_set, q_values, lambda q: q.argmax(axis=1))
+def as_policy(
+    network: QNetwork,
+    observation: ObservationSpec,
+    config: TrainConfig,
+    evaluation: dict | None = None,
+    training: dict | None = None,
+) -> Policy:
+    """The network as a policy with its metadata, as saved and as ``daa-eval`` flies it."""
+    metadata = PolicyMetadata(
+        observation=observation,
+        actions=config.actions,
+        dt_s=config.scenario.dt_s,
+        network=network.spec,
+        scenario=config.scenario.model_dump(mode="json"),
+        training=training or {},
+        evaluation=evaluation or {},
+    )
+    return Policy(network, metadata)
+
+
+def checkpoint_score(report: EvaluationReport) -> tuple[float, float, float]:
+    """Higher is better: fewest collisions, then success rate, then 1st-percentile separation."""
+    return (-report.collisions, report.success_rate, report.min_separation_m.p1)

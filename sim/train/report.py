@@ -12,10 +12,10 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from daa_service.policy.policy_file import PolicyMetadata, save_policy
+from daa_service.policy.policy_file import save_policy
 from sim.plots import save_tracks_figure
 from sim.simulator import RewardConfig
-from sim.train.loop import EpisodeMetrics, TrainResult
+from sim.train.loop import EpisodeMetrics, TrainResult, as_policy
 
 CONVERGENCE_WINDOW = 10
 CONVERGENCE_TOLERANCE = 0.05
@@ -97,21 +97,6 @@ def save_track_plots(path: Path, result: TrainResult, per_episode: int = 3) -> P
     return save_tracks_figure(path, panels)
 
 
-def policy_metadata(
-    result: TrainResult, evaluation: dict[str, Any], summary: dict[str, Any]
-) -> PolicyMetadata:
-    config = result.config
-    return PolicyMetadata(
-        observation=result.observation,
-        actions=config.actions,
-        dt_s=result.scenario.dt_s,
-        network=result.network.spec,
-        scenario=result.scenario.model_dump(mode="json"),
-        training={"config": config.model_dump(mode="json", exclude={"out", "policy_dir"}), **summary},
-        evaluation=evaluation,
-    )
-
-
 def write_outputs(result: TrainResult, evaluation: dict[str, Any]) -> dict[str, Any]:
     """Write everything into the output directory and the policy; return the run summary."""
     config = result.config
@@ -124,8 +109,10 @@ def write_outputs(result: TrainResult, evaluation: dict[str, Any]) -> dict[str, 
         "seconds": round(result.seconds, 2),
         "env_steps": result.env_steps,
         "env_steps_per_s": round(result.env_steps / result.seconds, 1),
+        "gradient_updates": result.gradient_updates,
         "convergence_episode": convergence_episode(rewards, config.reward),
         "final_success_rate_10": float(np.mean([m.success_rate for m in result.metrics[-10:]])),
+        "saved_episode": result.best_episode,
     }
     write_metrics(out / "metrics.csv", result.metrics)
     scenario = result.scenario.name
@@ -134,7 +121,9 @@ def write_outputs(result: TrainResult, evaluation: dict[str, Any]) -> dict[str, 
     save_curve(out / "q_value.png", episodes, q, "average max Q", f"{scenario}: Q-value per episode")
     if result.tracks:
         save_track_plots(out / "tracks.png", result)
-    save_policy(config.policy_path, result.network, policy_metadata(result, evaluation, summary))
+    training = {"config": config.model_dump(mode="json", exclude={"out", "policy_dir"}), **summary}
+    policy = as_policy(result.network, result.observation, config, evaluation, training)
+    save_policy(config.policy_path, result.network, policy.metadata)
     report = {"summary": summary, "evaluation": evaluation, "config": config.model_dump(mode="json")}
     (out / "summary.json").write_text(json.dumps(report, indent=2) + "\n")
     return report

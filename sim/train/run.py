@@ -4,12 +4,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from daa_service.policy.policy_file import Policy
 from sim.controllers import PolicyController
 from sim.evaluate import evaluate
 from sim.train.config import TrainConfig
-from sim.train.loop import TrainResult, train
-from sim.train.report import policy_metadata, write_outputs
+from sim.train.loop import TrainResult, as_policy, train
+from sim.train.report import write_outputs
 
 
 def evaluate_result(result: TrainResult) -> dict[str, Any]:
@@ -17,7 +16,7 @@ def evaluate_result(result: TrainResult) -> dict[str, Any]:
     config = result.config
     if config.eval_encounters == 0:
         return {}
-    policy = Policy(result.network, policy_metadata(result, {}, {}))
+    policy = as_policy(result.network, result.observation, config)
     report = evaluate(PolicyController(policy), result.scenario, config.eval_encounters, config.eval_seed)
     return {"seed": config.eval_seed, **report.model_dump(mode="json")}
 
