@@ -1,8 +1,8 @@
-"""``daa-service``: settings, policy and link checked in that order, then the service loop.
+"""``daa-service``: settings, signing key, policy and link checked in that order, then the service loop.
 
 Exit codes: 0 after SIGINT / SIGTERM (any override released first), 2 when the settings, the
-policy or the connection cannot be used (one message on stderr, before any link is opened for
-settings and policy problems).
+signing key, policy or the connection cannot be used (one message on stderr, before any link is
+opened for settings, key and policy problems).
 """
 
 from __future__ import annotations
@@ -85,9 +85,16 @@ def _serve(settings: ServiceSettings) -> int:
     from daa_service.link import LinkError, MavlinkLink
     from daa_service.policy import PolicyError, load_policy
     from daa_service.service import Service
+    from daa_service.signing import SigningError, load_signing_key
 
     torch.set_num_threads(1)
     log = structlog.get_logger("daa_service")
+    key = None
+    if settings.signing_key_file is not None:
+        try:
+            key = load_signing_key(settings.signing_key_file)
+        except SigningError as error:
+            raise StartupError(str(error)) from None
     path = settings.policy or default_policy(settings)
     try:
         policy = load_policy(path)
@@ -95,7 +102,11 @@ def _serve(settings: ServiceSettings) -> int:
         raise StartupError(str(error)) from None
     try:
         link = MavlinkLink(
-            settings.mavlink, settings.system_id, settings.component_id, settings.receive_buffer_bytes
+            settings.mavlink,
+            settings.system_id,
+            settings.component_id,
+            settings.receive_buffer_bytes,
+            signing_key=key,
         )
     except LinkError as error:
         raise StartupError(str(error)) from None
@@ -112,6 +123,7 @@ def _serve(settings: ServiceSettings) -> int:
         dt_s=policy.metadata.dt_s,
         system_id=settings.system_id,
         component_id=settings.component_id,
+        signed=key is not None,
         pid=os.getpid(),
     )
     try:

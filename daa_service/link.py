@@ -17,6 +17,8 @@ os.environ["MAVLINK20"] = "1"  # before mavutil is imported: MAVLink 2 framing
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from daa_service.signing import Signing
+
 MAX_BATCH = 256
 """Most messages one ``recv`` returns, so the service keeps its wall-clock duties under a flood."""
 
@@ -39,10 +41,19 @@ class Link(Protocol):
 
 
 class MavlinkLink:
-    """A pymavlink connection (``udp:``, ``udpin:``, ``udpout:``, ``tcp:``, serial, …)."""
+    """A pymavlink connection (``udp:``, ``udpin:``, ``udpout:``, ``tcp:``, serial, …).
+
+    With ``signing_key`` (32 bytes) everything sent is signed and anything received without a
+    valid signature is refused (:mod:`daa_service.signing`; counts in ``signing.refused``).
+    """
 
     def __init__(
-        self, connection: str, system_id: int, component_id: int, receive_buffer_bytes: int | None = None
+        self,
+        connection: str,
+        system_id: int,
+        component_id: int,
+        receive_buffer_bytes: int | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         try:
             self._conn = mavutil.mavlink_connection(
@@ -59,6 +70,7 @@ class MavlinkLink:
         self._datagrams = isinstance(self._conn, mavutil.mavudp)
         if receive_buffer_bytes is not None and isinstance(sock, socket.socket):
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer_bytes)
+        self.signing = Signing(self._conn.mav, signing_key) if signing_key is not None else None
         self.sent = 0
 
     def recv(self, timeout_s: float) -> list[Any]:

@@ -55,7 +55,7 @@ from daa_service.reports import (
     statustext,
 )
 from daa_service.settings import ServiceSettings
-from daa_service.tracks import OwnshipEstimator, OwnshipState, Projection, TrackTable
+from daa_service.tracks import OwnshipEstimator, OwnshipState, Projection, TrackTable, TrustRules
 
 HEARTBEAT_PERIOD_S = 1.0
 REBOOT_JUMP_S = 2.0
@@ -84,7 +84,15 @@ class Service:
         self.decoder = Decoder(s.own_icao, s.track_stale_s, s.cooperative_traffic, own_system=s.system_id)
         self.decoder.autopilot_system = s.autopilot_system_id
         self.ownship = OwnshipEstimator()
-        self.tracks = TrackTable(s.max_tracks, s.track_stale_s, s.horizon_s, s.vertical_threshold_m)
+        trust = TrustRules(
+            s.jump_tolerance_m,
+            s.distrust_s,
+            s.untrusted_tracks == "use",
+            s.ownship_echo_distance_m,
+            s.ownship_echo_vertical_m,
+            s.ownship_echo_speed_mps,
+        )
+        self.tracks = TrackTable(s.max_tracks, s.track_stale_s, s.horizon_s, s.vertical_threshold_m, trust)
         self.alerter = Alerter(
             CpaDetector(s.horizon_s, s.vertical_threshold_m),
             low=Threshold(s.low_time_s, s.low_distance_m),
@@ -185,6 +193,11 @@ class Service:
             self._status(MAV_SEVERITY_INFO, "DAA: ownship state fresh, resuming")
         own = self.ownship.fix(fix)
         projection = self.tracks.project(own)
+        if self.tracks.newly_flagged:
+            flagged = self.tracks.newly_flagged
+            self.log.warning(
+                "implausible_tracks", count=len(flagged), ids=[f"{k[1]:06X}" for k in flagged[:5]]
+            )
         self.alerts = self.alerter.update(now, projection)
         event = self.engagement.update(now, self.alerts.worst)
         if event is EngagementEvent.ENGAGE:
@@ -345,9 +358,12 @@ class Service:
         self.log.info("stopped", **self.stats())
 
     def stats(self) -> dict[str, Any]:
+        signing = getattr(self.link, "signing", None)
         return {
             "counters": dict(self.counters),
             "dropped": dict(self.decoder.dropped + self.tracks.dropped),
+            "flagged": dict(self.tracks.flagged),
+            "signing_refused": dict(signing.refused) if signing is not None else None,
             "tracks": len(self.tracks),
         }
 

@@ -58,6 +58,26 @@ class ServiceSettings(BaseSettings):
     own_icao: IcaoAddress | None = Field(
         default=None, description="Our ADS-B address; its reports are ignored."
     )
+    signing_key_file: Path | None = Field(
+        default=None,
+        description="MAVLink 2 signing key file (32 raw bytes or 64 hex characters, owner-only "
+        "permissions): sign what is sent, refuse what is not signed with it.",
+    )
+    untrusted_tracks: Literal["ignore", "use"] = Field(
+        default="ignore",
+        description="Tracks whose reports jump more than their velocity explains: ignore them, or use them.",
+    )
+    jump_tolerance_m: Positive = Field(
+        default=150.0, description="A report this far (plus timing slack) from its prediction is a jump."
+    )
+    distrust_s: Positive = Field(default=10.0, description="A track is untrusted this long after a jump.")
+    ownship_echo_distance_m: float = Field(
+        default=50.0, ge=0, description="Traffic this close horizontally to the ownship …"
+    )
+    ownship_echo_vertical_m: float = Field(default=100.0, ge=0, description="… and vertically …")
+    ownship_echo_speed_mps: float = Field(
+        default=3.0, ge=0, description="… and this close in velocity is the ownship itself: dropped."
+    )
     cooperative_traffic: bool = Field(
         default=True, description="Take GLOBAL_POSITION_INT of other systems as traffic."
     )

@@ -6,6 +6,16 @@ relative to the ownship (WGS-84, :mod:`daa_service.geodesy`). Tracks older than 
 dropped. The table holds at most ``max_tracks``; when full, a report of a new aircraft replaces
 the least threatening track (largest predicted miss distance, vertically separated ones first)
 if the newcomer is more threatening, and is dropped otherwise (decided at the next projection).
+
+Trust (:class:`TrustRules`). Plausibility: at each projection, a track's newest report is
+compared with its report at the previous projection, moved by the mean of the two reported
+velocities; a miss larger than ``jump_tolerance_m`` plus what timing and manoeuvring can explain
+(:data:`TIME_SLACK_S` of its speed, half :data:`MAX_TRAFFIC_ACCEL_MPS2` times the interval
+squared) flags the track, which stays untrusted for ``distrust_s`` after its last jump:
+untrusted tracks are left out of the projection (unless ``use_untrusted``) and evicted first.
+Ownship echo: a track within ``echo_distance_m`` horizontally and ``echo_vertical_m`` vertically
+(unknown altitude does not contradict) of the ownship, moving within ``echo_speed_mps`` of its
+velocity, is the ownship's own ADS-B out heard back (or rebroadcast); it is dropped.
 """
 
 from __future__ import annotations
@@ -24,6 +34,12 @@ MIN_COURSE_SPEED_MPS = 0.5
 """Below this ground speed the velocity gives no course; the heading is used instead."""
 VERTICAL_PENALTY_M = 1e6
 """Added to the threat score of vertically separated tracks so that they are evicted first."""
+UNTRUSTED_PENALTY_M = 2 * VERTICAL_PENALTY_M
+"""Added to the threat score of untrusted tracks: they are evicted before any other."""
+TIME_SLACK_S = 1.0
+"""Timing error a report's position may carry: ``tslc`` is whole seconds."""
+MAX_TRAFFIC_ACCEL_MPS2 = 20.0
+"""Largest acceleration of traffic (2 g) that plausibility allows between two reports."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,6 +100,18 @@ class OwnshipEstimator:
 
 
 @dataclass(frozen=True)
+class TrustRules:
+    """When a track is not believed (see the module docstring); distances m, speeds m/s, time s."""
+
+    jump_tolerance_m: float = 150.0
+    distrust_s: float = 10.0
+    use_untrusted: bool = False
+    echo_distance_m: float = 50.0
+    echo_vertical_m: float = 100.0
+    echo_speed_mps: float = 3.0
+
+
+@dataclass(frozen=True)
 class Projection:
     """Every track at the ownship's time, relative to the ownship (intruder minus ownship)."""
 
@@ -127,13 +155,19 @@ class TrackTable:
         stale_s: float = 5.0,
         horizon_s: float = 60.0,
         vertical_threshold_m: float = 300.0,
+        trust: TrustRules = TrustRules(),
     ) -> None:
         self.max_tracks = max_tracks
         self.stale_s = stale_s
         self.horizon_s = horizon_s
         self.vertical_threshold_m = vertical_threshold_m
+        self.trust = trust
         self.dropped: Counter[str] = Counter()
-        self._rows = np.empty((max_tracks, len(_FIELDS)))
+        self.flagged: Counter[str] = Counter()
+        """Tracks flagged, by reason (``implausible_jump``); they stay in the table, untrusted."""
+        self.newly_flagged: list[tuple[int, int]] = []
+        """Keys flagged by the latest :meth:`project`."""
+        self._rows = np.empty((max_tracks, _WIDTH))
         self._keys: list[tuple[int, int]] = []
         self._row_of: dict[tuple[int, int], int] = {}
         self._newcomers: dict[tuple[int, int], TrafficReport] = {}
@@ -148,6 +182,16 @@ class TrackTable:
     def keys(self) -> list[tuple[int, int]]:
         return list(self._keys)
 
+    @property
+    def waiting(self) -> int:
+        """Reports of new aircraft waiting for the next projection (at most ``max_tracks``)."""
+        return len(self._newcomers)
+
+    def untrusted(self, now_s: float) -> list[tuple[int, int]]:
+        """Keys of the tracks not trusted at vehicle time ``now_s``."""
+        jumped = now_s - self._rows[: len(self._keys), _JUMP_AT] < self.trust.distrust_s
+        return [key for key, bad in zip(self._keys, jumped.tolist(), strict=True) if bad]
+
     def clear(self) -> None:
         self._keys.clear()
         self._row_of.clear()
@@ -158,9 +202,11 @@ class TrackTable:
         key = report.key
         row = self._row_of.get(key)
         if row is None and len(self._keys) < self.max_tracks:
-            row = self._row_of[key] = len(self._keys)
+            self._rows[len(self._keys)] = _new_row(report)
+            self._row_of[key] = len(self._keys)
             self._keys.append(key)
-        elif row is None:
+            return True
+        if row is None:
             waiting = self._newcomers.get(key)
             if waiting is None and len(self._newcomers) >= self.max_tracks:
                 self.dropped["table_full"] += 1
@@ -170,10 +216,14 @@ class TrackTable:
                 return False
             self._newcomers[key] = report
             return True
-        elif report.time_s < self._rows[row, 0]:
+        track = self._rows[row]
+        if report.time_s < track[0]:
             self.dropped["out_of_order"] += 1
             return False
-        self._rows[row] = _row(report)
+        if not track[_UNCHECKED]:  # keep the report the next plausibility check starts from
+            track[_CHECKED] = track[_CHECKED_FROM]
+            track[_UNCHECKED] = 1.0
+        track[: len(_FIELDS)] = _row(report)
         return True
 
     def project(self, ownship: OwnshipState) -> Projection:
@@ -184,13 +234,17 @@ class TrackTable:
         if not fresh.all():
             self.dropped["stale"] += int((~fresh).sum())
             self._keep(rows[fresh], [key for key, ok in zip(self._keys, fresh.tolist(), strict=True) if ok])
+        self._check_plausibility()
         self._newcomers = {k: r for k, r in self._newcomers.items() if now - r.time_s <= self.stale_s}
         if not self._newcomers:  # a copy: the projection must not change with later reports
-            return _project(list(self._keys), self._rows[: len(self._keys)].copy(), ownship)
+            projection = _project(list(self._keys), self._rows[: len(self._keys)].copy(), ownship)
+            return self._screen(projection, ownship)
         keys = [*self._keys, *self._newcomers]
-        rows = np.concatenate([self._rows[: len(self._keys)], [_row(r) for r in self._newcomers.values()]])
+        new_rows = [_new_row(r) for r in self._newcomers.values()]
+        rows = np.concatenate([self._rows[: len(self._keys)], new_rows])
         projection = _project(keys, rows, ownship)
-        keep = np.sort(np.argsort(self._threat_scores(projection), kind="stable")[: self.max_tracks])
+        scores = self._threat_scores(projection, now - rows[:, _JUMP_AT] < self.trust.distrust_s)
+        keep = np.sort(np.argsort(scores, kind="stable")[: self.max_tracks])
         kept = np.zeros(len(keys), dtype=bool)
         kept[keep] = True
         held = len(self._keys)
@@ -198,26 +252,81 @@ class TrackTable:
         self.dropped["table_full"] += int((~kept[held:]).sum())
         self._newcomers.clear()
         self._keep(rows[keep], [keys[i] for i in keep.tolist()])
-        return projection.take(keep)
+        return self._screen(projection.take(keep), ownship)
+
+    def _check_plausibility(self) -> None:
+        """Flag tracks whose newest report is not where the previous one's velocity puts it."""
+        self.newly_flagged = []
+        rows = self._rows[: len(self._keys)]
+        index = np.flatnonzero(rows[:, _UNCHECKED])
+        if not index.size:
+            return
+        new, old = rows[index, : len(_FIELDS)], rows[index][:, _CHECKED]
+        rows[index, _UNCHECKED] = 0.0
+        interval = new[:, 0] - old[:, 0]
+        east, north = east_north_offset(old[:, 1], old[:, 2], new[:, 1], new[:, 2])
+        moved = 0.5 * (old[:, 3:5] + new[:, 4:6]) * interval[:, None]
+        miss = np.hypot(east - moved[:, 0], north - moved[:, 1])
+        speed = np.maximum(np.hypot(*old[:, 3:5].T), np.hypot(*new[:, 4:6].T))
+        allowed = (
+            self.trust.jump_tolerance_m + TIME_SLACK_S * speed + 0.5 * MAX_TRAFFIC_ACCEL_MPS2 * interval**2
+        )
+        jumped = index[miss > allowed]
+        if jumped.size:
+            rows[jumped, _JUMP_AT] = rows[jumped, 0]
+            self.flagged["implausible_jump"] += int(jumped.size)
+            self.newly_flagged = [self._keys[i] for i in jumped.tolist()]
+
+    def _screen(self, projection: Projection, ownship: OwnshipState) -> Projection:
+        """Drop ownship echoes from the table; leave untrusted tracks out (rows align with keys)."""
+        rule = self.trust
+        rows = self._rows[: len(self._keys)]
+        echo = (
+            (np.hypot(*projection.position.T) <= rule.echo_distance_m)
+            & (np.hypot(*projection.relative_velocity.T) <= rule.echo_speed_mps)
+            & ~(np.abs(projection.altitude_delta_m) > rule.echo_vertical_m)
+        )
+        if echo.any():
+            self.dropped["ownship_echo"] += int(echo.sum())
+            kept = np.flatnonzero(~echo)
+            self._keep(rows[kept], [self._keys[i] for i in kept.tolist()])
+            projection, rows = projection.take(kept), self._rows[: len(self._keys)]
+        trusted = ~(ownship.time_s - rows[:, _JUMP_AT] < rule.distrust_s)
+        if rule.use_untrusted or trusted.all():
+            return projection
+        return projection.take(np.flatnonzero(trusted))
 
     def _keep(self, rows: np.ndarray, keys: list[tuple[int, int]]) -> None:
         self._rows[: len(keys)] = rows
         self._keys = keys
         self._row_of = {key: i for i, key in enumerate(keys)}
 
-    def _threat_scores(self, projection: Projection) -> np.ndarray:
-        """Predicted miss distance within the horizon; vertically separated tracks score higher."""
+    def _threat_scores(self, projection: Projection, untrusted: np.ndarray) -> np.ndarray:
+        """Predicted miss distance within the horizon; vertically separated, then untrusted, score higher."""
         _, miss = closest_approach(projection.position, projection.relative_velocity, self.horizon_s)
         apart = np.abs(np.nan_to_num(projection.altitude_delta_m)) > self.vertical_threshold_m
-        return miss + VERTICAL_PENALTY_M * apart
+        return miss + VERTICAL_PENALTY_M * apart + UNTRUSTED_PENALTY_M * untrusted
 
 
 _FIELDS = ("time_s", "lat_deg", "lon_deg", "alt_m", "v_east_mps", "v_north_mps", "v_up_mps")
+# After the report's fields, each row holds the report the next plausibility check starts from
+# (time, lat, lon, v_east, v_north), whether a newer one arrived since, and the time of the last jump.
+_CHECKED_FROM = [0, 1, 2, 4, 5]
+_CHECKED = slice(len(_FIELDS), len(_FIELDS) + len(_CHECKED_FROM))
+_UNCHECKED = _CHECKED.stop
+_JUMP_AT = _UNCHECKED + 1
+_WIDTH = _JUMP_AT + 1
 
 
 def _row(r: TrafficReport) -> tuple[float, ...]:
     alt = np.nan if r.alt_m is None else r.alt_m
     return (r.time_s, r.lat_deg, r.lon_deg, alt, r.v_east_mps, r.v_north_mps, r.v_up_mps)
+
+
+def _new_row(r: TrafficReport) -> tuple[float, ...]:
+    """The row of a new track: its first report is where plausibility checks start; never jumped."""
+    row = _row(r)
+    return (*row, *(row[i] for i in _CHECKED_FROM), 0.0, -np.inf)
 
 
 def _project(keys: list[tuple[int, int]], rows: np.ndarray, ownship: OwnshipState) -> Projection:

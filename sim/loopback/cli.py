@@ -12,6 +12,7 @@ import signal
 import sys
 from pathlib import Path
 
+from daa_service.signing import SigningError, load_signing_key
 from sim.loopback.link import LinkError
 from sim.loopback.runner import ARDUPILOT_SITL_HOME, LoopbackConfig, LoopbackRun
 from sim.loopback.vehicle import VehicleLimits
@@ -84,6 +85,11 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         help="also fly the encounter in process with this policy and report it as in_process",
     )
+    parser.add_argument(
+        "--signing-key-file",
+        type=Path,
+        help="MAVLink 2 signing key file, as daa-service's (32 raw bytes or 64 hex characters, chmod 600)",
+    )
     parser.add_argument("--json", action="store_true", help="print only the result, as one JSON line")
     return parser
 
@@ -101,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             scenario, index = make_scenario(args.scenario), None
         encounter = select_encounter(scenario, args.seed, index)
+        key = load_signing_key(args.signing_key_file) if args.signing_key_file else None
         config = LoopbackConfig(
             mavlink=args.mavlink,
             speedup=args.speedup,
@@ -109,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
             limits=VehicleLimits(turn_rate_rad_s=math.radians(args.turn_rate_deg_s)),
             system_id=args.system_id,
             wait_for_service_s=args.wait_for_service,
+            signing_key=key,
         )
         reference = None
         if args.reference_policy is not None:
@@ -116,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         run = LoopbackRun(config, scenario, encounter, log)
         signal.signal(signal.SIGTERM, _interrupt)
         result = run.run()
-    except (ScenarioError, UsageError, LinkError) as error:
+    except (ScenarioError, UsageError, LinkError, SigningError) as error:
         print(f"daa-sim: {error}", file=sys.stderr)
         return 2
     identity = {"scenario": scenario.name, "seed": None if args.encounters_file else args.seed}

@@ -27,6 +27,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from daa_service import mavlink_units as units
 from daa_service.geodesy import offset_to_lat_lon
+from daa_service.signing import Signing
 
 AUTOPILOT_COMPONENT = 1
 ADSB_COMPONENT = mavlink.MAV_COMP_ID_ADSB
@@ -128,6 +129,10 @@ class VehicleLink:
         self.origin_lat, self.origin_lon, self.altitude_m = origin
         self.ignored = 0
         """Messages addressed to this vehicle that it does not act on."""
+
+    def enable_signing(self, key: bytes) -> None:
+        """MAVLink 2 signing of both components' messages; unsigned input is refused."""
+        self.signing = [Signing(self.conn.mav, key), Signing(self.adsb, key)]
 
     def close(self) -> None:
         self.conn.close()

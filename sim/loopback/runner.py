@@ -72,6 +72,8 @@ class LoopbackConfig:
     """Longest wall wait for an answer at a decision instant while the service is heard but not commanding."""
     decision_period_s: float | None = None
     """Period of the service's decisions; the scenario's ``dt_s`` when unset."""
+    signing_key: bytes | None = None
+    """MAVLink 2 signing key (32 bytes): sign everything sent, refuse unsigned input."""
 
 
 @dataclass
@@ -122,6 +124,8 @@ class LoopbackRun:
         self.link = VehicleLink(
             self.config.mavlink, self.config.system_id, self.config.vehicle, self.config.origin
         )
+        if self.config.signing_key is not None:
+            self.link.enable_signing(self.config.signing_key)
         started = time.monotonic()
         try:
             self._wait_for_service()
