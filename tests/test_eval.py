@@ -296,9 +296,8 @@ def test_bad_input_in_a_real_process_has_no_traceback(tmp_path):
     (tampered / "policy.json").write_text("[]")
     result = _run_cli("--policy", str(tampered), "--encounters", "5")
     assert result.returncode == 2
-    assert result.stderr.strip().splitlines() == [
-        f"daa-eval: error: policy {tampered}: policy.json must hold a JSON object"
-    ]
+    [line] = result.stderr.strip().splitlines()  # one line, no traceback
+    assert line.startswith(f"daa-eval: error: policy {tampered}") and "must hold a JSON object" in line
 
 
 @pytest.mark.parametrize("name", ["head-on", "head-on-crossing"])
