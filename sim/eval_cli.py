@@ -250,9 +250,9 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         print(f"daa-eval: plot written to {plot}", file=sys.stderr)
     if args.json:
         if args.compare is None:
-            print(json.dumps(reports[0].model_dump(mode="json")))
+            print(reports[0].model_dump_json())
         else:
-            by_name = {r.controller: r.model_dump(mode="json") for r in reports}
+            by_name = {r.controller: json.loads(r.model_dump_json()) for r in reports}
             shared = {"scenario": scenario.name, "encounters": len(encounters), "seed": seed}
             print(json.dumps({**shared, "controllers": by_name}))
     else:

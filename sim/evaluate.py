@@ -15,8 +15,9 @@ holds its heading. The figures (:class:`EvaluationReport`):
 * ``collision_rate`` and its 95 % Wilson score interval;
 * ``min_separation_m``: percentiles over encounters of the smallest range flown;
 * ``mean_path_stretch``: extra distance flown per metre of progress along the intended course,
-  ``Σ(distance flown - progress along course) / Σ progress along course`` over all encounters
-  (a ratio of sums, so an encounter that turned back cannot divide by a near-zero progress);
+  ``Σ distance flown / Σ max(progress along course, 0) - 1`` over all encounters: a ratio of
+  sums, so one encounter with little progress cannot dominate; an encounter that ends behind its
+  start counts as no progress (all its distance was extra); infinite (JSON null) if none progressed;
 * ``mean_heading_deviation_deg``: per encounter the mean over its steps of ``|heading - course|``,
   averaged over encounters; ``mean_manoeuvres``: turning steps per encounter;
 * ``success_rate``: resolved and no collision in the whole flight;
@@ -94,7 +95,7 @@ class Percentiles(BaseModel):
 class EvaluationReport(BaseModel):
     """The figures of one controller on one set of encounters (the ``--json`` output)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", ser_json_inf_nan="null")
 
     controller: str
     scenario: str
@@ -201,7 +202,10 @@ def summarise(
     success = outcomes.resolved & ~outcomes.collision
     back = success & (np.nan_to_num(outcomes.time_to_course_s, nan=np.inf) <= recovery_s + 1e-9)
     p1, p50 = np.percentile(outcomes.min_separation_m, [1, 50])
-    along = outcomes.along_course_m.sum()
+    progress = np.maximum(outcomes.along_course_m, 0.0).sum()
+    flown = outcomes.distance_flown_m.sum()
+    # Progress along a line never exceeds the distance flown, so stretch >= 0 but for rounding.
+    stretch = max(0.0, float(flown / progress - 1.0)) if progress > 0 else math.inf
     return EvaluationReport(
         controller=controller,
         scenario=scenario,
@@ -212,8 +216,7 @@ def summarise(
         collision_rate=collisions / n,
         collision_rate_ci95=wilson_interval(collisions, n),
         min_separation_m=Percentiles(p1=float(p1), p50=float(p50)),
-        # Never below 0 (progress along a line cannot exceed the distance flown) but for rounding.
-        mean_path_stretch=max(0.0, float((outcomes.distance_flown_m.sum() - along) / along)),
+        mean_path_stretch=stretch,
         mean_heading_deviation_deg=float(np.degrees(outcomes.mean_heading_deviation_rad.mean())),
         mean_manoeuvres=float(outcomes.manoeuvres.mean()),
         success_rate=float(success.mean()),

@@ -77,6 +77,16 @@ def test_figures_of_a_known_flight():
     assert report.mean_final_cross_track_m == pytest.approx(10.0 * np.sin(headings).sum())
 
 
+def test_a_flight_that_ends_behind_its_start_made_no_progress():
+    """Eighteen right turns of 10°: the ownship ends flying back, 10 m behind where it started."""
+    ownship = np.array([[500.0, 10.0, 500.0, 0.0]])
+    encounters = Encounters(ownship, np.array([[[0.0, -10.0, 500.0, 0.0]]]), np.ones((1, 1), dtype=bool))
+    report, outcomes = evaluate_outcomes(_AlwaysRight(), HEAD_ON, encounters=encounters, recovery_s=17.0)
+    assert outcomes.along_course_m[0] == pytest.approx(-10.0)
+    assert report.mean_path_stretch == math.inf
+    assert json.loads(report.model_dump_json())["mean_path_stretch"] is None
+
+
 def test_a_collision_in_the_recovery_flight_counts():
     """A parked intruder behind the ownship resolves at once; circling then flies into it."""
     circling, one = _AlwaysRight(), np.ones((1, 1), dtype=bool)
