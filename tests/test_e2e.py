@@ -74,7 +74,7 @@ def service_port(module_spawn, udp_port):
 
 @pytest.mark.parametrize("vehicle", ["copter", "plane"])
 @pytest.mark.parametrize("scenario", ["head-on", "head-on-crossing"])
-def test_paper_scenarios_end_safe_match_in_process_and_collide_without_service(
+def test_paper_scenarios_avoid_match_in_process_and_collide_without_service(
     service_port, udp_port, scenario, vehicle
 ):
     port = service_port(scenario)
