@@ -156,7 +156,7 @@ class MessageLog:
 
     def vehicle_time_s(self, wall_s: float) -> float | None:
         """Vehicle time of the latest GLOBAL_POSITION_INT delivered to the service by ``wall_s``."""
-        fixes = self.find("to_service", "GLOBAL_POSITION_INT", before=wall_s)
+        fixes = self.find("to_service", "GLOBAL_POSITION_INT", before=math.nextafter(wall_s, math.inf))
         return units.ms_to_s(fixes[-1][1].time_boot_ms) if fixes else None
 
 
@@ -246,6 +246,12 @@ class Relay:
         self._thread = threading.Thread(target=self.run, name="daa-relay", daemon=True)
         self._thread.start()
         return self
+
+    def wait(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for the thread to end by itself; whether it has."""
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+        return self._thread is None or not self._thread.is_alive()
 
     def request_stop(self) -> None:
         """Ask the loop to end (safe from a signal handler)."""
