@@ -95,12 +95,6 @@ def test_paper_scenarios_avoid_match_in_process_and_collide_without_service(
         assert not unprotected["service_heard"] and unprotected["collision"], unprotected
 
 
-def test_a_service_in_yaw_mode_is_flown_too(service_port):
-    result = _fly(service_port("head-on", "--setpoint-mode", "yaw"), "head-on", 4, "copter")
-    assert result["outcome"] == "safe" and result["setpoints"]["condition_yaw"] > 0, result
-    assert result["setpoints"]["velocity"] == 0
-
-
 def test_outcome_is_the_same_at_speedup_2_and_20(service_port):
     port = service_port("head-on")
     slow = _fly(port, "head-on", 5, "copter", speedup=2.0)
@@ -112,7 +106,8 @@ def test_outcome_is_the_same_at_speedup_2_and_20(service_port):
 
 
 def test_through_mavproxy_the_encounter_still_ends_safe(service_port, udp_port, spawn, tmp_path):
-    service = service_port("head-on")
+    """MAVProxy routes both ways; the service commands in yaw mode (COMMAND_LONG and its ACK)."""
+    service = service_port("head-on", "--setpoint-mode", "yaw")
     front = udp_port()
     spawn(
         [str(Path(sys.executable).parent / "mavproxy.py"), "--master", f"udpin:127.0.0.1:{front}",
@@ -121,13 +116,14 @@ def test_through_mavproxy_the_encounter_still_ends_safe(service_port, udp_port, 
     )  # fmt: skip
     sim = spawn(
         [sys.executable, "-m", "sim.loopback", "--mavlink", f"udpout:127.0.0.1:{front}", "--seed", "6",
-         "--speedup", "10", "--wait-for-service", "30", "--json",
+         "--speedup", "20", "--wait-for-service", "30", "--json",
          "--reference-policy", str(_policy_dir("head-on"))]
     )  # fmt: skip
     out, err = sim.communicate(timeout=90)
     result = json.loads(out)
     assert sim.returncode == 0 and result["outcome"] == "safe" and result["service_heard"], err
-    assert result["setpoints"]["velocity"] > 0 and result["ignored_messages"] > 0  # MAVProxy's own requests
+    assert result["setpoints"]["condition_yaw"] > 0 and result["setpoints"]["velocity"] == 0
+    assert result["ignored_messages"] > 0  # MAVProxy's own requests to the vehicle
     assert result["in_process"]["collision"] is False
     assert abs(result["in_process"]["min_separation_difference_m"]) <= PARITY_TOLERANCE_M
 
