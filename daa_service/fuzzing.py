@@ -1,5 +1,8 @@
 """Hostile MAVLink input for fuzz tests and benchmarks (not used by the running service).
 
+:class:`TrafficFlood` is the other kind of hostility: many more intruders than the track table
+holds, reporting far faster than usual, with known closest approaches.
+
 :class:`HostileFrames` produces frames of five kinds: random bytes, bit-flipped valid frames,
 truncated valid frames, and well-formed messages with extreme values — every field of every
 message the service reads at 0, its type's minimum and maximum, and the MAVLink sentinels (for
@@ -14,9 +17,11 @@ import math
 import random
 from collections.abc import Iterator
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from daa_service.testing import ADSB_ALL_VALID
+from daa_service.geodesy import offset_to_lat_lon
+from daa_service.testing import ADSB_ALL_VALID, ScriptedVehicle
 
 KINDS = ("random_bytes", "bit_flipped", "truncated", "extreme_values", "duplicate_icao")
 _INT_RANGES = {
@@ -153,3 +158,76 @@ class HostileFrames:
 def _raw(value):
     """A field as its constructor takes it (pymavlink keeps char[] decoded as str)."""
     return value.encode() if isinstance(value, str) else value
+
+
+class TrafficFlood:
+    """Many intruders on straight lines whose closest approaches to the ownship are known in advance.
+
+    The ownship flies east at ``own_speed_mps`` from (``lat0``, ``lon0``). Intruder ``i`` closes
+    at 15-40 m/s to its closest approach 20-45 s after time 0, missing by ``miss_m[i]``: the first
+    ``threats`` by 0-100 m (collision courses), then ``apart`` vertically separated ones (1000 m
+    above) by 30-80 m, the rest by 1 km and more, each miss distinct. So the most threatening
+    ``n`` tracks (:meth:`most_threatening`) are known without the service's own arithmetic.
+    """
+
+    def __init__(
+        self,
+        intruders: int = 500,
+        threats: int = 10,
+        apart: int = 50,
+        seed: int = 0,
+        origin: tuple[float, float, float] = (47.0, 8.0, 500.0),
+        own_speed_mps: float = 12.0,
+    ) -> None:
+        rng = np.random.default_rng(seed)
+        self.origin = origin
+        self.vehicle = ScriptedVehicle()
+        self.icao = 0x100000 + np.arange(intruders)
+        self.miss_m = np.concatenate(
+            [
+                np.linspace(0.0, 100.0, threats),
+                30.0 + rng.permutation(apart),
+                1000.0 + 25.0 * rng.permutation(intruders - threats - apart),
+            ]
+        )
+        self.apart = np.zeros(intruders, dtype=bool)
+        self.apart[threats : threats + apart] = True
+        cpa_s = rng.uniform(25.0, 45.0, intruders)
+        cpa_s[:threats] = rng.uniform(20.0, 28.0, threats)
+        bearing = rng.uniform(0.0, 2.0 * np.pi, intruders)
+        towards = np.stack([np.sin(bearing), np.cos(bearing)], axis=1)
+        side = np.stack([towards[:, 1], -towards[:, 0]], axis=1)
+        self.relative_velocity = -rng.uniform(15.0, 40.0, (intruders, 1)) * towards
+        self.relative_start = -self.relative_velocity * cpa_s[:, None] + self.miss_m[:, None] * side
+        self.own_velocity = np.array([own_speed_mps, 0.0])
+        self.altitude_m = origin[2] + 1000.0 * self.apart
+
+    def most_threatening(self, n: int) -> set[int]:
+        """ICAOs of the ``n`` tracks a table of ``n`` must keep: vertically close ones by miss distance."""
+        order = np.lexsort((self.miss_m, self.apart))
+        return set(self.icao[order[:n]].tolist())
+
+    def fix(self, t: float) -> bytes:
+        lat, lon = self._lat_lon(self.own_velocity * t)
+        return self.vehicle.position(t, float(lat), float(lon), self.origin[2], *self.own_velocity)
+
+    def reports(self, t: float) -> list[bytes]:
+        """Every intruder's ADS-B report of its position at vehicle time ``t`` (tslc 0)."""
+        lat, lon = self._lat_lon(self.own_velocity * t + self.relative_start + self.relative_velocity * t)
+        velocity = self.relative_velocity + self.own_velocity
+        adsb = self.vehicle.adsb
+        return [
+            adsb(icao, la, lo, alt, ve, vn, tslc_s=0)
+            for icao, la, lo, alt, (ve, vn) in zip(
+                self.icao.tolist(),
+                lat.tolist(),
+                lon.tolist(),
+                self.altitude_m.tolist(),
+                velocity.tolist(),
+                strict=True,
+            )
+        ]
+
+    def _lat_lon(self, east_north: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lat0, lon0, _ = self.origin
+        return offset_to_lat_lon(lat0, lon0, east_north[..., 0], east_north[..., 1])

@@ -146,7 +146,10 @@ class TrackTable:
     the whole table at every ownship fix needs no Python loop over tracks. While the table is
     full, reports of new aircraft wait (at most ``max_tracks`` of them, the latest report of each)
     for the next :meth:`project`, which ranks tracks and newcomers together in one pass and keeps
-    the ``max_tracks`` most threatening.
+    the ``max_tracks`` most threatening. When the waiting room is full too, a newcomer takes the
+    place of the least threatening one waiting if it is more threatening by a rough estimate (flat
+    earth from the last ownship state, :func:`_rough_score`), so that no aircraft is starved by
+    others that happen to report before it.
     """
 
     def __init__(
@@ -171,6 +174,9 @@ class TrackTable:
         self._keys: list[tuple[int, int]] = []
         self._row_of: dict[tuple[int, int], int] = {}
         self._newcomers: dict[tuple[int, int], TrafficReport] = {}
+        self._rough: dict[tuple[int, int], float] = {}  # rough threat score of each newcomer
+        self._least: tuple[tuple[int, int], float] | None = None  # the least threatening waiting
+        self._own: OwnshipState | None = None
 
     def __len__(self) -> int:
         return len(self._keys)
@@ -195,7 +201,13 @@ class TrackTable:
     def clear(self) -> None:
         self._keys.clear()
         self._row_of.clear()
+        self._clear_newcomers()
+        self._own = None
+
+    def _clear_newcomers(self) -> None:
         self._newcomers.clear()
+        self._rough.clear()
+        self._least = None
 
     def update(self, report: TrafficReport) -> bool:
         """Take a report; False if it was dropped (older than what is held, or no room to wait)."""
@@ -207,15 +219,7 @@ class TrackTable:
             self._keys.append(key)
             return True
         if row is None:
-            waiting = self._newcomers.get(key)
-            if waiting is None and len(self._newcomers) >= self.max_tracks:
-                self.dropped["table_full"] += 1
-                return False
-            if waiting is not None and report.time_s < waiting.time_s:
-                self.dropped["out_of_order"] += 1
-                return False
-            self._newcomers[key] = report
-            return True
+            return self._wait(key, report)
         track = self._rows[row]
         if report.time_s < track[0]:
             self.dropped["out_of_order"] += 1
@@ -226,21 +230,46 @@ class TrackTable:
         track[: len(_FIELDS)] = _row(report)
         return True
 
+    def _wait(self, key: tuple[int, int], report: TrafficReport) -> bool:
+        """A report of a new aircraft while the table is full: wait for the next projection."""
+        waiting = self._newcomers.get(key)
+        if waiting is not None and report.time_s < waiting.time_s:
+            self.dropped["out_of_order"] += 1
+            return False
+        score = _rough_score(report, self._own, self.horizon_s, self.vertical_threshold_m)
+        if waiting is None and len(self._newcomers) >= self.max_tracks:
+            if self._least is None:
+                least = max(self._rough, key=self._rough.__getitem__)
+                self._least = (least, self._rough[least])
+            least, least_score = self._least
+            self.dropped["table_full"] += 1  # the newcomer's report, or the one it displaces
+            if score >= least_score:
+                return False
+            del self._newcomers[least], self._rough[least]
+            self._least = None
+        self._newcomers[key] = report
+        self._rough[key] = score
+        if self._least is not None and (key == self._least[0] or score > self._least[1]):
+            self._least = None
+        return True
+
     def project(self, ownship: OwnshipState) -> Projection:
         """Drop stale tracks, admit newcomers by threat, project every track to the ownship."""
         now = ownship.time_s
+        self._own = ownship
         rows = self._rows[: len(self._keys)]
         fresh = now - rows[:, 0] <= self.stale_s
         if not fresh.all():
             self.dropped["stale"] += int((~fresh).sum())
             self._keep(rows[fresh], [key for key, ok in zip(self._keys, fresh.tolist(), strict=True) if ok])
         self._check_plausibility()
-        self._newcomers = {k: r for k, r in self._newcomers.items() if now - r.time_s <= self.stale_s}
-        if not self._newcomers:  # a copy: the projection must not change with later reports
+        newcomers = {k: r for k, r in self._newcomers.items() if now - r.time_s <= self.stale_s}
+        self._clear_newcomers()
+        if not newcomers:  # a copy: the projection must not change with later reports
             projection = _project(list(self._keys), self._rows[: len(self._keys)].copy(), ownship)
             return self._screen(projection, ownship)
-        keys = [*self._keys, *self._newcomers]
-        new_rows = [_new_row(r) for r in self._newcomers.values()]
+        keys = [*self._keys, *newcomers]
+        new_rows = [_new_row(r) for r in newcomers.values()]
         rows = np.concatenate([self._rows[: len(self._keys)], new_rows])
         projection = _project(keys, rows, ownship)
         scores = self._threat_scores(projection, now - rows[:, _JUMP_AT] < self.trust.distrust_s)
@@ -250,7 +279,6 @@ class TrackTable:
         held = len(self._keys)
         self.dropped["evicted"] += int((~kept[:held]).sum())
         self.dropped["table_full"] += int((~kept[held:]).sum())
-        self._newcomers.clear()
         self._keep(rows[keep], [keys[i] for i in keep.tolist()])
         return self._screen(projection.take(keep), ownship)
 
@@ -327,6 +355,28 @@ def _new_row(r: TrafficReport) -> tuple[float, ...]:
     """The row of a new track: its first report is where plausibility checks start; never jumped."""
     row = _row(r)
     return (*row, *(row[i] for i in _CHECKED_FROM), 0.0, -np.inf)
+
+
+METRES_PER_DEGREE = 111_195.0
+"""Of a great circle on a sphere of the Earth's mean radius: :func:`_rough_score`'s flat earth."""
+
+
+def _rough_score(
+    report: TrafficReport, own: OwnshipState | None, horizon_s: float, vertical_threshold_m: float
+) -> float:
+    """The threat score of ``_threat_scores`` on a flat earth (metres, a fraction of a percent off
+    within 20 km), for ranking aircraft waiting for a place; 0 (first come) before any ownship state."""
+    if own is None:
+        return 0.0
+    north = (report.lat_deg - own.lat_deg) * METRES_PER_DEGREE
+    east = ((report.lon_deg - own.lon_deg + 180.0) % 360.0 - 180.0) * METRES_PER_DEGREE
+    east *= math.cos(math.radians(own.lat_deg))
+    v_east, v_north = report.v_east_mps - own.velocity[0], report.v_north_mps - own.velocity[1]
+    speed2 = v_east * v_east + v_north * v_north
+    t = min(max(-(east * v_east + north * v_north) / speed2, 0.0), horizon_s) if speed2 > 0 else 0.0
+    miss = math.hypot(east + v_east * t, north + v_north * t)
+    apart = report.alt_m is not None and abs(report.alt_m - own.alt_m) > vertical_threshold_m
+    return miss + VERTICAL_PENALTY_M * apart
 
 
 def _project(keys: list[tuple[int, int]], rows: np.ndarray, ownship: OwnshipState) -> Projection:

@@ -57,20 +57,22 @@ def test_full_table_keeps_the_most_threatening():
     for ident, miss in ((1, 0.0), (2, 100.0), (3, 400.0)):
         assert table.update(report(ident, 0.0, 1000.0, miss))
     table.project(ownship(0.0))
-    # Newcomers wait for the next projection, at most max_tracks of them.
+    # Newcomers wait for the next projection, at most max_tracks of them; when the waiting room is
+    # full, a newcomer takes the place of the least threatening one waiting (a rough estimate).
     assert table.update(report(4, 0.0, 1000.0, 50.0))  # more threatening than the 400 m one
     assert table.update(report(5, 0.0, 1000.0, 3000.0))  # less threatening than all
     assert table.update(report(6, 0.0, 1000.0, 20.0, alt=2000.0))  # close, but far above
-    assert not table.update(report(7, 0.0, 1000.0, 10.0))  # no more room to wait
+    assert table.update(report(7, 0.0, 1000.0, 10.0))  # takes the place of 6 (vertically apart)
+    assert not table.update(report(8, 0.0, 1000.0, 6000.0))  # less threatening than every one waiting
     assert table.update(report(2, 0.1, 1000.0, 100.0))  # known aircraft always update
     projection = table.project(ownship(0.2))
-    assert set(table.keys) == {(0, 1), (0, 2), (0, 4)}
-    assert projection.keys == [(0, 1), (0, 2), (0, 4)]
-    assert table.dropped == {"evicted": 1, "table_full": 3}
-    np.testing.assert_allclose(projection.position[2], [1000.0 - 10.0 * 0.2, 50.0], atol=0.05)
-    assert table.update(report(7, 0.5, 1000.0, 10.0))
+    assert set(table.keys) == {(0, 1), (0, 4), (0, 7)}
+    assert projection.keys == [(0, 1), (0, 4), (0, 7)]
+    assert table.dropped == {"evicted": 2, "table_full": 3}
+    np.testing.assert_allclose(projection.position[1], [1000.0 - 10.0 * 0.2, 50.0], atol=0.05)
+    assert table.update(report(2, 0.5, 1000.0, 100.0))  # waits again, and is still not threatening enough
     table.project(ownship(0.6))
-    assert (0, 7) in table and (0, 2) not in table and len(table) == 3
+    assert (0, 2) not in table and len(table) == 3
 
 
 def test_ownship_course_from_velocity_and_fallbacks():
