@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field
@@ -18,7 +18,7 @@ class NetworkSpec(BaseModel):
 
     input_size: int = Field(ge=1, description="Length of the observation vector.")
     output_size: int = Field(ge=2, description="Number of actions.")
-    hidden_layers: tuple[int, ...] = Field(
+    hidden_layers: tuple[Annotated[int, Field(ge=1)], ...] = Field(
         default=PAPER_HIDDEN_LAYERS, description="Units of each fully connected hidden layer."
     )
     activation: Literal["relu", "tanh"] = "relu"

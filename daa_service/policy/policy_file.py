@@ -108,7 +108,8 @@ def load_policy(path: str | Path) -> Policy:
         state = load_file(str(weights))
         network.load_state_dict(state, strict=True)
     except (SafetensorError, RuntimeError, OSError) as error:
-        raise PolicyError(f"policy {directory}: weights do not fit the recorded network: {error}") from None
+        problem = " ".join(str(error).split())  # torch lists each mismatch on a line of its own
+        raise PolicyError(f"policy {directory}: weights do not fit the recorded network: {problem}") from None
     return Policy(network, metadata)
 
 
