@@ -32,7 +32,7 @@ from sim.scenarios import load_encounter_file, make_scenario
 
 pytestmark = pytest.mark.timeout(120)
 
-LOSS_SPEEDUP = 10.0
+LOSS_SPEEDUP = 20.0
 LOSS_SEEDS = (0, 1, 2)
 JITTER_VEHICLE_S = 0.3
 MAV_SEVERITY_CRITICAL = 2
@@ -140,10 +140,10 @@ def test_ownship_feed_cut_for_3_s_mid_avoidance_stops_commanding_says_so_and_res
     log = MessageLog()
     scenario, encounter = long_head_on(tmp_path)
     with Relay(("127.0.0.1", 0), ("127.0.0.1", services["head-on"][0]), tap=log) as relay:
-        flight = Flight(relay.address[1], scenario, encounter)
+        flight = Flight(relay.address[1], scenario, encounter, speedup=5.0)
         flight.start()
         first = wait_for(lambda: setpoints(log), 30.0, "the first setpoint")[0][0]
-        time.sleep(max(0.0, first + 1.0 - time.monotonic()))  # 3 s of vehicle time into the avoidance
+        time.sleep(max(0.0, first + 0.6 - time.monotonic()))  # 3 s of vehicle time into the avoidance
         outage = relay.cut("to_service")  # everything the vehicle sends
         time.sleep(3.0)
         relay.restore(outage)
@@ -170,10 +170,10 @@ def test_adsb_lost_beyond_the_stale_limit_drops_the_track_and_reacquires_it(serv
     log = MessageLog()
     scenario, encounter = long_head_on(tmp_path)
     with Relay(("127.0.0.1", 0), ("127.0.0.1", port), tap=log) as relay:
-        flight = Flight(relay.address[1], scenario, encounter, speedup=5.0)
+        flight = Flight(relay.address[1], scenario, encounter, speedup=8.0)
         flight.start()
         first = wait_for(lambda: setpoints(log), 30.0, "the first setpoint")[0][0]
-        time.sleep(max(0.0, first + 0.6 - time.monotonic()))  # 3 s of vehicle time into the avoidance
+        time.sleep(max(0.0, first + 0.4 - time.monotonic()))  # 3 s of vehicle time into the avoidance
         outage = relay.cut("to_service", ["ADSB_VEHICLE"])
         cut_s = log.vehicle_time_s(outage.start)
         lost_for = TRACK_STALE_S + 3.0  # vehicle seconds
