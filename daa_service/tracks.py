@@ -292,7 +292,7 @@ class TrackTable:
         new, old = rows[index, : len(_FIELDS)], rows[index][:, _CHECKED]
         rows[index, _UNCHECKED] = 0.0
         interval = new[:, 0] - old[:, 0]
-        east, north = east_north_offset(old[:, 1], old[:, 2], new[:, 1], new[:, 2])
+        east, north = _local_offset(old[:, 1], old[:, 2], new[:, 1], new[:, 2])
         moved = 0.5 * (old[:, 3:5] + new[:, 4:6]) * interval[:, None]
         miss = np.hypot(east - moved[:, 0], north - moved[:, 1])
         speed = np.maximum(np.hypot(*old[:, 3:5].T), np.hypot(*new[:, 4:6].T))
@@ -355,6 +355,25 @@ def _new_row(r: TrafficReport) -> tuple[float, ...]:
     """The row of a new track: its first report is where plausibility checks start; never jumped."""
     row = _row(r)
     return (*row, *(row[i] for i in _CHECKED_FROM), 0.0, -np.inf)
+
+
+_WGS84_A = 6_378_137.0
+_WGS84_E2 = 6.694_379_990_14e-3
+
+
+def _local_offset(
+    ref_lat: np.ndarray, ref_lon: np.ndarray, lat: np.ndarray, lon: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """East and north (m) from the reference points, flat with the WGS-84 meridian and prime-vertical
+    radii at the reference: within 1 m of the geodesic at 1 km and 9 m at 3 km up to ±85° latitude.
+    For the plausibility of successive reports of one aircraft (a few km at most, 150 m tolerance),
+    at a tenth of the geodesic solver's cost; the projection uses :mod:`daa_service.geodesy`."""
+    phi = np.radians(ref_lat)
+    w2 = 1.0 - _WGS84_E2 * np.sin(phi) ** 2
+    meridian = _WGS84_A * (1.0 - _WGS84_E2) / w2**1.5
+    normal = _WGS84_A / np.sqrt(w2)
+    dlon = (lon - ref_lon + 180.0) % 360.0 - 180.0
+    return np.radians(dlon) * normal * np.cos(phi), np.radians(lat - ref_lat) * meridian
 
 
 METRES_PER_DEGREE = 111_195.0

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import structlog
 import torch
 
 os.environ["MAVLINK20"] = "1"
@@ -42,6 +43,13 @@ ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "head-on"
 LAT0, LON0, ALT = 47.0, 8.0, 500.0
 torch.set_num_threads(1)
+
+
+@pytest.fixture(autouse=True)
+def _logging_back_to_defaults():
+    """``cli.main`` configures structlog onto this test's captured stderr; later tests must not log there."""
+    yield
+    structlog.reset_defaults()
 
 
 def _report(icao: int, t: float, east: float, north: float, v_east: float, v_north: float) -> TrafficReport:
