@@ -144,12 +144,16 @@ def test_answers_go_back_to_the_vehicle_and_an_outage_cuts_one_message_type_of_o
     assert log.vehicle_time_s(time.monotonic()) == 1.5
 
     answering = relay_for(service)
+    service.sock.sendto(fix, answering.back.getsockname())  # before the vehicle spoke: nobody to tell
+    wait = time.monotonic() + 2.0
+    while not answering.stats()["to_vehicle"].get("no_vehicle_yet") and time.monotonic() < wait:
+        time.sleep(0.01)
     vehicle.sock.sendto(heartbeat, answering.address)
     service.payloads()
     service.sock.sendto(fix, service.senders[-1])  # the service answers whoever wrote to it
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:  # only the service is answered
         stranger.sendto(heartbeat, service.senders[-1])
-    assert vehicle.payloads() == [fix]
+    assert vehicle.payloads() == [fix] and answering.stats()["to_vehicle"]["no_vehicle_yet"] == 1
     answering.stop()
 
 

@@ -354,6 +354,9 @@ class Relay:
                 sock, address = self.back, self.target
             else:
                 sock, address = self.front, self._vehicle
+            if address is None:  # the service spoke before the vehicle did: nobody to send it to
+                state.counts["no_vehicle_yet"] += 1
+                continue
             try:
                 sock.sendto(data, address)
             except OSError:  # the peer's port closed (ICMP) or the socket buffer is full
