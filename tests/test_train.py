@@ -227,3 +227,19 @@ def test_checkpoints_keep_the_best_greedy_network(tmp_path):
     policy = as_policy(result.network, result.observation, config)
     again = evaluate(PolicyController(policy), result.scenario, 200, seed=config.eval_seed + 1)
     assert again.collisions == evaluated[result.best_episode]
+
+
+def test_reproduce_tabulates_runs_next_to_the_paper(tmp_path, capsys):
+    from sim.train import reproduce
+
+    for scenario in reproduce.PAPER_CONVERGENCE:
+        out = tmp_path / f"{scenario}-seed0"
+        args = ["--scenario", scenario, "--out", str(out), "--episodes", "2", "--eval-encounters", "20"]
+        assert main([*args, "--no-progress"]) == 0
+    capsys.readouterr()
+    assert reproduce.main(["--tabulate", "--seeds", "0", "--out", str(tmp_path)]) == 0
+    table = capsys.readouterr().out
+    assert "| head-on | ~30 | never (median never) | never (median never) |" in table
+    assert "| head-on-crossing | ~80 |" in table and "/20 |" in table
+    assert (tmp_path / "table.md").read_text().strip() == table.strip()
+    assert reproduce.main(["--tabulate", "--seeds", "1", "--out", str(tmp_path)]) == 2

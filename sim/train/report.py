@@ -21,6 +21,15 @@ CONVERGENCE_WINDOW = 10
 CONVERGENCE_TOLERANCE = 0.05
 
 
+def _good_windows(rewards, reward: RewardConfig, window: int, tolerance: float) -> np.ndarray:
+    """For each run of ``window`` episodes (by first episode): is its mean reward near the best?"""
+    rewards = np.asarray(rewards, dtype=float)
+    if len(rewards) < window:
+        return np.zeros(0, dtype=bool)
+    threshold = reward.safe - tolerance * (reward.safe - reward.collision)
+    return np.convolve(rewards, np.ones(window) / window, mode="valid") >= threshold
+
+
 def convergence_episode(
     rewards: list[float] | np.ndarray,
     reward: RewardConfig,
@@ -34,14 +43,21 @@ def convergence_episode(
     (with the paper's rewards ≥ -9.05: on average fewer than one collision in 20 encounters).
     Returns the first such ``e``, or ``None`` if the run never converged.
     """
-    rewards = np.asarray(rewards, dtype=float)
-    if len(rewards) < window:
-        return None
-    threshold = reward.safe - tolerance * (reward.safe - reward.collision)
-    rolling = np.convolve(rewards, np.ones(window) / window, mode="valid")  # window starting at i
-    failing = np.nonzero(rolling < threshold)[0]
-    first_good = 0 if len(failing) == 0 else int(failing[-1]) + 1
-    return first_good if first_good < len(rolling) else None
+    good = _good_windows(rewards, reward, window, tolerance)
+    failing = np.nonzero(~good)[0]
+    first = 0 if len(failing) == 0 else int(failing[-1]) + 1
+    return first if first < len(good) else None
+
+
+def first_reached_episode(
+    rewards: list[float] | np.ndarray,
+    reward: RewardConfig,
+    window: int = CONVERGENCE_WINDOW,
+    tolerance: float = CONVERGENCE_TOLERANCE,
+) -> int | None:
+    """The first episode whose run of ``window`` episodes meets the same bar (it may fall back later)."""
+    good = np.nonzero(_good_windows(rewards, reward, window, tolerance))[0]
+    return int(good[0]) if len(good) else None
 
 
 def write_metrics(path: Path, metrics: list[EpisodeMetrics]) -> None:
@@ -85,7 +101,7 @@ def save_curve(path: Path, episodes: np.ndarray, values: np.ndarray, ylabel: str
     return path
 
 
-def save_track_plots(path: Path, result: TrainResult, per_episode: int = 3) -> Path:
+def save_track_plots(path: Path, result: TrainResult, per_episode: int = 2) -> Path:
     """Tracks of the first ``per_episode`` encounters of each tracked episode, one panel each."""
     panels = []
     for episode, (tracks, present) in sorted(result.tracks.items()):
@@ -111,6 +127,7 @@ def write_outputs(result: TrainResult, evaluation: dict[str, Any]) -> dict[str, 
         "env_steps_per_s": round(result.env_steps / result.seconds, 1),
         "gradient_updates": result.gradient_updates,
         "convergence_episode": convergence_episode(rewards, config.reward),
+        "first_reached_episode": first_reached_episode(rewards, config.reward),
         "final_success_rate_10": float(np.mean([m.success_rate for m in result.metrics[-10:]])),
         "saved_episode": result.best_episode,
     }
