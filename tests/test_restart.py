@@ -24,7 +24,7 @@ from sim.loopback.relay import MessageLog, Relay
 pytestmark = pytest.mark.timeout(120)
 
 RE_ENGAGE_LIMIT_S = 2.0
-SPEEDUP = 3.0
+SPEEDUP = 4.0
 HELD_BACK = ("GLOBAL_POSITION_INT", "ATTITUDE", "ADSB_VEHICLE", "COMMAND_ACK")
 """What the vehicle sends but its heartbeat: held back while the service restarts."""
 
@@ -39,7 +39,7 @@ def test_kill_9_mid_avoidance_then_restart_re_engages_within_2_s_and_ends_safe(s
         flight = Flight(relay.address[1], scenario, encounter, speedup=SPEEDUP)
         flight.start()
         engaged = wait_for(lambda: setpoints(log), 30.0, "the first setpoint")[0][0]
-        time.sleep(max(0.0, engaged + 1.0 - time.monotonic()))  # 3 s of vehicle time into the avoidance
+        time.sleep(max(0.0, engaged + 3.0 / SPEEDUP - time.monotonic()))  # 3 s of vehicle time into the avoidance
         os.killpg(first.pid, signal.SIGKILL)
         assert first.wait(5) == -signal.SIGKILL
         killed = time.monotonic()
