@@ -7,7 +7,8 @@ a memory link and the shipped head-on policy. Reported: the largest track table 
 seen, how often the table held exactly the 50 most threatening (known from the geometry) before
 the first closest approach, decision latency (ownship fix → setpoint handled, engaged, decision
 instants: the whole handling of the fix, COLLISION reports included) and the cost of every fix,
-ADS-B reports handled per CPU second, memory, drops by
+ADS-B reports decoded and put in the table per CPU second (pymavlink parsing, done by the memory
+link on injection, is not in it), memory, drops by
 reason — beside the same service with 50 intruders at 1 Hz. Usage: ``python bench/flood.py``.
 """
 
@@ -27,6 +28,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench._machine import machine_info
+from bench.fuzz import rss_kib
 from daa_service.cli import configure_logging
 from daa_service.fuzzing import TrafficFlood
 from daa_service.link import MemoryLink
@@ -36,11 +38,6 @@ from daa_service.settings import ServiceSettings
 
 POLICY = Path(__file__).resolve().parent.parent / "policies" / "head-on"
 TICK_S = 0.1
-
-
-def rss_kib() -> int:
-    with open("/proc/self/status") as status:
-        return next(int(line.split()[1]) for line in status if line.startswith("VmRSS:"))
 
 
 def percentiles(values: list[float]) -> dict[str, float]:
@@ -109,7 +106,7 @@ def run(policy, intruders: int, reports_every: int, seconds: float, seed: int) -
         "held_the_most_threatening": f"{most_threatening_held}/{checked} fixes" if checked else None,
         "decision_latency_cpu": percentiles(decision_cpu),
         "every_fix_cpu": percentiles(fix_cpu),
-        "reports_handled_per_cpu_s": round(reports / report_cpu),
+        "reports_decoded_and_tracked_per_cpu_s": round(reports / report_cpu),
         "engagements": stats["counters"].get("engagements", 0),
         "dropped": stats["dropped"],
         "rss_growth_kib": rss_kib() - rss_start,
