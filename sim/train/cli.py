@@ -78,12 +78,19 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     for name in FLAGS:
         if getattr(args, name) is not None:
             overrides[name] = getattr(args, name)
-    for pair in args.set:
+    overrides.update(set_pairs(args.set))
+    return build_config(base, **overrides)
+
+
+def set_pairs(pairs: list[str]) -> dict[str, Any]:
+    """``--set KEY=VALUE`` pairs as dotted-key overrides; raise :class:`ConfigError` on a bad pair."""
+    overrides = {}
+    for pair in pairs:
         key, sep, text = pair.partition("=")
-        if not sep or not key:
+        if not sep or not key.strip():
             raise ConfigError(f"--set {pair!r}: expected KEY=VALUE")
         overrides[key.strip()] = _value(text.strip())
-    return build_config(base, **overrides)
+    return overrides
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -6,7 +6,8 @@ prints a Markdown table of the episode at which the reward first reached, and th
 which it stayed at, the best level (:mod:`sim.train.report`) next to the paper's, with the greedy
 policy's collisions on ``--eval-encounters`` encounters. ``--tabulate`` only re-reads the runs.
 Each run's directory (metrics, plots, policy) is kept under ``--out``; ``table.md`` and
-``results.json`` summarise them. ``--config`` trains with a TOML config instead of the defaults.
+``results.json`` summarise them. ``--config FILE.toml`` and ``--set KEY=VALUE`` (as for
+``daa-train``) change the protocol, e.g. ``--set epsilon_decay_episodes=15``.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from typing import Any
 from tqdm import tqdm
 
 from sim.simulator import RewardConfig
+from sim.train.cli import set_pairs
 from sim.train.config import ConfigError, build_config, read_toml
 from sim.train.report import convergence_episode, first_reached_episode, read_metrics
 from sim.train.run import run
@@ -32,12 +34,15 @@ def run_dir(out: Path, scenario: str, seed: int) -> Path:
     return out / f"{scenario}-seed{seed}"
 
 
-def train_all(seeds: list[int], out: Path, evaluations: int, base: dict[str, Any] | None = None) -> None:
+def train_all(
+    seeds: list[int], out: Path, evaluations: int, base: dict[str, Any] | None, overrides: dict[str, Any]
+) -> None:
     """Train every (scenario, seed) into its run directory under ``out``."""
     jobs = [(scenario, seed) for scenario in PAPER_CONVERGENCE for seed in seeds]
     for scenario, seed in tqdm(jobs, desc="reproduce", unit="run"):
         directory = run_dir(out, scenario, seed)
-        run(build_config(base, scenario=scenario, seed=seed, out=directory, eval_encounters=evaluations))
+        fixed = {"scenario": scenario, "seed": seed, "out": directory, "eval_encounters": evaluations}
+        run(build_config(base, **{**overrides, **fixed}))
 
 
 def result_row(directory: Path, scenario: str, seed: int) -> dict[str, Any]:
@@ -89,16 +94,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("runs/reproduce"))
     parser.add_argument("--eval-encounters", type=int, default=1000)
     parser.add_argument("--config", help="TOML config to train with instead of the paper defaults.")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="As for daa-train.")
     parser.add_argument("--tabulate", action="store_true", help="Only tabulate the runs already under --out.")
     args = parser.parse_args(argv)
     try:
         base = read_toml(args.config) if args.config else None
-        build_config(base)
+        overrides = set_pairs(args.set)
+        build_config(base, **overrides)
     except ConfigError as error:
         print(f"reproduce: {error}", file=sys.stderr)
         return 2
     if not args.tabulate:
-        train_all(args.seeds, args.out, args.eval_encounters, base)
+        train_all(args.seeds, args.out, args.eval_encounters, base, overrides)
     try:
         rows = [
             result_row(run_dir(args.out, scenario, seed), scenario, seed)
