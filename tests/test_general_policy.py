@@ -1,0 +1,52 @@
+"""The shipped general policy (policies/general): the relative-state observation, and it avoids.
+
+Figures on encounters of seed 1 (README: seed 0, 10,000 encounters): the bounds are the measured
+figures with a margin, and the geometric controller on the very same encounters is the baseline.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from daa_service.core.observation import RelativeStateSpec
+from daa_service.policy import load_policy
+from sim.controllers import GeometricController, PolicyController
+from sim.evaluate import evaluate
+from sim.scenarios import make_scenario
+
+GENERAL = Path(__file__).resolve().parent.parent / "policies" / "general"
+
+
+@pytest.fixture(scope="module")
+def policy():
+    return load_policy(GENERAL)
+
+
+def test_general_policy_uses_the_relative_state_of_three_intruders(policy):
+    assert isinstance(policy.observation, RelativeStateSpec)
+    assert policy.observation.max_intruders == 3
+    assert policy.metadata.training["config"]["scenario"]["name"] == "random"
+    assert policy.metadata.training["config"]["reward"]["safe_on_course_deg"] == 0.0
+
+
+def test_general_policy_beats_geometric_on_random_encounters_and_returns_to_course(policy):
+    scenario = make_scenario("random")
+    flown = evaluate(PolicyController(policy), scenario, num_encounters=1000, seed=1)
+    geometric = evaluate(GeometricController(), scenario, num_encounters=1000, seed=1)
+    assert geometric.collisions >= 80  # measured 94
+    assert flown.collisions <= geometric.collisions / 2  # measured 32
+    assert flown.back_on_course_rate >= 0.90  # measured 0.928
+    assert flown.mean_path_stretch <= 0.16  # measured 0.137 (geometric 0.069: not yet met)
+
+
+def test_general_policy_solves_head_on(policy):
+    report = evaluate(PolicyController(policy), make_scenario("head-on"), num_encounters=500, seed=1)
+    assert report.collisions == 0
+    assert report.min_separation_m.p1 > make_scenario("head-on").collision_distance_m
+
+
+def test_general_policy_mostly_solves_head_on_crossing(policy):
+    report = evaluate(PolicyController(policy), make_scenario("head-on-crossing"), num_encounters=500, seed=1)
+    assert report.collisions <= 12  # measured 7: the target (zero) is not met by this policy
