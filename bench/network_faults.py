@@ -9,11 +9,13 @@ p50 / min, and the engagement delay: vehicle time from the first ownship fix the
 the first setpoint the vehicle got (lost ADS-B reports and setpoints lengthen it).
 
 Restart: ``kill -9`` of the service 3 vehicle seconds into an avoidance (test_e2e's head-on from
-760 m, speedup 3), a new service on the same port; the relay holds the vehicle's messages until
-the new one answers, and the re-engagement delay is the vehicle (and wall) time from the first
-fix it got to its first setpoint, as in ``tests/test_restart.py``.
+760 m, speedup 3, lockstep on), a new service on the same port; the relay holds the vehicle's
+messages until the new one answers, and the re-engagement delay is the vehicle (and wall) time
+from the first fix it got to its first setpoint, as in ``tests/test_restart.py``; without loss
+and with 20 % loss both ways (plus the jitter above).
 
-Usage: ``python bench/network_faults.py [--seeds N] [--losses 0,0.1,0.2,0.4] [--restarts R]``;
+Usage: ``python bench/network_faults.py [--seeds N] [--losses 0,0.1,0.2,0.4] [--restarts R]
+[--restart-losses 0,0.2]``;
 prints one JSON object. The default run takes about 2-3 minutes.
 """
 
@@ -160,7 +162,7 @@ def loss_sweep(policies: dict[str, Path], losses: list[float], seeds: int) -> li
     return rows
 
 
-def restart_once(policy: Path, encounters: Path) -> dict:
+def restart_once(policy: Path, encounters: Path, loss: float, seed: int) -> dict:
     """One kill -9 and restart in the middle of an avoidance; the re-engagement delay."""
     port = free_port()
     first = start_service(port, policy)
@@ -168,7 +170,8 @@ def restart_once(policy: Path, encounters: Path) -> dict:
     log = MessageLog()
     second = None
     try:
-        with Relay(("127.0.0.1", 0), ("127.0.0.1", port), tap=log) as relay:
+        faults = Faults(loss=loss, jitter_s=JITTER_VEHICLE_S / RESTART_SPEEDUP)
+        with Relay(("127.0.0.1", 0), ("127.0.0.1", port), faults, seed=seed, tap=log) as relay:
             loopback = LoopbackConfig(
                 mavlink=f"udpout:127.0.0.1:{relay.address[1]}",
                 speedup=RESTART_SPEEDUP,
@@ -190,6 +193,7 @@ def restart_once(policy: Path, encounters: Path) -> dict:
         first_fix = log.find("to_service", "GLOBAL_POSITION_INT", after=held.end)[0][0]
         resumed = setpoint_walls(log, held.end)
         return {
+            "loss": loss,
             "outcome": flight.get("outcome"),
             "min_separation_m": flight.get("min_separation_m"),
             "restart_wall_s": round(held.end - killed, 3),
@@ -218,8 +222,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5, help="encounters per scenario and loss rate")
     parser.add_argument("--losses", default="0,0.1,0.2,0.4", help="comma-separated loss probabilities")
-    parser.add_argument("--restarts", type=int, default=2, help="kill -9 / restart repetitions")
+    parser.add_argument("--restarts", type=int, default=2, help="kill -9 / restart repetitions per loss")
+    parser.add_argument("--restart-losses", default="0,0.2", help="loss probabilities of the restart runs")
     args = parser.parse_args()
+    signal.signal(signal.SIGTERM, lambda _number, _frame: sys.exit(143))  # end the services on the way out
     policies = {
         n: ROOT / "policies" / n for n in SCENARIOS if (ROOT / "policies" / n / "policy.json").is_file()
     }
@@ -229,11 +235,17 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         encounters = Path(tmp) / "long.json"
         encounters.write_text(json.dumps(LONG_HEAD_ON))
-        restarts = [
-            restart_once(policies["head-on"], encounters)
-            for _ in tqdm(range(args.restarts), desc="restarts", file=sys.stderr)
+        runs = [
+            (float(loss), seed) for loss in args.restart_losses.split(",") for seed in range(args.restarts)
         ]
-    delays = [r["re_engagement_vehicle_s"] for r in restarts if r["re_engagement_vehicle_s"] is not None]
+        restarts = [
+            restart_once(policies["head-on"], encounters, loss, seed)
+            for loss, seed in tqdm(runs, desc="restarts", file=sys.stderr)
+        ]
+    by_loss: dict[float, list[float]] = {}
+    for r in restarts:
+        if r["re_engagement_vehicle_s"] is not None:
+            by_loss.setdefault(r["loss"], []).append(r["re_engagement_vehicle_s"])
     print(
         json.dumps(
             {
@@ -252,8 +264,7 @@ def main() -> None:
                     "speedup": RESTART_SPEEDUP,
                     "runs": restarts,
                     "re_engagement_vehicle_s": {
-                        "p50": percentile(delays, 50),
-                        "max": max(delays, default=None),
+                        str(loss): {"p50": percentile(d, 50), "max": max(d)} for loss, d in by_loss.items()
                     },
                     "safe": sum(r["outcome"] == "safe" for r in restarts),
                 },
