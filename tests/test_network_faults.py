@@ -136,6 +136,21 @@ def test_twenty_percent_loss_and_300_ms_jitter_both_ways_still_no_collision(serv
         assert counts["to_service"]["dropped_loss"] and counts["to_vehicle"]["dropped_loss"], counts
 
 
+def test_duplicated_and_reordered_datagrams_on_top_of_the_loss_still_no_collision(services):
+    hold = JITTER_VEHICLE_S / LOSS_SPEEDUP
+    faults = Faults(loss=0.2, jitter_s=hold, duplicate=0.2, reorder=0.2, reorder_hold_s=hold)
+    encounters = make_scenario("head-on")
+    with Relay(("127.0.0.1", 0), ("127.0.0.1", services["head-on"][0]), faults, seed=11) as relay:
+        flight = Flight(relay.address[1], encounters, select_encounter(encounters, 3),
+                        speedup=LOSS_SPEEDUP, lockstep_timeout_s=0.0, decision_grace_s=0.0)  # fmt: skip
+        flight.start()
+        result = flight.result()
+        counts = relay.stats()
+    assert result["setpoints"]["velocity"] > 0 and not result["collision"], result
+    for direction in ("to_service", "to_vehicle"):
+        assert counts[direction]["duplicated"] and counts[direction]["reordered"], counts
+
+
 def test_ownship_feed_cut_for_3_s_mid_avoidance_stops_commanding_says_so_and_resumes(services, tmp_path):
     log = MessageLog()
     scenario, encounter = long_head_on(tmp_path)
