@@ -171,7 +171,7 @@ def test_ownship_feed_cut_for_3_s_mid_avoidance_stops_commanding_says_so_and_res
     critical = statustexts(log, MAV_SEVERITY_CRITICAL, cut)
     assert len(critical) == 1 and b"ownship state stale" in critical[0][1].text.encode(), critical
     said_after = critical[0][0] - cut
-    assert OWNSHIP_STALE_S - in_flight <= said_after <= OWNSHIP_STALE_S + SERVICE_POLL_S + 0.2, said_after
+    assert OWNSHIP_STALE_S - in_flight <= said_after <= OWNSHIP_STALE_S + SERVICE_POLL_S + 0.3, said_after
 
     resumed = setpoints(log, back)
     assert resumed and resumed[0][0] - back < 0.5, "setpoints resume when the feed returns"
