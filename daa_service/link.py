@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import socket
 from collections import deque
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 os.environ["MAVLINK20"] = "1"  # before mavutil is imported: MAVLink 2 framing
 
@@ -25,6 +25,77 @@ MAX_BATCH = 256
 
 UDP_PEER_TIMEOUT_S = 10.0
 """A listening UDP link stops answering a peer it has not heard from for this long (one is kept)."""
+
+
+_ADSB = mavlink2.MAVLink_adsb_vehicle_message
+_ADSB_PAYLOAD = _ADSB.unpacker.size
+_ADSB_CRC_EXTRA = bytes([_ADSB.crc_extra])
+_ADSB_ID = _ADSB.id.to_bytes(3, "little")
+_MAVLINK2_MAGIC = 0xFD
+_HEADER, _CRC = 10, 2
+
+
+class AdsbFrame(NamedTuple):
+    """ADSB_VEHICLE as :func:`parse_datagram`'s fast path gives it: pymavlink's field names and values."""
+
+    ICAO_address: int
+    lat: int
+    lon: int
+    altitude: int
+    heading: int
+    hor_velocity: int
+    ver_velocity: int
+    flags: int
+    squawk: int
+    altitude_type: int
+    callsign: str
+    emitter_type: int
+    tslc: int
+    src_system: int
+    src_component: int
+
+    def get_type(self) -> str:
+        return "ADSB_VEHICLE"
+
+    def get_srcSystem(self) -> int:
+        return self.src_system
+
+    def get_srcComponent(self) -> int:
+        return self.src_component
+
+
+assert list(AdsbFrame._fields[:-2]) == _ADSB.ordered_fieldnames, "pymavlink's ADSB_VEHICLE layout changed"
+
+
+def parse_datagram(parser: Any, data: bytes, fast: bool = True) -> list[Any]:
+    """The messages of one datagram, through ``parser`` (a pymavlink ``MAVLink``).
+
+    Fast path (``fast`` and nothing left in the parser from earlier datagrams): a datagram that is
+    exactly one unsigned MAVLink 2 ADSB_VEHICLE frame with a valid checksum is unpacked directly
+    into an :class:`AdsbFrame` — the same fields and values pymavlink gives, without its
+    per-message machinery (a quarter of the cost). Everything else goes to pymavlink. Not for
+    signed links: unsigned frames must be refused there.
+    """
+    if fast and len(data) >= _HEADER + _CRC and data[0] == _MAVLINK2_MAGIC and not parser.buf_len():
+        length = data[1]
+        if (
+            data[2] == 0  # incompat flags: not signed
+            and data[7:10] == _ADSB_ID
+            and len(data) == _HEADER + length + _CRC
+            and length <= _ADSB_PAYLOAD
+            and _crc16(data[1 : _HEADER + length] + _ADSB_CRC_EXTRA) == data[-2] | data[-1] << 8
+        ):
+            fields = list(_ADSB.unpacker.unpack(data[_HEADER:-_CRC] + bytes(_ADSB_PAYLOAD - length)))
+            fields[10] = fields[10].split(b"\x00", 1)[0].decode("ascii", errors="replace")  # as pymavlink
+            return [AdsbFrame(*fields, data[5], data[6])]
+    return parser.parse_buffer(data) or []
+
+
+def _crc16(data: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX, by the C routine pymavlink uses when it has it."""
+    if mavlink2.mcrf4xx is not None:
+        return mavlink2.mcrf4xx(data, 0xFFFF)
+    return mavlink2.x25crc(data).crc
 
 
 class LinkError(Exception):
@@ -95,7 +166,7 @@ class MavlinkLink:
                 data = self._conn.recv()
                 if not data:
                     break
-                messages.extend(self._conn.mav.parse_buffer(data) or ())
+                messages.extend(parse_datagram(self._conn.mav, data, fast=self.signing is None))
             return messages
         while len(messages) < MAX_BATCH:
             message = self._conn.recv_msg()
@@ -120,7 +191,8 @@ class MemoryLink:
         self.sent_bytes: list[bytes] = []
 
     def inject(self, frame: bytes) -> None:
-        self._inbox.extend(self._parser.parse_buffer(frame) or [])
+        """Receive ``frame`` as one datagram (the parse path of a UDP :class:`MavlinkLink`)."""
+        self._inbox.extend(parse_datagram(self._parser, frame))
 
     def recv(self, timeout_s: float) -> list[Any]:
         messages = list(self._inbox)
