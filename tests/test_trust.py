@@ -323,20 +323,18 @@ def _copy_policy(tmp_path: Path) -> Path:
     return Path(shutil.copytree(POLICY, tmp_path / "policy"))
 
 
-def test_a_tampered_policy_stops_the_service_with_exit_2_before_the_link_opens(tmp_path, udp_port):
+def test_a_tampered_policy_stops_the_service_with_exit_2_before_the_link_opens(tmp_path, capsys):
+    """Through ``daa-service``'s ``main`` (test_service_settings runs the command as a process)."""
     policy = _copy_policy(tmp_path)
     weights = bytearray((policy / "weights.safetensors").read_bytes())
     weights[-1] ^= 0x01  # one bit of one weight
     (policy / "weights.safetensors").write_bytes(bytes(weights))
     with _taken_port() as port:
-        done = subprocess.run(
-            [sys.executable, "-m", "daa_service", "--policy", str(policy),
-             "--mavlink", f"udp:127.0.0.1:{port}"],
-            capture_output=True, text=True, timeout=60, cwd=ROOT,
-        )  # fmt: skip
-    assert done.returncode == 2, done.stderr
-    assert "does not match the SHA-256 recorded in its metadata (tampered or truncated)" in done.stderr
-    assert "Traceback" not in done.stderr and "cannot open" not in done.stderr
+        code = cli.main(["--policy", str(policy), "--mavlink", f"udp:127.0.0.1:{port}"])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "does not match the SHA-256 recorded in its metadata (tampered or truncated)" in err
+    assert "Traceback" not in err and "cannot open" not in err and err.count("\n") == 1
 
 
 class _Bomb:
