@@ -102,7 +102,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from sim.train.run import run  # torch and the simulator only once the config is valid
 
-    report = run(config, progress=not args.no_progress)
+    try:
+        report = run(config, progress=not args.no_progress)
+    except ConfigError as error:  # found only once training starts (e.g. a mismatched init_policy)
+        print(f"daa-train: {error}", file=sys.stderr)
+        return 2
     print(
         json.dumps(
             {

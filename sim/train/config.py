@@ -110,6 +110,10 @@ class TrainConfig(BaseModel):
     demonstrations: DemonstrationConfig | None = Field(
         default=None, description="Learning from demonstrations (sim.train.demonstrations; unset: none)."
     )
+    init_policy: Path | None = Field(
+        default=None,
+        description="Start from this policy's weights (same network and observation; unset: random).",
+    )
 
     # Beyond the paper: keep the best network seen
     checkpoint_every_episodes: int = Field(

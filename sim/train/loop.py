@@ -18,13 +18,13 @@ from tqdm import tqdm
 
 from daa_service.core.observation import ObservationSpec
 from daa_service.policy.network import NetworkSpec, QNetwork
-from daa_service.policy.policy_file import Policy, PolicyMetadata
+from daa_service.policy.policy_file import Policy, PolicyError, PolicyMetadata, load_policy
 from sim.controllers import PolicyController
 from sim.envs import default_observation
 from sim.evaluate import EvaluationReport, evaluate
 from sim.scenarios import Encounters, Scenario
 from sim.simulator import EncounterSimulator, StepResult
-from sim.train.config import TrainConfig
+from sim.train.config import ConfigError, TrainConfig
 from sim.train.demonstrations import Demonstrator
 from sim.train.dqn import DQNLearner, ReplayBuffer, epsilon_at
 from sim.train.nstep import NStepReturns
@@ -187,6 +187,19 @@ def run_episode(
     return Rollout(returns, collision, success, steps, q_sum / max(q_count, 1), np.stack(tracks))
 
 
+def _initial_weights(config: TrainConfig, observation: ObservationSpec, network: QNetwork) -> dict:
+    """The state dict of ``config.init_policy``; refuses one of another network or observation."""
+    try:
+        start = load_policy(config.init_policy)
+    except PolicyError as error:
+        raise ConfigError(f"init_policy: {error}") from None
+    if start.metadata.observation != observation or start.metadata.network != network.spec:
+        raise ConfigError(
+            f"init_policy {config.init_policy}: its network or observation differs from the config's"
+        )
+    return start.network.state_dict()
+
+
 def _positions(sim: EncounterSimulator) -> np.ndarray:
     picture = sim.picture()
     return np.concatenate([picture.own_position[:, None, :], picture.intruder_position], axis=1)
@@ -218,6 +231,8 @@ def train(
     scenario = config.scenario
     observation = config.observation or default_observation(scenario)
     network = QNetwork(network_spec(config, observation))
+    if config.init_policy is not None:
+        network.load_state_dict(_initial_weights(config, observation, network))
     learner = DQNLearner(
         network,
         learning_rate=config.learning_rate,
