@@ -170,6 +170,7 @@ def test_cli_run_writes_metrics_plots_and_a_policy_and_repeats_exactly(tmp_path,
         (["--set", "scenario.max_intruders_k=2"], "scenario.head-on.max_intruders_k: Extra inputs"),
         (["--set", "gamma"], "--set 'gamma': expected KEY=VALUE"),
         (["--config", "/nonexistent/train.toml"], "no such file"),
+        (["--out", "/proc/daa-train-run"], "cannot create /proc/daa-train-run"),
     ],
 )
 def test_bad_configuration_is_refused_with_one_clear_line(args, message, capsys):

@@ -100,6 +100,12 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as error:
         print(f"daa-train: {error}", file=sys.stderr)
         return 2
+    try:  # before training, not after it
+        for directory in (config.output_dir, config.policy_path):
+            directory.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        print(f"daa-train: cannot create {error.filename}: {error.strerror}", file=sys.stderr)
+        return 2
     from sim.train.run import run  # torch and the simulator only once the config is valid
 
     try:
