@@ -36,17 +36,13 @@ def test_general_policy_beats_geometric_on_random_encounters_and_returns_to_cour
     flown = evaluate(PolicyController(policy), scenario, num_encounters=1000, seed=1)
     geometric = evaluate(GeometricController(), scenario, num_encounters=1000, seed=1)
     assert geometric.collisions >= 80  # measured 94
-    assert flown.collisions <= geometric.collisions / 2  # measured 32
-    assert flown.back_on_course_rate >= 0.90  # measured 0.928
-    assert flown.mean_path_stretch <= 0.16  # measured 0.137 (geometric 0.069: not yet met)
+    assert flown.collisions <= geometric.collisions / 2  # measured 31
+    assert flown.back_on_course_rate >= 0.91  # measured 0.939
+    assert flown.mean_path_stretch <= 0.16  # measured 0.136 (geometric 0.069: not met)
 
 
-def test_general_policy_solves_head_on(policy):
-    report = evaluate(PolicyController(policy), make_scenario("head-on"), num_encounters=500, seed=1)
+@pytest.mark.parametrize("scenario", ["head-on", "head-on-crossing"])
+def test_general_policy_solves_the_paper_scenarios(policy, scenario):
+    report = evaluate(PolicyController(policy), make_scenario(scenario), num_encounters=500, seed=1)
     assert report.collisions == 0
-    assert report.min_separation_m.p1 > make_scenario("head-on").collision_distance_m
-
-
-def test_general_policy_mostly_solves_head_on_crossing(policy):
-    report = evaluate(PolicyController(policy), make_scenario("head-on-crossing"), num_encounters=500, seed=1)
-    assert report.collisions <= 12  # measured 7: the target (zero) is not met by this policy
+    assert report.min_separation_m.p1 > 2 * make_scenario(scenario).collision_distance_m  # measured 107+
