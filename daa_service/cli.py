@@ -7,6 +7,7 @@ opened for settings, key and policy problems).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import signal
@@ -45,6 +46,17 @@ def default_policy(settings: ServiceSettings) -> Path:
     raise StartupError(f"no shipped policy found in {where}; give --policy PATH or set {POLICIES_ENV}")
 
 
+class _StderrLogger:
+    """Writes each log line to ``sys.stderr`` as it is at that moment; a closed or broken stderr
+    loses the line rather than the service."""
+
+    def msg(self, message: str) -> None:
+        with contextlib.suppress(OSError, ValueError):
+            print(message, file=sys.stderr, flush=True)
+
+    debug = info = warning = warn = error = critical = exception = fatal = msg
+
+
 def configure_logging(settings: ServiceSettings) -> None:
     renderer = (
         structlog.processors.JSONRenderer()
@@ -58,7 +70,7 @@ def configure_logging(settings: ServiceSettings) -> None:
             renderer,
         ],
         wrapper_class=structlog.make_filtering_bound_logger(getattr(logging, settings.log_level.upper())),
-        logger_factory=structlog.PrintLoggerFactory(sys.stderr),
+        logger_factory=lambda *_: _StderrLogger(),
         cache_logger_on_first_use=True,
     )
 
