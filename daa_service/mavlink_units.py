@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
 INT32_MAX = 2**31 - 1
 UINT16_MAX = 2**16 - 1
 
@@ -53,3 +55,35 @@ def ms_to_s(value: int) -> float:
 
 def s_to_ms(value_s: float) -> int:
     return round(value_s * 1e3)
+
+
+def encode_adsb_vehicle(
+    mav: mavlink2.MAVLink,
+    icao: int,
+    lat_deg: float,
+    lon_deg: float,
+    alt_m: float,
+    v_east_mps: float,
+    v_north_mps: float,
+    callsign: bytes,
+    emitter_type: int,
+    tslc_s: int,
+    flags: int,
+) -> mavlink2.MAVLink_adsb_vehicle_message:
+    """ADSB_VEHICLE as ArduPilot's simulated receiver reports it: QNH altitude, no vertical speed,
+    squawk 1200; course and ground speed from the east/north velocity."""
+    return mav.adsb_vehicle_encode(
+        icao,
+        deg_to_deg_e7(lat_deg),
+        deg_to_deg_e7(lon_deg),
+        mavlink2.ADSB_ALTITUDE_TYPE_PRESSURE_QNH,
+        m_to_mm(alt_m),
+        rad_to_cdeg(math.atan2(v_east_mps, v_north_mps)),
+        m_to_cm(math.hypot(v_east_mps, v_north_mps)),
+        0,
+        callsign,
+        emitter_type,
+        tslc_s,
+        flags,
+        1200,
+    )

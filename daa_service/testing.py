@@ -71,20 +71,18 @@ class ScriptedVehicle:
         flags: int = ADSB_ALL_VALID,
     ) -> bytes:
         """ADSB_VEHICLE as ArduPilot's simulated receiver sends it (QNH altitude, squawk 1200)."""
-        message = self.receiver.adsb_vehicle_encode(
+        message = units.encode_adsb_vehicle(
+            self.receiver,
             icao,
-            units.deg_to_deg_e7(lat_deg),
-            units.deg_to_deg_e7(lon_deg),
-            mavlink2.ADSB_ALTITUDE_TYPE_PRESSURE_QNH,
-            units.m_to_mm(alt_m),
-            units.rad_to_cdeg(math.atan2(v_east_mps, v_north_mps)),
-            units.m_to_cm(math.hypot(v_east_mps, v_north_mps)),
-            0,
+            lat_deg,
+            lon_deg,
+            alt_m,
+            v_east_mps,
+            v_north_mps,
             f"T{icao & 0xFFFF:04X}".encode(),
             mavlink2.ADSB_EMITTER_TYPE_UAV,
             tslc_s,
             flags,
-            1200,
         )
         return message.pack(self.receiver)
 

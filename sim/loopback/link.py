@@ -176,23 +176,21 @@ class VehicleLink:
 
     def send_adsb(self, index: int, position, velocity) -> None:
         """One ADSB_VEHICLE for intruder ``index``: ``position`` (m) and ``velocity`` (m/s), east, north."""
-        lat, lon = self._lat_lon_e7(position[0], position[1])
-        east, north = float(velocity[0]), float(velocity[1])
-        self.adsb.adsb_vehicle_send(
+        lat, lon = offset_to_lat_lon(self.origin_lat, self.origin_lon, position[0], position[1])
+        message = units.encode_adsb_vehicle(
+            self.adsb,
             ICAO_BASE + index,
-            lat,
-            lon,
-            mavlink.ADSB_ALTITUDE_TYPE_PRESSURE_QNH,
-            units.m_to_mm(self.altitude_m),
-            units.rad_to_cdeg(math.atan2(east, north)),
-            units.m_to_cm(math.hypot(east, north)),
-            0,
+            float(lat),
+            float(lon),
+            self.altitude_m,
+            float(velocity[0]),
+            float(velocity[1]),
             f"INTR{index + 1}".encode(),
             mavlink.ADSB_EMITTER_TYPE_LIGHT,
             ADSB_TSLC_S,
             ADSB_FLAGS,
-            1200,
         )
+        self.adsb.send(message)
 
     def receive(self, deadline: float) -> Event | None:
         """The next event before the ``time.monotonic()`` deadline; None once it has passed."""
