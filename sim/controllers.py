@@ -38,6 +38,10 @@ action set, so they are compared on equal terms.
     little deviation avoidance needs. The search is not exhaustive over all sequences, so the
     oracle's collision rate is an upper bound on the fraction of encounters no controller can
     avoid; ``tests/test_controllers.py`` compares it with brute force on short encounters.
+``oracle-replanning``
+    The same planner run afresh from the current state at every step, keeping a wider clearance
+    (80 m): the teacher the general policy imitates (``sim.train.imitation``). Slower than
+    ``oracle`` (a plan per step), but its actions depend only on the current state.
 ``policy``
     A trained policy: observations from its own spec, batched greedy inference. It refuses a
     simulator whose time step or action set differs from the policy's.
@@ -53,10 +57,11 @@ import numpy as np
 
 from daa_service.core.actions import ActionSet
 from daa_service.core.geometry import closest_approach, rotate_clockwise, velocity_heading_rad, wrap_angle_rad
+from daa_service.core.observation import TrafficPicture
 from daa_service.policy import Policy, load_policy
 from sim.simulator import EncounterSimulator
 
-CONTROLLER_NAMES = ("policy", "straight", "geometric", "oracle")
+CONTROLLER_NAMES = ("policy", "straight", "geometric", "oracle", "oracle-replanning")
 _DISTANCE_TIE_M = 1e-3
 _ANGLE_TIE_RAD = 1e-9
 
@@ -197,16 +202,31 @@ class OracleController:
 
     name = "oracle"
 
-    def __init__(self, horizon_s: float = 60.0, beam_width: int = 16) -> None:
+    def __init__(
+        self, horizon_s: float = 60.0, beam_width: int = 16, clearance_m: float | None = None
+    ) -> None:
+        """``clearance_m``: the range a plan must keep to count as clear (default: the collision distance)."""
         self.horizon_s = horizon_s
         self.beam_width = beam_width
+        self.clearance_m = clearance_m
         self.plan = np.zeros((0, 0), dtype=np.int64)
         self.predicted_min_separation_m = np.zeros(0)
         self._straight = 0
 
     def reset(self, sim: EncounterSimulator) -> None:
-        flight = _Flight(*_own_state(sim), sim.present, sim.scenario.dt_s)
-        actions, clear_m = sim.actions, sim.scenario.collision_distance_m
+        self.plan_from(sim.picture(), sim.actions, sim.scenario.dt_s, sim.scenario.collision_distance_m)
+
+    def plan_from(self, picture: TrafficPicture, actions: ActionSet, dt_s: float, collision_m: float) -> None:
+        """Plan every encounter of ``picture`` from its current state (``self.plan``, row per encounter)."""
+        flight = _Flight(
+            picture.own_position,
+            picture.own_velocity,
+            picture.intruder_position,
+            picture.intruder_velocity,
+            picture.present,
+            dt_s,
+        )
+        clear_m = collision_m if self.clearance_m is None else self.clearance_m
         self._straight = actions.no_turn_index
         plan, value = self._family(flight, actions, clear_m)
         stuck = np.nonzero(value < clear_m)[0]
@@ -219,7 +239,7 @@ class OracleController:
             plan[stuck[better], :depth] = beam_plan[better]
             value[stuck[better]] = beam_value[better]
         self.plan, self.predicted_min_separation_m = self._with_return(
-            flight, plan, value, sim.intended_course_rad, actions, clear_m
+            flight, plan, value, picture.intended_course_rad, actions, clear_m
         )
 
     def act(self, sim: EncounterSimulator) -> np.ndarray:
@@ -343,6 +363,37 @@ class OracleController:
         return best_plan, best_value
 
 
+class ReplanningOracle:
+    """The oracle planning afresh from the current state at every step, with a wider clearance.
+
+    Its first planned action is what it flies, so it can label any state, including the ones a
+    learner reaches by its own mistakes (the teacher of ``sim.train.imitation``). Planning for a
+    ``clearance_m`` above the collision distance leaves a margin for a learner's errors; where no
+    plan keeps it, the oracle's fall-back (the plan of largest minimum range) applies.
+    """
+
+    name = "oracle-replanning"
+
+    def __init__(self, clearance_m: float = 80.0, horizon_s: float = 60.0, beam_width: int = 16) -> None:
+        self.planner = OracleController(horizon_s, beam_width, clearance_m)
+
+    def reset(self, sim: EncounterSimulator) -> None:
+        pass
+
+    def actions_for(self, picture: TrafficPicture, actions: ActionSet, dt_s: float) -> np.ndarray:
+        """The first planned action (N,) of every encounter of ``picture``."""
+        if len(picture.own_position) == 0:
+            return np.zeros(0, dtype=np.int64)
+        self.planner.plan_from(picture, actions, dt_s, self.planner.clearance_m)
+        return self.planner.plan[:, 0].copy()
+
+    def act(self, sim: EncounterSimulator) -> np.ndarray:
+        action = np.full(sim.num_encounters, sim.actions.no_turn_index, dtype=np.int64)
+        live = np.nonzero(~sim.done)[0]
+        action[live] = self.actions_for(sim.picture().take(live), sim.actions, sim.scenario.dt_s)
+        return action
+
+
 class PolicyController:
     """A trained policy flying greedily; refuses a simulator it was not trained for."""
 
@@ -393,4 +444,6 @@ def make_controller(name: str, policy: Policy | str | Path | None = None) -> Con
         return GeometricController()
     if name == "oracle":
         return OracleController()
+    if name == "oracle-replanning":
+        return ReplanningOracle()
     raise ControllerError(f"unknown controller {name!r} (choose from {', '.join(CONTROLLER_NAMES)})")

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from daa_service.core.observation import RelativePositionSpec, RelativeStateSpec, TrafficPicture
-from daa_service.policy import load_policy
+from daa_service.policy import load_policy, save_policy
 from daa_service.policy.network import NetworkSpec, QNetwork
 from sim.scenarios import make_scenario
 from sim.simulator import EncounterSimulator
@@ -15,6 +15,7 @@ from sim.train import build_config, train
 from sim.train.config import ConfigError, read_toml
 from sim.train.demonstrations import DemonstrationConfig, Demonstrator, large_margin_loss
 from sim.train.dqn import Batch, DQNLearner
+from sim.train.loop import as_policy
 from sim.train.nstep import NStepReturns
 from sim.train.shaping import ShapingConfig, shaping_term, threat_potential
 
@@ -115,16 +116,18 @@ def test_demonstrator_flies_only_its_share_of_the_slots():
     assert (action[2:] == 7).all() and (action[:2] < 5).all()
 
 
-GENERAL_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "general.toml"
-GENERAL_POLICY = Path(__file__).resolve().parent.parent / "policies" / "general"
+DQN_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "general-dqn.toml"
 
 
-def test_init_policy_starts_from_the_policy_weights_and_refuses_another_network():
-    base = read_toml(GENERAL_CONFIG)
+def test_init_policy_starts_from_the_policy_weights_and_refuses_another_network(tmp_path):
+    base = read_toml(DQN_CONFIG)
     quick = dict(episodes=1, simulations_per_episode=4, learning_starts=10**6, eval_encounters=0)
-    result = train(build_config(base, init_policy=str(GENERAL_POLICY), **quick))
-    start = load_policy(GENERAL_POLICY).network.state_dict()
+    first = build_config(base, **quick)
+    started = train(first)
+    save_policy(tmp_path, started.network, as_policy(started.network, started.observation, first).metadata)
+    result = train(build_config(base, init_policy=str(tmp_path), seed=7, **quick))
+    start = load_policy(tmp_path).network.state_dict()
     for name, tensor in result.network.state_dict().items():
         assert torch.equal(tensor, start[name]), name
     with pytest.raises(ConfigError, match="init_policy"):
-        train(build_config(base, init_policy=str(GENERAL_POLICY), hidden_layers=[32], **quick))
+        train(build_config(base, init_policy=str(tmp_path), hidden_layers=[32], **quick))

@@ -20,7 +20,13 @@ Two specs exist:
     presence flag (1 present, 0 padding; padding slots are all zeros). Slots take the most
     threatening intruders first: smallest predicted range within ``horizon_s`` under constant
     velocity, then nearest. A final element gives the ownship's heading offset from its intended
-    course, wrapped to [-180°, 180°) and divided by 180°.
+    course, wrapped to [-180°, 180°) and divided by 180°; with ``ownship_speed`` set, one more:
+    the ownship's ground speed / ``velocity_scale_mps`` (how far a turn swings the relative
+    velocity depends on it). With ``bands`` set (:class:`HeadingBands`), then one element per
+    candidate heading, as DAIDALUS draws its heading bands: the smallest predicted range to any
+    present intruder within ``horizon_s`` if the ownship flew that heading at its speed, capped at
+    ``bands.range_cap_m`` and divided by it. The candidates are the current heading plus each of
+    ``bands.offsets_deg``, then (``bands.course``) the intended course.
 """
 
 from __future__ import annotations
@@ -52,6 +58,17 @@ class TrafficPicture:
     intruder_position: np.ndarray  # (N, K, 2) m
     intruder_velocity: np.ndarray  # (N, K, 2) m/s
     present: np.ndarray  # (N, K) bool
+
+    def take(self, rows: np.ndarray | slice) -> TrafficPicture:
+        """The encounters ``rows`` of this picture."""
+        return TrafficPicture(
+            self.own_position[rows],
+            self.own_velocity[rows],
+            self.intended_course_rad[rows],
+            self.intruder_position[rows],
+            self.intruder_velocity[rows],
+            self.present[rows],
+        )
 
     @classmethod
     def single(
@@ -110,6 +127,39 @@ class RelativePositionSpec(_SpecBase):
         return values.reshape(len(values), -1).astype(np.float32)
 
 
+class HeadingBands(BaseModel):
+    """Predicted-miss features of candidate headings (see ``relative_state`` above)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    offsets_deg: tuple[float, ...] = Field(
+        default=tuple(float(d) for d in range(-90, 91, 5)),
+        min_length=1,
+        description="Candidate headings relative to the current one, degrees clockwise.",
+    )
+    course: bool = Field(default=True, description="Also the intended course as a candidate.")
+    range_cap_m: float = Field(default=500.0, gt=0, description="Predicted ranges are capped here, metres.")
+
+    @property
+    def size(self) -> int:
+        return len(self.offsets_deg) + int(self.course)
+
+    def build(self, picture: TrafficPicture, horizon_s: float) -> np.ndarray:
+        """The (N, size) band values of ``picture``."""
+        heading = velocity_heading_rad(picture.own_velocity)
+        offsets = np.broadcast_to(np.deg2rad(self.offsets_deg), (len(heading), len(self.offsets_deg)))
+        if self.course:
+            offsets = np.concatenate(
+                [offsets, wrap_angle_rad(picture.intended_course_rad - heading)[:, None]], 1
+            )
+        velocity = rotate_clockwise(picture.own_velocity[:, None, :], offsets)  # (N, B, 2)
+        rel_pos = (picture.intruder_position - picture.own_position[:, None, :])[:, None]  # (N, 1, K, 2)
+        rel_vel = picture.intruder_velocity[:, None] - velocity[:, :, None]  # (N, B, K, 2)
+        _, miss = closest_approach(rel_pos, rel_vel, horizon_s=horizon_s)
+        nearest = np.where(picture.present[:, None, :], miss, np.inf).min(axis=2, initial=np.inf)
+        return np.minimum(nearest, self.range_cap_m) / self.range_cap_m
+
+
 class RelativeStateSpec(_SpecBase):
     """The general observation: relative state in the heading frame, most threatening first."""
 
@@ -118,10 +168,13 @@ class RelativeStateSpec(_SpecBase):
     position_scale_m: float = Field(default=2000.0, gt=0, description="Metres per unit.")
     velocity_scale_mps: float = Field(default=50.0, gt=0, description="m/s per unit.")
     horizon_s: float = Field(default=60.0, gt=0, description="Look-ahead of the threat ordering.")
+    ownship_speed: bool = Field(default=False, description="Append the ownship's ground speed.")
+    bands: HeadingBands | None = Field(default=None, description="Append heading-band features.")
 
     @property
     def size(self) -> int:
-        return 5 * self.max_intruders + 1
+        bands = 0 if self.bands is None else self.bands.size
+        return 5 * self.max_intruders + 1 + int(self.ownship_speed) + bands
 
     def build(self, picture: TrafficPicture) -> np.ndarray:
         rel_pos = picture.intruder_position - picture.own_position[:, None, :]
@@ -139,7 +192,13 @@ class RelativeStateSpec(_SpecBase):
         )
         slots[~present] = 0.0
         offset = wrap_angle_rad(heading[:, 0] - picture.intended_course_rad) / np.pi
-        return np.concatenate([slots.reshape(len(slots), -1), offset[:, None]], axis=1).astype(np.float32)
+        parts = [slots.reshape(len(slots), -1), offset[:, None]]
+        if self.ownship_speed:
+            speed = np.hypot(picture.own_velocity[:, 0], picture.own_velocity[:, 1])
+            parts.append(speed[:, None] / self.velocity_scale_mps)
+        if self.bands is not None:
+            parts.append(self.bands.build(picture, self.horizon_s))
+        return np.concatenate(parts, axis=1).astype(np.float32)
 
 
 ObservationSpec = Annotated[RelativePositionSpec | RelativeStateSpec, Field(discriminator="kind")]

@@ -26,6 +26,24 @@ class ConfigError(ValueError):
     """A configuration that cannot be used; the message is meant for the user."""
 
 
+class ImitationConfig(BaseModel):
+    """The teacher and the supervised fit of DAgger (:mod:`sim.train.imitation`)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    clearance_m: float = Field(
+        default=80.0, gt=0, description="Range the teacher's plans keep from every intruder, metres."
+    )
+    teacher_episodes: int = Field(
+        default=1, ge=0, description="First episodes flown by the teacher; the network flies the rest."
+    )
+    epochs: int = Field(default=12, ge=1, description="Passes over the whole data set after each episode.")
+    recovery_s: float = Field(
+        default=30.0, ge=0, description="Seconds flown (and labelled) after each encounter is resolved."
+    )
+    workers: int = Field(default=1, ge=1, description="Processes that fly and label the encounters.")
+
+
 class TrainConfig(BaseModel):
     """Everything that determines a training run; the same config and seed give the same run."""
 
@@ -110,6 +128,12 @@ class TrainConfig(BaseModel):
     demonstrations: DemonstrationConfig | None = Field(
         default=None, description="Learning from demonstrations (sim.train.demonstrations; unset: none)."
     )
+    imitation: ImitationConfig | None = Field(
+        default=None,
+        description="Learn by imitating the replanning oracle (DAgger, sim.train.imitation) instead of "
+        "DQN; then episodes, simulations_per_episode, learning_rate and batch_size are DAgger's and "
+        "the DQN-only options do not apply (unset: DQN).",
+    )
     init_policy: Path | None = Field(
         default=None,
         description="Start from this policy's weights (same network and observation; unset: random).",
@@ -157,6 +181,12 @@ class TrainConfig(BaseModel):
     def _consistent(self) -> TrainConfig:
         if self.epsilon_end > self.epsilon_start:
             raise ValueError("epsilon_end must not exceed epsilon_start")
+        if self.imitation is not None:
+            dqn_only = [name for name in ("shaping", "demonstrations", "init_policy") if getattr(self, name)]
+            if dqn_only:
+                raise ValueError(
+                    f"imitation learns from its teacher; {', '.join(dqn_only)} apply to DQN only"
+                )
         return self
 
     @property

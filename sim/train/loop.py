@@ -56,6 +56,7 @@ class EpisodeMetrics:
     loss: float  # mean TD loss of the episode's updates (NaN before learning starts)
     steps: int
     checkpoint_collisions: float = float("nan")  # greedy collisions at a checkpoint evaluation
+    teacher_share: float = float("nan")  # imitation only: 1 if the teacher flew the episode, else 0
 
 
 @dataclass

@@ -7,6 +7,7 @@ from typing import Any
 from sim.controllers import PolicyController
 from sim.evaluate import evaluate
 from sim.train.config import TrainConfig
+from sim.train.imitation import train_by_imitation
 from sim.train.loop import TrainResult, as_policy, train
 from sim.train.report import write_outputs
 
@@ -23,5 +24,5 @@ def evaluate_result(result: TrainResult) -> dict[str, Any]:
 
 def run(config: TrainConfig, progress: bool = False) -> dict[str, Any]:
     """Train as ``config`` says and write the run directory and the policy; return the report."""
-    result = train(config, progress=progress)
+    result = (train if config.imitation is None else train_by_imitation)(config, progress=progress)
     return write_outputs(result, evaluate_result(result))

@@ -1,0 +1,277 @@
+"""Learning to avoid by imitating a planner: DAgger (Ross, Gordon and Bagnell, 2011).
+
+The teacher is :class:`~sim.controllers.ReplanningOracle`: it knows that the intruders fly
+straight, plans the smallest deviation that keeps ``clearance_m`` from all of them and the earliest
+turn back to the intended course, and replans from whatever state it is shown. Each episode:
+
+1. fly ``simulations_per_episode`` fresh encounters, plus ``recovery_s`` after each is resolved
+   (as ``daa-eval`` does, so the turn back is learnt too); the first ``teacher_episodes`` are
+   flown by the teacher, later ones by the network being trained;
+2. label every state visited with the teacher's action and add it to the data set, which keeps
+   every episode's states (the aggregation: the network learns what to do in the states *its own*
+   mistakes lead to, not only in the teacher's);
+3. train the network afresh on the whole data set: ``epochs`` passes of cross-entropy between its
+   outputs (the action scores the policy flies greedily) and the teacher's action, Adam at
+   ``learning_rate`` with a cosine decay, minibatches of ``batch_size``.
+
+With ``checkpoint_every_episodes`` the best network of the episodes (on fixed encounters) is kept,
+as DAgger's guarantee is for the best of its iterates. The episode rewards in metrics.csv are the
+scenario's rewards of the flights flown in step 1 (until each encounter ended), so they compare
+with a DQN run's; its ``teacher_share`` column says who flew. ``workers`` processes fly and label
+the encounters (split in contiguous chunks, so the data do not depend on the number of workers).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import multiprocessing
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+from tqdm import tqdm
+
+from daa_service.core.actions import ActionSet
+from daa_service.core.observation import ObservationSpec
+from daa_service.policy.network import NetworkSpec, QNetwork
+from sim.controllers import PolicyController, ReplanningOracle
+from sim.envs import default_observation
+from sim.evaluate import evaluate
+from sim.scenarios import Encounters, Scenario
+from sim.simulator import EncounterSimulator, RewardConfig
+from sim.train.config import ImitationConfig, TrainConfig
+from sim.train.loop import (
+    EpisodeMetrics,
+    TrainResult,
+    as_policy,
+    checkpoint_score,
+    network_spec,
+    seed_everything,
+)
+
+
+@dataclass
+class _Flights:
+    """What flying one chunk of encounters produced."""
+
+    observations: np.ndarray  # (M, size) every state visited
+    labels: np.ndarray  # (M,) the teacher's action in each
+    returns: np.ndarray  # (n,) scenario reward until each encounter ended
+    collision: np.ndarray  # (n,)
+    success: np.ndarray  # (n,) resolved with no collision
+    steps: int
+    tracks: np.ndarray  # (T + 1, n, 1 + K, 2)
+    present: np.ndarray  # (n, K)
+
+
+@dataclass(frozen=True)
+class _Job:
+    """Everything a worker needs to fly one chunk (plain data, so it pickles)."""
+
+    scenario: Scenario
+    actions: ActionSet
+    reward: RewardConfig
+    observation: ObservationSpec
+    imitation: ImitationConfig
+    encounters: Encounters
+    network: NetworkSpec | None  # None: the teacher flies
+    weights: dict | None
+
+
+def fly_and_label(job: _Job) -> _Flights:
+    """Fly ``job.encounters`` (teacher or network), labelling every state with the teacher's action."""
+    torch.set_num_threads(1)
+    network = None
+    if job.network is not None:
+        network = QNetwork(job.network)
+        network.load_state_dict(job.weights)
+        network.eval()
+    n, dt_s = len(job.encounters), job.scenario.dt_s
+    sim = EncounterSimulator(job.scenario, n, job.actions, job.reward)
+    sim.load(job.encounters)
+    teacher = ReplanningOracle(job.imitation.clearance_m)
+    recovery_steps = math.ceil(job.imitation.recovery_s / dt_s - 1e-9)
+    observations, labels = [], []
+    returns, collision = np.zeros(n), np.zeros(n, dtype=bool)
+    resolved_at = np.full(n, -1, dtype=np.int64)
+    tracks = [_positions(sim)]
+    while not sim.done.all():
+        live = np.nonzero(~sim.done)[0]
+        picture = sim.picture()
+        observation = job.observation.build(picture)[live]
+        label = teacher.actions_for(picture.take(live), job.actions, dt_s)
+        observations.append(observation)
+        labels.append(label)
+        action = np.full(n, job.actions.no_turn_index, dtype=np.int64)
+        if network is None:
+            action[live] = label
+        else:
+            with torch.no_grad():
+                action[live] = network(torch.from_numpy(observation)).argmax(dim=1).numpy()
+        result = sim.step(action)
+        returns += np.where(resolved_at < 0, result.reward, 0.0)
+        collision |= result.collision
+        newly = result.success & (resolved_at < 0)
+        resolved_at[newly] = sim.steps[newly]
+        recovering = (resolved_at >= 0) & (sim.steps - resolved_at < recovery_steps)
+        sim.done[recovering & ~result.collision & ~result.truncated] = False
+        tracks.append(_positions(sim))
+    return _Flights(
+        np.concatenate(observations),
+        np.concatenate(labels),
+        returns,
+        collision,
+        (resolved_at >= 0) & ~collision,
+        int(sim.steps.max()),
+        np.stack(tracks),
+        sim.present.copy(),
+    )
+
+
+def _positions(sim: EncounterSimulator) -> np.ndarray:
+    picture = sim.picture()
+    return np.concatenate([picture.own_position[:, None, :], picture.intruder_position], axis=1)
+
+
+def fit(
+    network: QNetwork,
+    observations: np.ndarray,
+    labels: np.ndarray,
+    epochs: int,
+    batch_size: int,
+    learning_rate: float,
+    generator: torch.Generator,
+) -> tuple[float, int]:
+    """Cross-entropy of the network's scores against ``labels``; (last epoch's mean loss, updates)."""
+    x, y = torch.from_numpy(observations), torch.from_numpy(labels)
+    optimiser = torch.optim.Adam(network.parameters(), lr=learning_rate)
+    per_epoch = math.ceil(len(x) / batch_size)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=epochs * per_epoch)
+    network.train()
+    for _ in range(epochs):
+        order = torch.randperm(len(x), generator=generator)
+        total = 0.0
+        for first in range(0, len(x), batch_size):
+            rows = order[first : first + batch_size]
+            loss = F.cross_entropy(network(x[rows]), y[rows])
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            schedule.step()
+            total += loss.item() * len(rows)
+    network.eval()
+    return total / len(x), epochs * per_epoch
+
+
+def train_by_imitation(
+    config: TrainConfig, progress: bool = False, track_episodes: tuple[int, ...] | None = None
+) -> TrainResult:
+    """DAgger as ``config.imitation`` says; keep the tracks of ``track_episodes`` (default: first, last)."""
+    imitation = config.imitation
+    if imitation is None:
+        raise ValueError("train_by_imitation needs config.imitation")
+    # Workers are forked before torch computes anything in this process.
+    pool = multiprocessing.get_context("fork").Pool(imitation.workers) if imitation.workers > 1 else None
+    try:
+        return _train(config, imitation, pool, progress, track_episodes)
+    finally:
+        if pool is not None:
+            pool.terminate()
+
+
+def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
+    rng = seed_everything(config.seed, config.torch_threads)
+    generator = torch.Generator().manual_seed(config.seed)
+    scenario = config.scenario
+    observation = config.observation or default_observation(scenario)
+    spec = network_spec(config, observation)
+    network = QNetwork(spec).eval()
+    track_episodes = (0, config.episodes - 1) if track_episodes is None else track_episodes
+    checkpoints = scenario.sample(np.random.default_rng(config.eval_seed + 1), config.checkpoint_encounters)
+    data_x: list[np.ndarray] = []
+    data_y: list[np.ndarray] = []
+    metrics: list[EpisodeMetrics] = []
+    tracks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    best: tuple[tuple[float, float, float], int, dict] | None = None
+    env_steps = updates = 0
+    start = time.perf_counter()
+    bar = tqdm(range(config.episodes), desc="daa-train (DAgger)", unit="ep", disable=not progress)
+    for episode in bar:
+        by_teacher = episode < imitation.teacher_episodes
+        encounters = scenario.sample(rng, config.simulations_per_episode)
+        jobs = [
+            _Job(
+                scenario,
+                config.actions,
+                config.reward,
+                observation,
+                imitation,
+                encounters.take(chunk),
+                None if by_teacher else spec,
+                None if by_teacher else network.state_dict(),
+            )
+            for chunk in _chunks(len(encounters), imitation.workers)
+        ]
+        flights = pool.map(fly_and_label, jobs) if pool is not None else [fly_and_label(job) for job in jobs]
+        data_x += [f.observations for f in flights]
+        data_y += [f.labels for f in flights]
+        env_steps += sum(len(f.labels) for f in flights)
+        if episode in track_episodes:
+            tracks[episode] = (flights[0].tracks, flights[0].present)
+
+        torch.manual_seed(config.seed + episode)
+        network = QNetwork(spec)
+        x, y = np.concatenate(data_x), np.concatenate(data_y)
+        loss, steps = fit(network, x, y, imitation.epochs, config.batch_size, config.learning_rate, generator)
+        updates += steps
+        with torch.no_grad():
+            mean_score = float(
+                network(torch.from_numpy(x[-len(flights[0].labels) :])).max(dim=1).values.mean()
+            )
+        returns = np.concatenate([f.returns for f in flights])
+        row = EpisodeMetrics(
+            episode=episode,
+            avg_reward=float(returns.mean()),
+            avg_q=mean_score,
+            epsilon=0.0,
+            success_rate=float(np.concatenate([f.success for f in flights]).mean()),
+            collision_rate=float(np.concatenate([f.collision for f in flights]).mean()),
+            loss=loss,
+            steps=max(f.steps for f in flights),
+            teacher_share=1.0 if by_teacher else 0.0,
+        )
+        if config.checkpoint_every_episodes and (episode + 1) % config.checkpoint_every_episodes == 0:
+            report = evaluate(
+                PolicyController(as_policy(network, observation, config)), scenario, encounters=checkpoints
+            )
+            row.checkpoint_collisions = report.collisions
+            score = checkpoint_score(report)
+            if best is None or score >= best[0]:
+                best = (score, episode, {k: v.clone() for k, v in network.state_dict().items()})
+        metrics.append(row)
+        bar.set_postfix(data=len(x), loss=f"{loss:.3f}", success=f"{row.success_rate:.3f}")
+    best_episode = config.episodes - 1
+    if best is not None:
+        best_episode = best[1]
+        network.load_state_dict(best[2])
+    return TrainResult(
+        config,
+        scenario,
+        observation,
+        network.eval(),
+        metrics,
+        tracks,
+        best_episode,
+        env_steps,
+        updates,
+        time.perf_counter() - start,
+    )
+
+
+def _chunks(n: int, parts: int) -> list[slice]:
+    """``parts`` contiguous slices covering range(n) (empty ones dropped)."""
+    bounds = np.linspace(0, n, parts + 1).round().astype(int)
+    return [slice(a, b) for a, b in itertools.pairwise(bounds) if b > a]
