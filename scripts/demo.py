@@ -1,9 +1,11 @@
-"""``make demo``: the detect-and-avoid service flying both paper encounters over real MAVLink.
+"""``make demo``: the detect-and-avoid service flying the paper's encounters and random traffic over MAVLink.
 
-For each paper scenario it starts ``daa-service`` with the scenario's shipped policy on an
-ephemeral UDP port of 127.0.0.1, flies the encounter of ``--seed`` with ``daa-sim`` (a copter,
-then a plane) against it, prints each outcome beside the in-process rollout of the same encounter
-and policy, and draws the tracks flown over MAVLink into ``demo-out/loopback-tracks.png``.
+For each scenario (the paper's head-on and head-on-crossing, then ``random``: 1–3 intruders from
+any bearing) it starts ``daa-service`` with ``--policy`` (default the service's default,
+``policies/general``) on an ephemeral UDP port of 127.0.0.1, flies the encounter of ``--seed``
+with ``daa-sim`` (a copter, then a plane) against it, prints each outcome beside the in-process
+rollout of the same encounter and policy, and draws the tracks flown over MAVLink into
+``demo-out/loopback-tracks.png``.
 Service logs, decision logs and the tracks (JSON) are kept in ``demo-out/`` too.
 Exit status 1 if any encounter collided.
 """
@@ -27,7 +29,7 @@ from sim.loopback.parity import PARITY_TOLERANCE_M  # noqa: E402
 from sim.plots import save_tracks_figure  # noqa: E402
 from sim.scenarios import make_scenario  # noqa: E402
 
-SCENARIOS = ("head-on", "head-on-crossing")
+SCENARIOS = ("head-on", "head-on-crossing", "random")
 VEHICLES = ("copter", "plane")
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
 
@@ -38,56 +40,49 @@ def free_udp_port() -> int:
         return sock.getsockname()[1]
 
 
-def policy_for(scenario: str) -> Path | None:
-    """The scenario's shipped policy, or None to let the service pick its default."""
-    path = ROOT / "policies" / scenario
-    return path if (path / "policy.json").is_file() else None
-
-
-def fly(scenario: str, vehicle: str, port: int, seed: int, speedup: float, out: Path) -> dict:
+def fly(scenario: str, vehicle: str, port: int, seed: int, speedup: float, out: Path, policy: Path) -> dict:
     tracks = out / f"{scenario}-{vehicle}-tracks.json"
-    policy = policy_for(scenario)
     command = [
         sys.executable, "-m", "sim.loopback", "--mavlink", f"udpout:127.0.0.1:{port}",
         "--scenario", scenario, "--seed", str(seed), "--vehicle", vehicle, "--speedup", str(speedup),
         "--wait-for-service", "30", "--json", "--tracks-file", str(tracks),
     ]  # fmt: skip
-    if policy is not None:
-        command += ["--reference-policy", str(policy)]
+    command += ["--reference-policy", str(policy)]
     done = subprocess.run(command, cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=300)
     if done.returncode not in (0, 1):
         raise SystemExit(f"demo: daa-sim failed ({done.returncode}): {done.stderr.strip()}")
     return json.loads(done.stdout) | {"tracks": json.loads(tracks.read_text())}
 
 
-def run_scenario(scenario: str, seed: int, speedup: float, out: Path) -> list[dict]:
+def run_scenario(scenario: str, seed: int, speedup: float, out: Path, policy: Path) -> list[dict]:
     port = free_udp_port()
-    policy = policy_for(scenario)
     command = [sys.executable, "-m", "daa_service", "--mavlink", f"udp:127.0.0.1:{port}"]
-    command += ["--decision-log", str(out / f"{scenario}-decisions.jsonl")]
-    if policy is not None:
-        command += ["--policy", str(policy)]
+    command += ["--decision-log", str(out / f"{scenario}-decisions.jsonl"), "--policy", str(policy)]
     with open(out / f"{scenario}-service.log", "w") as log:
         service = subprocess.Popen(command, cwd=ROOT, env=ENV, stdout=log, stderr=subprocess.STDOUT)
         try:
-            results = [fly(scenario, vehicle, port, seed, speedup, out) for vehicle in VEHICLES]
+            results = [fly(scenario, vehicle, port, seed, speedup, out, policy) for vehicle in VEHICLES]
         finally:
             service.terminate()
             service.wait(10)
     for result in results:
-        result["policy"] = str(policy.relative_to(ROOT)) if policy else "service default"
+        result["policy"] = str(policy.relative_to(ROOT)) if policy.is_relative_to(ROOT) else str(policy)
     return results
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seed", type=int, default=0, help="encounter seed of both scenarios")
+    parser.add_argument("--seed", type=int, default=0, help="encounter seed of every scenario")
+    parser.add_argument(
+        "--policy", type=Path, default=ROOT / "policies" / "general", help="policy the service flies"
+    )
     parser.add_argument("--speedup", type=float, default=10.0, help="vehicle seconds per wall second")
     parser.add_argument("--out", type=Path, default=ROOT / "demo-out")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
 
-    results = [r for scenario in SCENARIOS for r in run_scenario(scenario, args.seed, args.speedup, args.out)]
+    policy = args.policy.resolve()
+    results = [r for s in SCENARIOS for r in run_scenario(s, args.seed, args.speedup, args.out, policy)]
     header = (
         f"{'scenario':<17} {'vehicle':<7} {'policy':<26} {'outcome':<10} {'min sep (m)':>11} "
         f"{'in-process':>10} {'setpoints':>9} {'alerts':>6} {'latency p50':>11}"
