@@ -32,7 +32,8 @@ from daa_service.service import Service
 from daa_service.settings import ServiceSettings
 from daa_service.testing import ScriptedVehicle
 
-SHIPPED = Path(__file__).resolve().parent.parent / "policies" / "head-on"
+POLICIES = Path(__file__).resolve().parent.parent / "policies"
+SHIPPED = ("general", "head-on")  # the service's default, and a paper policy
 LAT0, LON0, ALT = 47.0, 8.0, 100.0
 
 
@@ -119,10 +120,13 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     configure_logging(ServiceSettings(log_level="error"))  # logs to stderr; stdout is the JSON
-    policies = {"paper-sized relative_state (3 slots), untrained": paper_sized_policy(RelativeStateSpec())}
-    if (SHIPPED / "policy.json").is_file():
-        policies = {"shipped policies/head-on": load_policy(SHIPPED)} | policies
-    else:
+    policies = {
+        f"shipped policies/{name}": load_policy(POLICIES / name)
+        for name in SHIPPED
+        if (POLICIES / name / "policy.json").is_file()
+    }
+    policies["paper-sized relative_state (3 slots), untrained"] = paper_sized_policy(RelativeStateSpec())
+    if not policies.keys() & {"shipped policies/head-on"}:
         policies["paper-sized relative_position, untrained"] = paper_sized_policy(RelativePositionSpec())
     results = {
         name: [measure(policy, n, args.decisions, args.seed) for n in (1, 10, 100)]
