@@ -44,12 +44,13 @@ from sim.scenarios import Encounters, Scenario
 from sim.simulator import EncounterSimulator, RewardConfig
 from sim.train.config import ImitationConfig, TrainConfig
 from sim.train.loop import (
+    BestCheckpoint,
     EpisodeMetrics,
     TrainResult,
     as_policy,
-    checkpoint_score,
     network_spec,
     seed_everything,
+    track_positions,
 )
 
 
@@ -97,7 +98,7 @@ def fly_and_label(job: _Job) -> _Flights:
     observations, labels = [], []
     returns, collision = np.zeros(n), np.zeros(n, dtype=bool)
     resolved_at = np.full(n, -1, dtype=np.int64)
-    tracks = [_positions(sim)]
+    tracks = [track_positions(sim)]
     while not sim.done.all():
         live = np.nonzero(~sim.done)[0]
         picture = sim.picture()
@@ -118,7 +119,7 @@ def fly_and_label(job: _Job) -> _Flights:
         resolved_at[newly] = sim.steps[newly]
         recovering = (resolved_at >= 0) & (sim.steps - resolved_at < recovery_steps)
         sim.done[recovering & ~result.collision & ~result.truncated] = False
-        tracks.append(_positions(sim))
+        tracks.append(track_positions(sim))
     return _Flights(
         np.concatenate(observations),
         np.concatenate(labels),
@@ -129,11 +130,6 @@ def fly_and_label(job: _Job) -> _Flights:
         np.stack(tracks),
         sim.present.copy(),
     )
-
-
-def _positions(sim: EncounterSimulator) -> np.ndarray:
-    picture = sim.picture()
-    return np.concatenate([picture.own_position[:, None, :], picture.intruder_position], axis=1)
 
 
 def fit(
@@ -195,7 +191,7 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
     data_y: list[np.ndarray] = []
     metrics: list[EpisodeMetrics] = []
     tracks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    best: tuple[tuple[float, float, float], int, dict] | None = None
+    best = BestCheckpoint()
     env_steps = updates = 0
     start = time.perf_counter()
     bar = tqdm(range(config.episodes), desc="daa-train (DAgger)", unit="ep", disable=not progress)
@@ -248,15 +244,10 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
                 PolicyController(as_policy(network, observation, config)), scenario, encounters=checkpoints
             )
             row.checkpoint_collisions = report.collisions
-            score = checkpoint_score(report)
-            if best is None or score >= best[0]:
-                best = (score, episode, {k: v.clone() for k, v in network.state_dict().items()})
+            best.offer(report, episode, network)
         metrics.append(row)
         bar.set_postfix(data=len(x), loss=f"{loss:.3f}", success=f"{row.success_rate:.3f}")
-    best_episode = config.episodes - 1
-    if best is not None:
-        best_episode = best[1]
-        network.load_state_dict(best[2])
+    best_episode = best.restore(network, config.episodes - 1)
     return TrainResult(
         config,
         scenario,

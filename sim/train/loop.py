@@ -168,7 +168,7 @@ def run_episode(
     collision = np.zeros(n, dtype=bool)
     success = np.zeros(n, dtype=bool)
     q_sum, q_count, steps = 0.0, 0, 0
-    tracks = [_positions(sim)]
+    tracks = [track_positions(sim)]
     obs = observation.build(sim.picture())
     while not sim.done.all():
         live = ~sim.done
@@ -182,7 +182,7 @@ def run_episode(
         returns += result.reward
         collision |= result.collision
         success |= result.success
-        tracks.append(_positions(sim))
+        tracks.append(track_positions(sim))
         obs = next_obs
         steps += 1
     return Rollout(returns, collision, success, steps, q_sum / max(q_count, 1), np.stack(tracks))
@@ -201,7 +201,8 @@ def _initial_weights(config: TrainConfig, observation: ObservationSpec, network:
     return start.network.state_dict()
 
 
-def _positions(sim: EncounterSimulator) -> np.ndarray:
+def track_positions(sim: EncounterSimulator) -> np.ndarray:
+    """Ownship then intruder positions (N, 1 + K, 2) of every slot, for track plots."""
     picture = sim.picture()
     return np.concatenate([picture.own_position[:, None, :], picture.intruder_position], axis=1)
 
@@ -250,7 +251,7 @@ def train(
     track_episodes = default_track_episodes(config) if track_episodes is None else track_episodes
     metrics: list[EpisodeMetrics] = []
     tracks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    best: tuple[tuple[float, float, float], int, dict] | None = None
+    best = BestCheckpoint()
     checkpoint_rng = np.random.default_rng(config.eval_seed + 1)
     checkpoint_set = scenario.sample(checkpoint_rng, config.checkpoint_encounters)
     env_steps = 0
@@ -286,18 +287,12 @@ def train(
             report = evaluate(PolicyController(policy), scenario, encounters=checkpoint_set)
             network.train()
             row.checkpoint_collisions = report.collisions
-            score = checkpoint_score(report)
-            if best is None or score >= best[0]:  # ties go to the later, longer-trained network
-                best = (score, episode, copy.deepcopy(network.state_dict()))
+            best.offer(report, episode, network)
         metrics.append(row)
         bar.set_postfix(
             eps=f"{row.epsilon:.2f}", reward=f"{row.avg_reward:.1f}", success=f"{row.success_rate:.2f}"
         )
     seconds = time.perf_counter() - start
-    best_episode = config.episodes - 1
-    if best is not None:
-        best_episode = best[1]
-        network.load_state_dict(best[2])
     return TrainResult(
         config,
         scenario,
@@ -305,7 +300,7 @@ def train(
         network.eval(),
         metrics,
         tracks,
-        best_episode,
+        best.restore(network, config.episodes - 1),
         env_steps,
         learner.updates,
         seconds,
@@ -339,6 +334,27 @@ def as_policy(
         evaluation=evaluation or {},
     )
     return Policy(network, metadata)
+
+
+class BestCheckpoint:
+    """The best network of the checkpoint evaluations by :func:`checkpoint_score`; ties go to the later."""
+
+    def __init__(self) -> None:
+        self.score: tuple[float, float, float] | None = None
+        self.episode = -1
+        self.state: dict = {}
+
+    def offer(self, report: EvaluationReport, episode: int, network: QNetwork) -> None:
+        score = checkpoint_score(report)
+        if self.score is None or score >= self.score:  # the later network has trained longer
+            self.score, self.episode, self.state = score, episode, copy.deepcopy(network.state_dict())
+
+    def restore(self, network: QNetwork, last_episode: int) -> int:
+        """Load the best network into ``network``; its episode (``last_episode`` if none was offered)."""
+        if self.score is None:
+            return last_episode
+        network.load_state_dict(self.state)
+        return self.episode
 
 
 def checkpoint_score(report: EvaluationReport) -> tuple[float, float, float]:
