@@ -18,9 +18,15 @@ INTRUDER_COLOURS = ("tab:red", "tab:orange", "tab:purple", "tab:brown", "tab:pin
 
 
 def draw_tracks(ax, scenario: Scenario, ownship: np.ndarray, intruders: np.ndarray, title: str = "") -> None:
-    """Draw the area, the ownship track (T, 2) and intruder tracks (T, K, 2) on ``ax``."""
+    """Draw the ownship track (T, 2), intruder tracks (T, K, 2) and the area on ``ax``.
+
+    An area far larger than the tracks (the random scenario's) is left out, so the view fits them.
+    """
     width, height = scenario.area_m
-    ax.add_patch(plt.Rectangle((0, 0), width, height, fill=False, ls=":", color="grey"))
+    points = np.concatenate([ownship.reshape(-1, 2), intruders.reshape(-1, 2)])
+    extent = float(np.ptp(points, axis=0).max()) if len(points) else 0.0
+    if max(width, height) <= 4.0 * extent:
+        ax.add_patch(plt.Rectangle((0, 0), width, height, fill=False, ls=":", color="grey"))
     ax.plot(ownship[:, 0], ownship[:, 1], color="tab:blue", label="ownship")
     ax.plot(*ownship[-1], "o", color="tab:blue")
     ax.add_patch(
