@@ -211,7 +211,7 @@ def _slot_indices(key: np.ndarray, slots: int) -> tuple[np.ndarray, np.ndarray]:
     """
     order = np.argsort(key, axis=1, kind="stable")[:, :slots]
     if order.shape[1] < slots:
-        order = np.pad(order, ((0, 0), (0, slots - order.shape[1])))
+        order = np.concatenate([order, np.zeros((len(order), slots - order.shape[1]), dtype=order.dtype)], 1)
     filled = np.isfinite(np.take_along_axis(key, order, axis=1))
     filled &= np.arange(slots)[None, :] < key.shape[1]
     return np.where(filled, order, 0), filled
