@@ -43,7 +43,7 @@ from daa_service.core.actions import ActionSet
 from daa_service.core.geometry import heading_to_unit, velocity_heading_rad, wrap_angle_rad
 from sim.controllers import Controller
 from sim.scenarios import Encounters, Scenario
-from sim.simulator import EncounterSimulator
+from sim.simulator import EncounterSimulator, RewardConfig
 
 WILSON_Z95 = 1.959963984540054
 """Standard normal quantile of 0.975."""
@@ -78,6 +78,7 @@ class Outcomes:
     mean_heading_deviation_rad: np.ndarray
     time_to_course_s: np.ndarray  # from resolution to heading within tolerance; nan if never
     final_cross_track_m: np.ndarray
+    returns: np.ndarray  # summed simulator rewards until resolution (or the end of the flight)
 
     def __len__(self) -> int:
         return len(self.collision)
@@ -126,14 +127,16 @@ def rollout(
     course_tolerance_deg: float = 5.0,
     bar: tqdm | None = None,
     on_step: Callable[[EncounterSimulator], None] | None = None,
+    reward: RewardConfig | None = None,
 ) -> Outcomes:
     """Fly ``controller`` through ``encounters`` in one simulator; per-encounter outcomes.
 
     ``bar`` (a tqdm progress bar) advances by each encounter whose flight ends; ``on_step`` sees
-    the simulator after loading and after every step.
+    the simulator after loading and after every step; ``reward`` is the simulator's (default the
+    paper's), which only ``Outcomes.returns`` reads.
     """
     n = len(encounters)
-    sim = EncounterSimulator(scenario, n, actions)
+    sim = EncounterSimulator(scenario, n, actions, reward)
     sim.load(encounters)
     controller.reset(sim)
     if on_step is not None:
@@ -148,8 +151,10 @@ def rollout(
     late_collision = np.zeros(n, dtype=bool)
     finished = np.zeros(n, dtype=bool)
     time_to_course = np.full(n, np.nan)
+    returns = np.zeros(n)
     while not finished.all():
         result = sim.step(controller.act(sim))
+        returns += np.where(resolved_at < 0, result.reward, 0.0)
         newly = result.success & (resolved_at < 0)
         resolved_at[newly] = sim.steps[newly]
         resolved = resolved_at >= 0
@@ -184,6 +189,7 @@ def rollout(
         mean_heading_deviation_rad=sim.heading_deviation_sum_rad / np.maximum(sim.steps, 1),
         time_to_course_s=time_to_course,
         final_cross_track_m=np.abs(np.sum(flown_to * normal, axis=1)),
+        returns=returns,
     )
 
 

@@ -51,10 +51,16 @@ def test_labels_do_not_depend_on_how_the_encounters_are_split():
 
     whole = fly_and_label(job(slice(0, 6)))
     halves = [fly_and_label(job(slice(0, 3))), fly_and_label(job(slice(3, 6)))]
-    assert sorted(map(tuple, whole.observations.round(5))) == sorted(
-        map(tuple, np.concatenate([h.observations for h in halves]).round(5))
-    )
-    assert not whole.collision.any() and whole.success.all()  # the teacher flew them
+
+    def labelled_states(*flights):
+        return sorted(
+            (*map(float, x.round(5)), int(y))
+            for f in flights
+            for x, y in zip(f.observations, f.labels, strict=True)
+        )
+
+    assert labelled_states(whole) == labelled_states(*halves)
+    assert not whole.outcomes.collision.any() and whole.outcomes.resolved.all()  # the teacher flew them
 
 
 def test_short_dagger_run_learns_to_avoid_head_on():

@@ -39,7 +39,7 @@ from daa_service.core.observation import ObservationSpec
 from daa_service.policy.network import NetworkSpec, QNetwork
 from sim.controllers import PolicyController, ReplanningOracle
 from sim.envs import default_observation
-from sim.evaluate import evaluate
+from sim.evaluate import Outcomes, evaluate, rollout
 from sim.scenarios import Encounters, Scenario
 from sim.simulator import EncounterSimulator, RewardConfig
 from sim.train.config import ImitationConfig, TrainConfig
@@ -60,10 +60,7 @@ class _Flights:
 
     observations: np.ndarray  # (M, size) every state visited
     labels: np.ndarray  # (M,) the teacher's action in each
-    returns: np.ndarray  # (n,) scenario reward until each encounter ended
-    collision: np.ndarray  # (n,)
-    success: np.ndarray  # (n,) resolved with no collision
-    steps: int
+    outcomes: Outcomes  # per encounter, as daa-eval measures them (returns under the config's reward)
     tracks: np.ndarray  # (T + 1, n, 1 + K, 2)
     present: np.ndarray  # (n, K)
 
@@ -82,53 +79,63 @@ class _Job:
     weights: dict | None
 
 
-def fly_and_label(job: _Job) -> _Flights:
-    """Fly ``job.encounters`` (teacher or network), labelling every state with the teacher's action."""
-    torch.set_num_threads(1)
-    network = None
-    if job.network is not None:
-        network = QNetwork(job.network)
-        network.load_state_dict(job.weights)
-        network.eval()
-    n, dt_s = len(job.encounters), job.scenario.dt_s
-    sim = EncounterSimulator(job.scenario, n, job.actions, job.reward)
-    sim.load(job.encounters)
-    teacher = ReplanningOracle(job.imitation.clearance_m)
-    recovery_steps = math.ceil(job.imitation.recovery_s / dt_s - 1e-9)
-    observations, labels = [], []
-    returns, collision = np.zeros(n), np.zeros(n, dtype=bool)
-    resolved_at = np.full(n, -1, dtype=np.int64)
-    tracks = [track_positions(sim)]
-    while not sim.done.all():
+class _LabellingController:
+    """Flies the network (or, without one, the teacher) and records every live state with the
+    teacher's action for it."""
+
+    name = "dagger"
+
+    def __init__(self, job: _Job) -> None:
+        self.job = job
+        self.teacher = ReplanningOracle(job.imitation.clearance_m)
+        self.network = None
+        if job.network is not None:
+            self.network = QNetwork(job.network)
+            self.network.load_state_dict(job.weights)
+            self.network.eval()
+        self.observations: list[np.ndarray] = []
+        self.labels: list[np.ndarray] = []
+
+    def reset(self, sim: EncounterSimulator) -> None:
+        pass
+
+    def act(self, sim: EncounterSimulator) -> np.ndarray:
         live = np.nonzero(~sim.done)[0]
-        picture = sim.picture()
-        observation = job.observation.build(picture)[live]
-        label = teacher.actions_for(picture.take(live), job.actions, dt_s)
-        observations.append(observation)
-        labels.append(label)
-        action = np.full(n, job.actions.no_turn_index, dtype=np.int64)
-        if network is None:
+        picture = sim.picture().take(live)
+        observation = self.job.observation.build(picture)
+        label = self.teacher.actions_for(picture, sim.actions, sim.scenario.dt_s)
+        self.observations.append(observation)
+        self.labels.append(label)
+        action = np.full(sim.num_encounters, sim.actions.no_turn_index, dtype=np.int64)
+        if self.network is None:
             action[live] = label
         else:
             with torch.no_grad():
-                action[live] = network(torch.from_numpy(observation)).argmax(dim=1).numpy()
-        result = sim.step(action)
-        returns += np.where(resolved_at < 0, result.reward, 0.0)
-        collision |= result.collision
-        newly = result.success & (resolved_at < 0)
-        resolved_at[newly] = sim.steps[newly]
-        recovering = (resolved_at >= 0) & (sim.steps - resolved_at < recovery_steps)
-        sim.done[recovering & ~result.collision & ~result.truncated] = False
+                action[live] = self.network(torch.from_numpy(observation)).argmax(dim=1).numpy()
+        return action
+
+
+def fly_and_label(job: _Job) -> _Flights:
+    """Fly ``job.encounters`` as ``daa-eval`` does (recovery included), labelling every state."""
+    torch.set_num_threads(1)
+    controller = _LabellingController(job)
+    tracks: list[np.ndarray] = []
+    present: list[np.ndarray] = []
+
+    def record(sim: EncounterSimulator) -> None:
         tracks.append(track_positions(sim))
+        present[:] = [sim.present.copy()]
+
+    outcomes = rollout(
+        controller, job.scenario, job.encounters, job.actions, job.imitation.recovery_s,
+        on_step=record, reward=job.reward,
+    )  # fmt: skip
     return _Flights(
-        np.concatenate(observations),
-        np.concatenate(labels),
-        returns,
-        collision,
-        (resolved_at >= 0) & ~collision,
-        int(sim.steps.max()),
+        np.concatenate(controller.observations),
+        np.concatenate(controller.labels),
+        outcomes,
         np.stack(tracks),
-        sim.present.copy(),
+        present[0],
     )
 
 
@@ -223,20 +230,19 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
         x, y = np.concatenate(data_x), np.concatenate(data_y)
         loss, steps = fit(network, x, y, imitation.epochs, config.batch_size, config.learning_rate, generator)
         updates += steps
+        visited = sum(len(f.labels) for f in flights)
         with torch.no_grad():
-            mean_score = float(
-                network(torch.from_numpy(x[-len(flights[0].labels) :])).max(dim=1).values.mean()
-            )
-        returns = np.concatenate([f.returns for f in flights])
+            mean_score = float(network(torch.from_numpy(x[-visited:])).max(dim=1).values.mean())
+        outcomes = Outcomes.concatenate([f.outcomes for f in flights])
         row = EpisodeMetrics(
             episode=episode,
-            avg_reward=float(returns.mean()),
+            avg_reward=float(outcomes.returns.mean()),
             avg_q=mean_score,
             epsilon=0.0,
-            success_rate=float(np.concatenate([f.success for f in flights]).mean()),
-            collision_rate=float(np.concatenate([f.collision for f in flights]).mean()),
+            success_rate=float((outcomes.resolved & ~outcomes.collision).mean()),
+            collision_rate=float(outcomes.collision.mean()),
             loss=loss,
-            steps=max(f.steps for f in flights),
+            steps=int(outcomes.steps.max()),
             teacher_share=1.0 if by_teacher else 0.0,
         )
         if config.checkpoint_every_episodes and (episode + 1) % config.checkpoint_every_episodes == 0:
