@@ -1,6 +1,6 @@
 """Flooding daa-service: 500 intruders at 10 times the usual ADS-B rate, against a table of 50.
 
-:class:`daa_service.fuzzing.TrafficFlood` flies the intruders (10 on collision courses, 50
+:class:`tests.support.hostile.TrafficFlood` flies the intruders (10 on collision courses, 50
 vertically separated close passes, the rest passing at 1 km and more; every one reports once per
 ownship fix, 10 Hz instead of ADS-B's ~1 Hz: 5,000 reports/s). The service runs in process with
 a memory link and the shipped head-on policy. Reported: the largest track table and waiting room
@@ -30,11 +30,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench._machine import machine_info
 from bench.fuzz import rss_kib
 from daa_service.cli import configure_logging
-from daa_service.fuzzing import TrafficFlood
 from daa_service.link import MemoryLink
 from daa_service.policy import load_policy
 from daa_service.service import Service
 from daa_service.settings import ServiceSettings
+from tests.support.hostile import TrafficFlood
 
 POLICY = Path(__file__).resolve().parent.parent / "policies" / "head-on"
 TICK_S = 0.1

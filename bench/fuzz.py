@@ -1,6 +1,6 @@
 """Fuzzing daa-service: a million hostile frames, frames/s, drops by kind, and memory.
 
-In process: frames of :class:`daa_service.fuzzing.HostileFrames` (random bytes, bit-flipped,
+In process: frames of :class:`tests.support.hostile.HostileFrames` (random bytes, bit-flipped,
 truncated, extreme values, duplicate ICAO) go through the path of the socket link — one
 pymavlink ``parse_buffer`` per datagram (robust parsing, as ``mavutil`` sets it), then
 ``Service.handle`` — via :class:`~daa_service.link.MemoryLink`, with the service's wall-clock
@@ -30,12 +30,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench._machine import machine_info
 from daa_service.cli import configure_logging
-from daa_service.fuzzing import HostileFrames
 from daa_service.link import MavlinkLink, MemoryLink
 from daa_service.policy import load_policy
 from daa_service.service import Service
 from daa_service.settings import ServiceSettings
-from daa_service.testing import ScriptedVehicle
+from tests.support.hostile import HostileFrames
+from tests.support.vehicle import ScriptedVehicle
 
 POLICY = Path(__file__).resolve().parent.parent / "policies" / "head-on"
 CHUNK = 10_000

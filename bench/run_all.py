@@ -2,7 +2,9 @@
 
 Each benchmark is a script that prints one JSON object. They run one after another (never side
 by side, so they do not disturb each other); a failing benchmark is recorded with its error and
-the others still run. Usage: ``python bench/run_all.py [NAME ...]`` (default: all).
+the others still run. Usage: ``python bench/run_all.py [NAME ...]`` (default: all); naming some
+replaces only their entries, the others' stay. Each entry records when it ran. Then
+docs/benchmarks.md is regenerated from the file (``scripts/bench_docs.py``).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench._machine import machine_info
+from scripts import bench_docs
 
 BENCH_DIR = Path(__file__).resolve().parent
 TIMEOUT_S = 1800
@@ -49,17 +52,17 @@ def run(script: Path) -> dict[str, object]:
 
 
 def main() -> None:
-    results: dict[str, object] = {
-        "machine": machine_info(),
-        "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-    }
-    for script in benchmarks(sys.argv[1:]):
-        print(f"running {script.name} ...", file=sys.stderr, flush=True)
-        results[script.stem] = run(script)
     out = BENCH_DIR / "results.json"
+    names = sys.argv[1:]
+    results: dict[str, object] = json.loads(out.read_text()) if names and out.exists() else {}
+    results |= {"machine": machine_info(), "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    for script in benchmarks(names):
+        print(f"running {script.name} ...", file=sys.stderr, flush=True)
+        results[script.stem] = run(script) | {"ran": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     out.write_text(json.dumps(results, indent=2) + "\n")
     print(json.dumps(results, indent=2))
     print(f"wrote {out}", file=sys.stderr)
+    bench_docs.main([])
 
 
 if __name__ == "__main__":

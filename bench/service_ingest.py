@@ -34,7 +34,7 @@ from daa_service.policy import Policy, PolicyMetadata
 from daa_service.policy.network import NetworkSpec, QNetwork
 from daa_service.service import Service
 from daa_service.settings import ServiceSettings
-from daa_service.testing import ScriptedVehicle
+from tests.support.vehicle import ScriptedVehicle
 
 RATES = (10_000, 15_000, 20_000, 25_000, 30_000, 40_000)
 AIRCRAFT = 50

@@ -30,7 +30,7 @@ from daa_service.policy import Policy, PolicyMetadata, load_policy
 from daa_service.policy.network import NetworkSpec, QNetwork
 from daa_service.service import Service
 from daa_service.settings import ServiceSettings
-from daa_service.testing import ScriptedVehicle
+from tests.support.vehicle import ScriptedVehicle
 
 POLICIES = Path(__file__).resolve().parent.parent / "policies"
 SHIPPED = ("general", "head-on")  # the service's default, and a paper policy

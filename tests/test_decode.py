@@ -16,7 +16,7 @@ from daa_service.decode import (
     VfrHud,
 )
 from daa_service.mavlink_units import INT32_MAX, UINT16_MAX
-from daa_service.testing import PLANE_GUIDED, ScriptedVehicle
+from tests.support.vehicle import PLANE_GUIDED, ScriptedVehicle
 
 ALL_FLAGS = 1 | 2 | 4 | 8 | 16 | 32 | 64 | 128 | 256
 

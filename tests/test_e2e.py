@@ -22,6 +22,8 @@ from sim.loopback.parity import PARITY_TOLERANCE_M, in_process_outcome
 from sim.loopback.runner import LoopbackConfig, LoopbackRun
 from sim.loopback.world import select_encounter
 from sim.scenarios import make_scenario
+from tests.support.flights import LONG_HEAD_ON
+from tests.support.policies import shipped_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(150)
@@ -33,13 +35,6 @@ SPEEDUP = 20.0
 SPEEDUP_TOLERANCE_M = 2.0
 """Largest allowed difference of the minimum separation between two speedups. Lockstep makes the runs
 identical (0.000 m measured); a first setpoint one tick late, under extreme load, costs ~1.3 m."""
-
-
-def _policy_dir(scenario: str):
-    path = ROOT / "policies" / scenario
-    if not (path / "policy.json").is_file():
-        pytest.skip(f"policies/{scenario} is not shipped yet")
-    return path
 
 
 def _service(spawn, port: int, policy_dir, *settings: str) -> subprocess.Popen:
@@ -64,7 +59,7 @@ def service_port(module_spawn, udp_port):
     def port_for(scenario: str, *settings: str) -> int:
         key = (scenario, *settings)
         if key not in ports:
-            policy_dir = _policy_dir(scenario)
+            policy_dir = shipped_policy(scenario)
             ports[key] = udp_port()
             _service(module_spawn, ports[key], policy_dir, *settings)
         return ports[key]
@@ -78,7 +73,7 @@ def test_paper_scenarios_avoid_match_in_process_and_collide_without_service(
     service_port, udp_port, scenario, vehicle
 ):
     port = service_port(scenario)
-    policy = load_policy(_policy_dir(scenario))
+    policy = load_policy(shipped_policy(scenario))
     for seed in SEEDS[vehicle]:
         result = _fly(port, scenario, seed, vehicle)
         assert result["service_heard"] and result["setpoints"][MODE[vehicle]] > 0, result
@@ -117,7 +112,7 @@ def test_through_mavproxy_the_encounter_still_ends_safe(service_port, udp_port, 
     sim = spawn(
         [sys.executable, "-m", "sim.loopback", "--mavlink", f"udpout:127.0.0.1:{front}", "--seed", "6",
          "--speedup", "10", "--wait-for-service", "30", "--json",
-         "--reference-policy", str(_policy_dir("head-on"))]
+         "--reference-policy", str(shipped_policy("head-on"))]
     )  # fmt: skip
     out, err = sim.communicate(timeout=90)
     result = json.loads(out)
@@ -128,22 +123,10 @@ def test_through_mavproxy_the_encounter_still_ends_safe(service_port, udp_port, 
     assert result["in_process"]["collision"] is False
 
 
-LONG_HEAD_ON = {
-    "area_m": [2000, 1000],
-    "encounters": [
-        {
-            "name": "head-on from 760 m",
-            "ownship": {"x": 100, "y": 500, "vx": 12, "vy": 0},
-            "intruders": [{"x": 860, "y": 500, "vx": -12, "vy": 0}],
-        }
-    ],
-}
-
-
 def test_service_restarted_mid_encounter_re_engages_and_the_encounter_ends_safe(spawn, udp_port, tmp_path):
     """The service engages 30 s before the closest approach (1.7 s in), is stopped, and a new one started;
     the vehicle flies back towards the intruder meanwhile (the stopped service released it)."""
-    policy_dir = _policy_dir("head-on")
+    policy_dir = shipped_policy("head-on")
     encounters = tmp_path / "long.json"
     encounters.write_text(json.dumps(LONG_HEAD_ON))
     port = udp_port()

@@ -13,10 +13,9 @@ import sys
 import tomllib
 from pathlib import Path
 
-import pytest
-
 from daa_service.cli import default_policy
 from daa_service.settings import load_settings
+from tests.support.policies import shipped_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -91,8 +90,7 @@ def test_install_script_takes_torch_from_the_given_index(tmp_path):
 
 
 def test_policies_dir_environment_finds_a_shipped_policy(monkeypatch):
-    if not any((ROOT / "policies").glob("*/policy.json")):
-        pytest.skip("no policy shipped yet")
+    shipped_policy("general")
     monkeypatch.setenv("DAA_POLICIES_DIR", str(ROOT / "policies"))
     path = default_policy(load_settings([]))
     assert path.parent == ROOT / "policies" and (path / "weights.safetensors").is_file()

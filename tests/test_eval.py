@@ -28,6 +28,7 @@ from sim.evaluate import (
 )
 from sim.scenarios import Encounters, make_scenario
 from sim.simulator import EncounterSimulator
+from tests.support.policies import shipped_policy
 
 torch.set_num_threads(1)
 HEAD_ON = make_scenario("head-on")
@@ -312,9 +313,7 @@ def test_bad_input_in_a_real_process_has_no_traceback(tmp_path):
 
 @pytest.mark.parametrize("name", ["head-on", "head-on-crossing"])
 def test_shipped_policy_avoids_its_scenario(name, capsys):
-    shipped = ROOT / "policies" / name
-    if name != "head-on" and not (shipped / "policy.json").is_file():
-        pytest.skip(f"policies/{name} is not shipped yet")
+    shipped = shipped_policy(name)
     args = ["--policy", str(shipped), "--scenario", name, "--encounters", "300", "--seed", "11", "--json"]
     assert main(args) == 0
     report = json.loads(capsys.readouterr().out)

@@ -13,9 +13,9 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from daa_service.decode import Decoder
-from daa_service.fuzzing import HostileFrames
 from daa_service.link import AdsbFrame, MavlinkLink, parse_datagram
-from daa_service.testing import ScriptedVehicle
+from tests.support.hostile import HostileFrames
+from tests.support.vehicle import ScriptedVehicle
 
 FIELDS = mavlink2.MAVLink_adsb_vehicle_message.ordered_fieldnames
 u8, u16, i16 = st.integers(0, 2**8 - 1), st.integers(0, 2**16 - 1), st.integers(-(2**15), 2**15 - 1)

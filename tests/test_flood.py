@@ -16,12 +16,12 @@ import pytest
 import torch
 
 from daa_service.core.observation import RelativePositionSpec
-from daa_service.fuzzing import TrafficFlood
 from daa_service.link import MavlinkLink, MemoryLink
 from daa_service.policy import Policy, PolicyMetadata
 from daa_service.policy.network import NetworkSpec, QNetwork
 from daa_service.service import Service
 from daa_service.settings import ServiceSettings
+from tests.support.hostile import TrafficFlood
 
 torch.set_num_threads(1)
 TICK_S = 0.1  # ownship fixes at 10 Hz; every intruder reports once per fix: 10 Hz instead of 1 Hz

@@ -1,7 +1,7 @@
 """Hostile input: the decode layer and the service take anything and still avoid the next encounter.
 
 Property tests (hypothesis) over every field of the messages the service reads; the frames of
-:mod:`daa_service.fuzzing` through a service in process; and over real UDP a running
+:mod:`tests.support.hostile` through a service in process; and over real UDP a running
 ``daa-service`` process fuzzed on its MAVLink port, which keeps its heartbeat and bounded memory
 and then avoids a head-on encounter flown by daa-sim.
 """
@@ -29,16 +29,17 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from daa_service.decode import Decoder, OwnshipFix, TrafficReport
-from daa_service.fuzzing import KINDS, HostileFrames
 from daa_service.geodesy import offset_to_lat_lon
 from daa_service.link import MemoryLink
 from daa_service.policy import load_policy
 from daa_service.service import Service
 from daa_service.settings import ServiceSettings
-from daa_service.testing import ADSB_ALL_VALID, ScriptedVehicle
 from sim.loopback.runner import LoopbackConfig, LoopbackRun
 from sim.loopback.world import select_encounter
 from sim.scenarios import make_scenario
+from tests.support.hostile import KINDS, HostileFrames
+from tests.support.policies import shipped_policy
+from tests.support.vehicle import ADSB_ALL_VALID, ScriptedVehicle
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "head-on"
@@ -80,8 +81,7 @@ def _parsed(message) -> object:
 
 
 def _policy():
-    if not (POLICY / "policy.json").is_file():
-        pytest.skip("policies/head-on is not shipped yet")
+    shipped_policy("head-on")
     return load_policy(POLICY)
 
 

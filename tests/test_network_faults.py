@@ -14,21 +14,15 @@ keep lockstep and measure vehicle time from the GLOBAL_POSITION_INT the relay de
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
-import threading
 import time
-from collections.abc import Callable
-from pathlib import Path
 
 import pytest
-from test_e2e import LONG_HEAD_ON, _policy_dir
 
 from sim.loopback.relay import Faults, MessageLog, Relay
-from sim.loopback.runner import LoopbackConfig, LoopbackRun
 from sim.loopback.world import select_encounter
-from sim.scenarios import load_encounter_file, make_scenario
+from sim.scenarios import make_scenario
+from tests.support.flights import Flight, long_head_on, service_events, setpoints, start_service, wait_for
+from tests.support.policies import shipped_policy
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -41,61 +35,6 @@ OWNSHIP_STALE_S = 1.0
 TRACK_STALE_S = 5.0
 SERVICE_POLL_S = 0.05
 """The service's receive timeout: its wall-clock duties (the staleness check) run at least this often."""
-
-
-def start_service(spawn, port: int, policy_dir: Path, log: Path, *settings: str) -> subprocess.Popen:
-    """``daa-service`` on udp:127.0.0.1:``port``, its JSON log lines into ``log``."""
-    args = [sys.executable, "-m", "daa_service", "--mavlink", f"udp:127.0.0.1:{port}",
-            "--policy", str(policy_dir), "--log-format", "json", *settings]  # fmt: skip
-    with log.open("w") as stderr:
-        return spawn(args, stdout=subprocess.DEVNULL, stderr=stderr)
-
-
-def service_events(log: Path) -> list[dict]:
-    """The service's log lines (JSON objects)."""
-    return [json.loads(line) for line in log.read_text().splitlines() if line.startswith("{")]
-
-
-def wait_for(condition: Callable[[], object], timeout_s: float, what: str):
-    """Poll ``condition`` until it returns something truthy; fail after ``timeout_s``."""
-    limit = time.monotonic() + timeout_s
-    while time.monotonic() < limit:
-        if value := condition():
-            return value
-        time.sleep(0.01)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
-class Flight(threading.Thread):
-    """One daa-sim encounter flown in a thread towards ``port``; :meth:`result` waits for its end."""
-
-    def __init__(self, port: int, scenario, encounter, **config) -> None:
-        super().__init__(daemon=True)
-        config = {"speedup": 3.0, "wait_for_service_s": 30.0} | config
-        self.loop = LoopbackRun(
-            LoopbackConfig(mavlink=f"udpout:127.0.0.1:{port}", **config), scenario, encounter
-        )
-        self.outcome: dict | None = None
-
-    def run(self) -> None:
-        self.outcome = self.loop.run()
-
-    def result(self, timeout_s: float = 60.0) -> dict:
-        self.join(timeout_s)
-        assert not self.is_alive() and self.outcome is not None, "the flight did not finish"
-        return self.outcome
-
-
-def long_head_on(tmp_path: Path):
-    """test_e2e's head-on from 760 m: the service engages ~30 s before the closest approach."""
-    path = tmp_path / "long.json"
-    path.write_text(json.dumps(LONG_HEAD_ON))
-    scenario = load_encounter_file(path)
-    return scenario, select_encounter(scenario, 0, 0)
-
-
-def setpoints(log: MessageLog, after: float = float("-inf"), before: float = float("inf")) -> list:
-    return log.find("to_vehicle", "SET_POSITION_TARGET_LOCAL_NED", after, before)
 
 
 def statustexts(log: MessageLog, severity: int, after: float = float("-inf")) -> list:
@@ -113,7 +52,7 @@ def services(module_spawn, udp_port, tmp_path_factory):
         ("adsb", "head-on"),
     ):
         port = udp_port()
-        process = start_service(module_spawn, port, _policy_dir(policy), logs / f"{name}.log")
+        process = start_service(module_spawn, port, shipped_policy(policy), logs / f"{name}.log")
         started[name] = (port, process, logs / f"{name}.log")
     return started
 

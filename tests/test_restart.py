@@ -16,10 +16,10 @@ import signal
 import time
 
 import pytest
-from test_e2e import _policy_dir
-from test_network_faults import Flight, long_head_on, service_events, setpoints, start_service, wait_for
 
 from sim.loopback.relay import MessageLog, Relay
+from tests.support.flights import Flight, long_head_on, service_events, setpoints, start_service, wait_for
+from tests.support.policies import shipped_policy
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -30,7 +30,7 @@ HELD_BACK = ("GLOBAL_POSITION_INT", "ATTITUDE", "ADSB_VEHICLE", "COMMAND_ACK")
 
 
 def test_kill_9_mid_avoidance_then_restart_re_engages_within_2_s_and_ends_safe(spawn, udp_port, tmp_path):
-    port, policy = udp_port(), _policy_dir("head-on")
+    port, policy = udp_port(), shipped_policy("head-on")
     first_log = tmp_path / "first.log"
     first = start_service(spawn, port, policy, first_log)
     log = MessageLog()

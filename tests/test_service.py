@@ -14,29 +14,15 @@ from daa_service.actuation import VELOCITY_YAW_TYPE_MASK
 from daa_service.core.observation import RelativePositionSpec, RelativeStateSpec
 from daa_service.geodesy import east_north_offset, offset_to_lat_lon
 from daa_service.link import MemoryLink
-from daa_service.policy import PolicyMetadata, load_policy, save_policy
-from daa_service.policy.network import NetworkSpec, QNetwork
 from daa_service.service import Service
 from daa_service.settings import ServiceSettings
-from daa_service.testing import COPTER_GUIDED, PLANE_GUIDED, ScriptedVehicle
+from tests.support.policies import RIGHT_TURN, fixed_action_policy
+from tests.support.vehicle import COPTER_GUIDED, PLANE_GUIDED, ScriptedVehicle
 
 torch.set_num_threads(1)
 LAT0, LON0, ALT = 47.0, 8.0, 100.0
 ICAO = 0xABC123
-RIGHT_TURN = 4  # +10° in the paper's action set
 START_S = 100.0  # vehicle time of the first tick
-
-
-def fixed_action_policy(directory, action=RIGHT_TURN, spec=None):
-    """A policy whose Q-values always prefer ``action``: every weight zero, the bias decides."""
-    spec = spec or RelativePositionSpec()
-    network = QNetwork(NetworkSpec(input_size=spec.size, output_size=5, hidden_layers=(8,)))
-    with torch.no_grad():
-        for parameter in network.parameters():
-            parameter.zero_()
-        network.head.bias[action] = 1.0
-    save_policy(directory, network, PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec))
-    return load_policy(directory)
 
 
 class Harness:

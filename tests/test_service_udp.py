@@ -21,7 +21,8 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
 
 from daa_service.geodesy import offset_to_lat_lon
-from daa_service.testing import ScriptedVehicle
+from tests.support.policies import fixed_action_policy, shipped_policy
+from tests.support.vehicle import ScriptedVehicle
 
 POLICY = Path(__file__).resolve().parent.parent / "policies" / "head-on"
 LAT0, LON0, ALT = -35.363261, 149.165230, 584.0
@@ -40,8 +41,7 @@ def free_udp_port():
 
 @pytest.mark.timeout(120)
 def test_head_on_over_udp(tmp_path):
-    if not (POLICY / "policy.json").is_file():
-        pytest.skip("the shipped head-on policy (policies/head-on) is not there yet")
+    shipped_policy("head-on")
     port = free_udp_port()
     log = tmp_path / "decisions.jsonl"
     command = [
@@ -141,7 +141,6 @@ def test_head_on_over_udp(tmp_path):
 @pytest.mark.timeout(120)
 def test_sigterm_cancels_the_override_and_exits_0(tmp_path):
     """A plane engaged by the service: on SIGTERM it hands the heading back (HEADING_TYPE_DEFAULT)."""
-    from test_service import fixed_action_policy
 
     fixed_action_policy(tmp_path / "policy")
     port = free_udp_port()

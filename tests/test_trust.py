@@ -35,9 +35,10 @@ from daa_service.policy.network import NetworkSpec, QNetwork
 from daa_service.service import Service
 from daa_service.settings import ServiceSettings
 from daa_service.signing import Signing, SigningError, load_signing_key
-from daa_service.testing import ScriptedVehicle
 from daa_service.tracks import OwnshipState, TrackTable, TrustRules
 from sim.loopback import cli as sim_cli
+from tests.support.policies import shipped_policy
+from tests.support.vehicle import ScriptedVehicle
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "head-on"
@@ -258,8 +259,7 @@ def _forger_plays_a_threat(peer, vehicle: ScriptedVehicle, seconds: float) -> li
 
 @pytest.mark.timeout(120)
 def test_signed_service_refuses_a_forging_peer_and_flies_daa_sim_signed(spawn, udp_port, tmp_path):
-    if not (POLICY / "policy.json").is_file():
-        pytest.skip("policies/head-on is not shipped yet")
+    shipped_policy("head-on")
     key = os.urandom(32)
     key_file = _key_file(tmp_path / "daa.key", key.hex().encode() + b"\n")
     port = udp_port()
@@ -318,8 +318,7 @@ def test_signed_service_refuses_a_forging_peer_and_flies_daa_sim_signed(spawn, u
 
 
 def _copy_policy(tmp_path: Path) -> Path:
-    if not (POLICY / "policy.json").is_file():
-        pytest.skip("policies/head-on is not shipped yet")
+    shipped_policy("head-on")
     return Path(shutil.copytree(POLICY, tmp_path / "policy"))
 
 

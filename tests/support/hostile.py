@@ -1,4 +1,4 @@
-"""Hostile MAVLink input for fuzz tests and benchmarks (not used by the running service).
+"""Hostile MAVLink input for fuzz tests and benchmarks (not part of the runtime).
 
 :class:`TrafficFlood` is the other kind of hostility: many more intruders than the track table
 holds, reporting far faster than usual, with known closest approaches.
@@ -21,7 +21,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from daa_service.geodesy import offset_to_lat_lon
-from daa_service.testing import ADSB_ALL_VALID, ScriptedVehicle
+from tests.support.vehicle import ADSB_ALL_VALID, ScriptedVehicle
 
 KINDS = ("random_bytes", "bit_flipped", "truncated", "extreme_values", "duplicate_icao")
 _INT_RANGES = {

@@ -1,0 +1,47 @@
+"""The documentation's invariants: a short README, links that resolve, benchmark figures as measured."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+DOCS = sorted((ROOT / "docs").glob("*.md"))
+LINK = re.compile(r"\]\(([^)#\s]+)(#[^)\s]*)?\)")
+
+README_MAX_LINES = 200  # the README is a user guide; everything else lives under docs/
+
+
+def test_readme_is_a_short_user_guide() -> None:
+    text = README.read_text()
+    assert len(text.splitlines()) <= README_MAX_LINES
+    for words in ("make demo", "make test", "daa-service", "daa-eval", "daa-train", "not certified"):
+        assert words in text
+
+
+@pytest.mark.parametrize("page", [README, *DOCS], ids=lambda p: p.name)
+def test_relative_links_resolve(page: Path) -> None:
+    missing = [
+        target
+        for target, _ in LINK.findall(page.read_text())
+        if "://" not in target and not (page.parent / target).exists()
+    ]
+    assert not missing, f"{page.name} links to missing files: {missing}"
+
+
+def test_readme_links_every_topic_page() -> None:
+    linked = {Path(target).name for target, _ in LINK.findall(README.read_text())}
+    assert {page.name for page in DOCS} <= linked
+
+
+def test_benchmarks_page_is_generated_from_the_results() -> None:
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "bench_docs.py"), "--check"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
