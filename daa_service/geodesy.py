@@ -3,6 +3,15 @@
 Offsets are computed on the ellipsoid with pyproj's geodesic solver (Karney's algorithm): east and
 north are the geodesic distance along its initial azimuth from the reference, i.e. an azimuthal
 equidistant projection at the reference, which is within centimetres of the tangent plane at 20 km.
+Every position the service projects (tracks, the picture the policy sees) goes through it.
+
+:func:`nearby_offset` is the one flat-earth shortcut, for two checks that only compare distances
+of a few kilometres against tolerances of tens of metres and run once per report or per track at
+every fix: the plausibility of successive reports of one aircraft and the ranking of aircraft
+waiting for a place in a full track table. Why not pyproj there: ``python bench/geodesy.py``
+measures pyproj at three times the shortcut's CPU cost for the 50 tracks of a full table (159 µs
+against 51 µs per call on this project's 2-core machine), a tenth of the 1 ms a decision may take,
+for a difference under a metre at 3 km (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -11,6 +20,8 @@ import numpy as np
 from pyproj import Geod
 
 _WGS84 = Geod(ellps="WGS84")
+_WGS84_A_M = 6_378_137.0
+_WGS84_E2 = 6.694_379_990_14e-3
 
 
 def east_north_offset(
@@ -37,6 +48,36 @@ def offset_to_lat_lon(
     azimuth_deg = np.degrees(np.arctan2(east, north))
     lon, lat, _ = _WGS84.fwd(ref_lon, ref_lat, azimuth_deg, np.hypot(east, north))
     return lat, lon
+
+
+def metres_per_degree(lat_deg: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """Metres per degree of longitude and of latitude at ``lat_deg`` on the WGS-84 ellipsoid (from
+    its prime-vertical and meridian radii there)."""
+    phi = np.radians(lat_deg)
+    w2 = 1.0 - _WGS84_E2 * np.sin(phi) ** 2
+    meridian_m = _WGS84_A_M * (1.0 - _WGS84_E2) / w2**1.5
+    normal_m = _WGS84_A_M / np.sqrt(w2)
+    return np.radians(normal_m * np.cos(phi)), np.radians(meridian_m)
+
+
+def nearby_offset(
+    ref_lat_deg: np.ndarray | float,
+    ref_lon_deg: np.ndarray | float,
+    lat_deg: np.ndarray | float,
+    lon_deg: np.ndarray | float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """East and north (m) on the plane tangent at the reference, scaled by :func:`metres_per_degree`
+    there: off :func:`east_north_offset` by at most 0.1 m at 1 km and 0.9 m at 3 km at 47°, 1.1 m
+    and 9.3 m up to ±85° latitude (tested), for short distances only. Arrays broadcast."""
+    east_per_deg, north_per_deg = metres_per_degree(ref_lat_deg)
+    return wrap_lon_deg(np.subtract(lon_deg, ref_lon_deg)) * east_per_deg, np.subtract(
+        lat_deg, ref_lat_deg
+    ) * north_per_deg
+
+
+def wrap_lon_deg(delta_deg):
+    """A longitude difference into [-180, 180) degrees (across the antimeridian)."""
+    return (delta_deg + 180.0) % 360.0 - 180.0
 
 
 def _float_arrays(*values: np.ndarray | float) -> list[np.ndarray]:

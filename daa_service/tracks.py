@@ -28,7 +28,7 @@ import numpy as np
 
 from daa_service.core.geometry import closest_approach, velocity_heading_rad
 from daa_service.decode import Attitude, OwnshipFix, TrafficReport, VfrHud
-from daa_service.geodesy import east_north_offset
+from daa_service.geodesy import east_north_offset, metres_per_degree, nearby_offset, wrap_lon_deg
 
 MIN_COURSE_SPEED_MPS = 0.5
 """Below this ground speed the velocity gives no course; the heading is used instead."""
@@ -177,6 +177,7 @@ class TrackTable:
         self._rough: dict[tuple[int, int], float] = {}  # rough threat score of each newcomer
         self._least: tuple[tuple[int, int], float] | None = None  # the least threatening waiting
         self._own: OwnshipState | None = None
+        self._own_scale = (0.0, 0.0)  # metres per degree of longitude and latitude at the ownship
 
     def __len__(self) -> int:
         return len(self._keys)
@@ -236,7 +237,7 @@ class TrackTable:
         if waiting is not None and report.time_s < waiting.time_s:
             self.dropped["out_of_order"] += 1
             return False
-        score = _rough_score(report, self._own, self.horizon_s, self.vertical_threshold_m)
+        score = _rough_score(report, self._own, self._own_scale, self.horizon_s, self.vertical_threshold_m)
         if waiting is None and len(self._newcomers) >= self.max_tracks:
             if self._least is None:
                 least = max(self._rough, key=self._rough.__getitem__)
@@ -257,6 +258,7 @@ class TrackTable:
         """Drop stale tracks, admit newcomers by threat, project every track to the ownship."""
         now = ownship.time_s
         self._own = ownship
+        self._own_scale = tuple(float(m) for m in metres_per_degree(ownship.lat_deg))
         rows = self._rows[: len(self._keys)]
         fresh = now - rows[:, 0] <= self.stale_s
         if not fresh.all():
@@ -292,7 +294,7 @@ class TrackTable:
         new, old = rows[index, : len(_FIELDS)], rows[index][:, _CHECKED]
         rows[index, _UNCHECKED] = 0.0
         interval = new[:, 0] - old[:, 0]
-        east, north = _local_offset(old[:, 1], old[:, 2], new[:, 1], new[:, 2])
+        east, north = nearby_offset(old[:, 1], old[:, 2], new[:, 1], new[:, 2])
         moved = 0.5 * (old[:, 3:5] + new[:, 4:6]) * interval[:, None]
         miss = np.hypot(east - moved[:, 0], north - moved[:, 1])
         speed = np.maximum(np.hypot(*old[:, 3:5].T), np.hypot(*new[:, 4:6].T))
@@ -357,39 +359,20 @@ def _new_row(r: TrafficReport) -> tuple[float, ...]:
     return (*row, *(row[i] for i in _CHECKED_FROM), 0.0, -np.inf)
 
 
-_WGS84_A = 6_378_137.0
-_WGS84_E2 = 6.694_379_990_14e-3
-
-
-def _local_offset(
-    ref_lat: np.ndarray, ref_lon: np.ndarray, lat: np.ndarray, lon: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """East and north (m) from the reference points, flat with the WGS-84 meridian and prime-vertical
-    radii at the reference: within 1 m of the geodesic at 1 km and 9 m at 3 km up to ±85° latitude.
-    For the plausibility of successive reports of one aircraft (a few km at most, 150 m tolerance),
-    at a tenth of the geodesic solver's cost; the projection uses :mod:`daa_service.geodesy`."""
-    phi = np.radians(ref_lat)
-    w2 = 1.0 - _WGS84_E2 * np.sin(phi) ** 2
-    meridian = _WGS84_A * (1.0 - _WGS84_E2) / w2**1.5
-    normal = _WGS84_A / np.sqrt(w2)
-    dlon = (lon - ref_lon + 180.0) % 360.0 - 180.0
-    return np.radians(dlon) * normal * np.cos(phi), np.radians(lat - ref_lat) * meridian
-
-
-METRES_PER_DEGREE = 111_195.0
-"""Of a great circle on a sphere of the Earth's mean radius: :func:`_rough_score`'s flat earth."""
-
-
 def _rough_score(
-    report: TrafficReport, own: OwnshipState | None, horizon_s: float, vertical_threshold_m: float
+    report: TrafficReport,
+    own: OwnshipState | None,
+    own_scale: tuple[float, float],
+    horizon_s: float,
+    vertical_threshold_m: float,
 ) -> float:
-    """The threat score of ``_threat_scores`` on a flat earth (metres, a fraction of a percent off
-    within 20 km), for ranking aircraft waiting for a place; 0 (first come) before any ownship state."""
+    """The threat score of ``_threat_scores`` on the plane tangent at the ownship (``own_scale``:
+    :func:`~daa_service.geodesy.metres_per_degree` there), for ranking aircraft waiting for a
+    place; 0 (first come) before any ownship state."""
     if own is None:
         return 0.0
-    north = (report.lat_deg - own.lat_deg) * METRES_PER_DEGREE
-    east = ((report.lon_deg - own.lon_deg + 180.0) % 360.0 - 180.0) * METRES_PER_DEGREE
-    east *= math.cos(math.radians(own.lat_deg))
+    east = wrap_lon_deg(report.lon_deg - own.lon_deg) * own_scale[0]
+    north = (report.lat_deg - own.lat_deg) * own_scale[1]
     v_east, v_north = report.v_east_mps - own.velocity[0], report.v_north_mps - own.velocity[1]
     speed2 = v_east * v_east + v_north * v_north
     t = min(max(-(east * v_east + north * v_north) / speed2, 0.0), horizon_s) if speed2 > 0 else 0.0

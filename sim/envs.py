@@ -22,13 +22,6 @@ from daa_service.core.observation import ObservationSpec, RelativePositionSpec, 
 from sim.scenarios import Scenario, load_encounter_file, make_scenario
 from sim.simulator import EncounterSimulator, RewardConfig, StepResult
 
-ENV_IDS = {
-    "daa/HeadOn-v0": "head-on",
-    "daa/HeadOnCrossing-v0": "head-on-crossing",
-    "daa/Random-v0": "random",
-    "daa/File-v0": "file",
-}
-
 
 def resolve_scenario(
     scenario: Scenario | str, encounters_file: str | Path | None = None, **parameters: Any
@@ -173,16 +166,3 @@ class EncounterVectorEnv(VectorEnv):
         self._prev_done = terminated | truncated
         obs = self.observation_spec.build(self.sim.picture())
         return obs, reward.astype(np.float32), terminated, truncated, _info(self.sim, result)
-
-
-def register_envs() -> None:
-    """Register the environments with Gymnasium (idempotent)."""
-    for env_id, name in ENV_IDS.items():
-        if env_id in gym.registry:
-            continue
-        gym.register(
-            id=env_id,
-            entry_point="sim.envs:EncounterEnv",
-            vector_entry_point="sim.envs:EncounterVectorEnv",
-            kwargs={} if name == "file" else {"scenario": name},
-        )

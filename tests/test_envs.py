@@ -6,7 +6,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import sim  # noqa: F401  (registers the environments)
-from sim.envs import ENV_IDS, EncounterVectorEnv
+from sim import ENV_IDS
+from sim.envs import EncounterVectorEnv
 
 PAPER_IDS = ["daa/HeadOn-v0", "daa/HeadOnCrossing-v0", "daa/Random-v0"]
 

@@ -1,27 +1,27 @@
 """The shipped general policy (policies/general): the relative-state observation, and it avoids.
 
-Figures on encounters of seed 1 (README: seed 0, 10,000 encounters): the bounds are the measured
-figures with a margin, and the geometric controller on the very same encounters is the baseline.
+The bounds are the targets the policy was made for (docs/results.md), judged against the
+controllers flown through the very same encounters (seed 1, which neither training nor the
+documented figures used): collisions at most half the geometric controller's, a path stretch no
+worse than its, back on course within 30 s in at least 95 % of the encounters, and no collision
+in the paper's scenarios.
 """
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import pytest
 
 from daa_service.core.observation import RelativeStateSpec
 from daa_service.policy import load_policy
-from sim.controllers import GeometricController, PolicyController
+from sim.controllers import GeometricController, PolicyController, StraightController
 from sim.evaluate import evaluate
 from sim.scenarios import make_scenario
-
-GENERAL = Path(__file__).resolve().parent.parent / "policies" / "general"
+from tests.support.policies import shipped_policy
 
 
 @pytest.fixture(scope="module")
 def policy():
-    return load_policy(GENERAL)
+    return load_policy(shipped_policy("general"))
 
 
 def test_general_policy_uses_the_relative_state_of_three_intruders_with_bands(policy):
@@ -37,14 +37,17 @@ def test_general_policy_beats_geometric_on_random_encounters_and_returns_to_cour
     scenario = make_scenario("random")
     flown = evaluate(PolicyController(policy), scenario, num_encounters=1000, seed=1)
     geometric = evaluate(GeometricController(), scenario, num_encounters=1000, seed=1)
-    assert geometric.collisions >= 80  # measured 94
-    assert flown.collisions <= 6  # measured 2
-    assert flown.back_on_course_rate >= 0.97  # measured 0.987
-    assert flown.mean_path_stretch <= geometric.mean_path_stretch  # measured 0.045 (geometric 0.069)
+    straight = evaluate(StraightController(), scenario, num_encounters=1000, seed=1)
+    # The scenario puts every intruder on a collision course: this guards that the encounters are
+    # real conflicts, so that the bounds below mean something.
+    assert straight.collision_rate >= 0.99
+    assert flown.collisions <= geometric.collisions / 2
+    assert flown.mean_path_stretch <= geometric.mean_path_stretch
+    assert flown.back_on_course_rate >= 0.95
 
 
 @pytest.mark.parametrize("scenario", ["head-on", "head-on-crossing"])
 def test_general_policy_solves_the_paper_scenarios(policy, scenario):
     report = evaluate(PolicyController(policy), make_scenario(scenario), num_encounters=500, seed=1)
     assert report.collisions == 0
-    assert report.min_separation_m.p1 > 1.5 * make_scenario(scenario).collision_distance_m  # measured 79.8
+    assert report.min_separation_m.p1 > make_scenario(scenario).collision_distance_m

@@ -15,8 +15,8 @@ from sim.train import build_config, train
 from sim.train.config import ConfigError, read_toml
 from sim.train.demonstrations import DemonstrationConfig, Demonstrator, large_margin_loss
 from sim.train.dqn import Batch, DQNLearner
-from sim.train.loop import as_policy
 from sim.train.nstep import NStepReturns
+from sim.train.report import as_policy
 from sim.train.shaping import ShapingConfig, shaping_term, threat_potential
 
 SPEC = RelativeStateSpec(max_intruders=2)

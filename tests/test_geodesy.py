@@ -9,7 +9,7 @@ d³/(6R²) ≈ 3 cm at 20 km, so 1 m is a meaningful bound.
 import numpy as np
 import pytest
 
-from daa_service.geodesy import east_north_offset, offset_to_lat_lon
+from daa_service.geodesy import east_north_offset, nearby_offset, offset_to_lat_lon
 
 A = 6378137.0
 F = 1 / 298.257223563
@@ -68,3 +68,18 @@ def test_round_trip_and_vectorised():
     back_east, back_north = east_north_offset(47.0, 8.0, lat, lon)
     np.testing.assert_allclose(back_east, east, atol=1e-3)
     np.testing.assert_allclose(back_north, north, atol=1e-3)
+
+
+@pytest.mark.parametrize(("distance_m", "bound_m"), [(1000.0, 1.1), (3000.0, 9.3)])
+@pytest.mark.parametrize("ref_lat", [0.0, 47.0, 70.0, -85.0, 85.0])
+@pytest.mark.parametrize("ref_lon", [8.0, 179.99])
+def test_the_flat_shortcut_stays_within_its_bound_of_the_geodesic(
+    distance_m, bound_m, ref_lat, ref_lon
+):
+    # The shortcut serves checks whose tolerances are 150 m (a report's plausible jump) and a rough
+    # ranking; the bound is what its docstring promises, at every bearing and across the antimeridian.
+    bearing = np.radians(np.arange(0.0, 360.0, 15.0))
+    lat, lon = offset_to_lat_lon(ref_lat, ref_lon, distance_m * np.sin(bearing), distance_m * np.cos(bearing))
+    east, north = east_north_offset(ref_lat, ref_lon, lat, lon)
+    flat_east, flat_north = nearby_offset(ref_lat, ref_lon, lat, lon)
+    assert np.hypot(flat_east - east, flat_north - north).max() <= bound_m

@@ -15,7 +15,7 @@ from sim.simulator import RewardConfig
 from sim.train import build_config
 from sim.train.config import ConfigError, ImitationConfig, read_toml
 from sim.train.imitation import _Job, fly_and_label, train_by_imitation
-from sim.train.loop import as_policy
+from sim.train.report import as_policy
 
 torch.set_num_threads(1)
 HEAD_ON = make_scenario("head-on")

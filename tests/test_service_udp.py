@@ -8,11 +8,9 @@ a 10°/s turn-rate limit. The service runs as a real process with the shipped he
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,7 +22,6 @@ from daa_service.geodesy import offset_to_lat_lon
 from tests.support.policies import fixed_action_policy, shipped_policy
 from tests.support.vehicle import ScriptedVehicle
 
-POLICY = Path(__file__).resolve().parent.parent / "policies" / "head-on"
 LAT0, LON0, ALT = -35.363261, 149.165230, 584.0
 ICAO = 0xC0FFEE
 SPEEDUP = 5.0
@@ -33,16 +30,9 @@ TURN_RATE = math.radians(10.0)
 COLLISION_M = 50.0
 
 
-def free_udp_port():
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.timeout(120)
-def test_head_on_over_udp(tmp_path):
-    shipped_policy("head-on")
-    port = free_udp_port()
+def test_head_on_over_udp(tmp_path, spawn, udp_port):
+    port = udp_port()
     log = tmp_path / "decisions.jsonl"
     command = [
         sys.executable,
@@ -51,14 +41,9 @@ def test_head_on_over_udp(tmp_path):
         "--mavlink",
         f"udp:127.0.0.1:{port}",
         "--policy",
-        str(POLICY),
+        str(shipped_policy("head-on")),
     ]
-    service = subprocess.Popen(
-        [*command, "--system-id", "1", "--decision-log", str(log), "--log-format", "json"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    service = spawn([*command, "--system-id", "1", "--decision-log", str(log), "--log-format", "json"])
     peer = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
     vehicle = ScriptedVehicle(system_id=1)
     received = []
@@ -139,18 +124,13 @@ def test_head_on_over_udp(tmp_path):
 
 
 @pytest.mark.timeout(120)
-def test_sigterm_cancels_the_override_and_exits_0(tmp_path):
+def test_sigterm_cancels_the_override_and_exits_0(tmp_path, spawn, udp_port):
     """A plane engaged by the service: on SIGTERM it hands the heading back (HEADING_TYPE_DEFAULT)."""
 
     fixed_action_policy(tmp_path / "policy")
-    port = free_udp_port()
+    port = udp_port()
     command = [sys.executable, "-m", "daa_service", "--mavlink", f"udp:127.0.0.1:{port}"]
-    service = subprocess.Popen(
-        [*command, "--policy", str(tmp_path / "policy"), "--log-level", "warning"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    service = spawn([*command, "--policy", str(tmp_path / "policy"), "--log-level", "warning"])
     peer = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
     vehicle = ScriptedVehicle(system_id=1)
     plane = (1, 15)  # MAV_TYPE_FIXED_WING in GUIDED

@@ -17,8 +17,7 @@ from sim.simulator import RewardConfig
 from sim.train import ConfigError, build_config, train
 from sim.train.cli import main
 from sim.train.dqn import DQNLearner, ReplayBuffer, epsilon_at, td_target, update_target
-from sim.train.loop import as_policy
-from sim.train.report import convergence_episode
+from sim.train.report import as_policy, convergence_episode
 
 
 def _fill(buffer: ReplayBuffer, start: int, count: int) -> None:

@@ -2,21 +2,18 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 
 from daa_service.policy import load_policy
 from sim.controllers import PolicyController
 from sim.evaluate import evaluate
 from sim.scenarios import make_scenario
-
-POLICIES = Path(__file__).resolve().parent.parent / "policies"
+from tests.support.policies import shipped_policy
 
 
 @pytest.mark.parametrize("scenario", ["head-on", "head-on-crossing"])
 def test_shipped_paper_policy_avoids_every_encounter_of_its_scenario(scenario):
-    policy = load_policy(POLICIES / scenario)
+    policy = load_policy(shipped_policy(scenario))
     assert policy.metadata.scenario["name"] == scenario
     assert policy.metadata.training["config"]["scenario"]["name"] == scenario
     assert policy.observation.kind == "relative_position"

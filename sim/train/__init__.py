@@ -1,15 +1,18 @@
-"""``daa-train``: the paper's DQN on the batched encounter simulator.
+"""``daa-train``: policies trained on the batched encounter simulator, by DQN or by DAgger imitation.
 
 * :mod:`sim.train.config` — :class:`TrainConfig`, the one typed configuration (TOML + flags);
-* :mod:`sim.train.dqn` — the algorithm apart from the network: ε schedule, replay memory,
-  TD target (with Double DQN), target update, the learner's gradient step;
-* :mod:`sim.train.loop` — :func:`train`, the episode loop over one batched simulator;
-* :mod:`sim.train.report` — metrics.csv, plots, convergence, the policy's metadata;
-* :mod:`sim.train.run` and :mod:`sim.train.cli` — the complete run and the command line;
-* :mod:`sim.train.reproduce` — the paper's 5-seed table.
+* :mod:`sim.train.run` — :func:`train` (the algorithm the configuration names) and the complete run;
+* :mod:`sim.train.report` — the shared plumbing: :class:`TrainResult`, per-episode metrics,
+  checkpoints, metrics.csv, plots, convergence, the policy directory;
+* :mod:`sim.train.dqn` and :mod:`sim.train.loop` — the DQN: its parts (ε schedule, replay memory,
+  TD target, learner) and its episode loop; :mod:`sim.train.nstep`, :mod:`sim.train.shaping` and
+  :mod:`sim.train.demonstrations` are its options;
+* :mod:`sim.train.imitation` — DAgger, imitating the replanning oracle;
+* :mod:`sim.train.cli` and :mod:`sim.train.reproduce` — the command line; the paper's 5-seed table.
 """
 
 from sim.train.config import ConfigError, TrainConfig, build_config
-from sim.train.loop import TrainResult, train
+from sim.train.report import TrainResult
+from sim.train.run import train
 
 __all__ = ["ConfigError", "TrainConfig", "TrainResult", "build_config", "train"]

@@ -1,6 +1,7 @@
 """The DQN algorithm, apart from the network: ε schedule, replay memory, TD target, learner.
 
-Everything here is small and testable on its own; :mod:`sim.train.loop` wires it to the simulator.
+Everything here is small and testable on its own; :mod:`sim.train.loop`, the DQN's episode loop, wires it
+to the simulator.
 """
 
 from __future__ import annotations

@@ -37,21 +37,12 @@ from tqdm import tqdm
 from daa_service.core.actions import ActionSet
 from daa_service.core.observation import ObservationSpec
 from daa_service.policy.network import NetworkSpec, QNetwork
-from sim.controllers import PolicyController, ReplanningOracle
-from sim.envs import default_observation
-from sim.evaluate import Outcomes, evaluate, rollout
+from sim.controllers import ReplanningOracle
+from sim.evaluate import Outcomes, rollout
 from sim.scenarios import Encounters, Scenario
 from sim.simulator import EncounterSimulator, RewardConfig
 from sim.train.config import ImitationConfig, TrainConfig
-from sim.train.loop import (
-    BestCheckpoint,
-    EpisodeMetrics,
-    TrainResult,
-    as_policy,
-    network_spec,
-    seed_everything,
-    track_positions,
-)
+from sim.train.report import Checkpoints, EpisodeMetrics, TrainResult, start_run, track_positions
 
 
 @dataclass
@@ -186,19 +177,16 @@ def train_by_imitation(
 
 
 def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
-    rng = seed_everything(config.seed, config.torch_threads)
+    begun = start_run(config)
+    rng, scenario, observation, network = begun.rng, begun.scenario, begun.observation, begun.network.eval()
+    spec = network.spec
     generator = torch.Generator().manual_seed(config.seed)
-    scenario = config.scenario
-    observation = config.observation or default_observation(scenario)
-    spec = network_spec(config, observation)
-    network = QNetwork(spec).eval()
     track_episodes = (0, config.episodes - 1) if track_episodes is None else track_episodes
-    checkpoints = scenario.sample(np.random.default_rng(config.eval_seed + 1), config.checkpoint_encounters)
+    checkpoints = Checkpoints(config, scenario, observation)
     data_x: list[np.ndarray] = []
     data_y: list[np.ndarray] = []
     metrics: list[EpisodeMetrics] = []
     tracks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    best = BestCheckpoint()
     env_steps = updates = 0
     start = time.perf_counter()
     bar = tqdm(range(config.episodes), desc="daa-train (DAgger)", unit="ep", disable=not progress)
@@ -246,14 +234,10 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
             teacher_share=1.0 if by_teacher else 0.0,
         )
         if config.checkpoint_every_episodes and (episode + 1) % config.checkpoint_every_episodes == 0:
-            report = evaluate(
-                PolicyController(as_policy(network, observation, config)), scenario, encounters=checkpoints
-            )
-            row.checkpoint_collisions = report.collisions
-            best.offer(report, episode, network)
+            checkpoints.evaluate(row, network)
         metrics.append(row)
         bar.set_postfix(data=len(x), loss=f"{loss:.3f}", success=f"{row.success_rate:.3f}")
-    best_episode = best.restore(network, config.episodes - 1)
+    best_episode = checkpoints.restore(network, config.episodes - 1)
     return TrainResult(
         config,
         scenario,

@@ -1,4 +1,4 @@
-"""The training loop: episodes of ``simulations_per_episode`` encounters flown together.
+"""The DQN's training loop: episodes of ``simulations_per_episode`` encounters flown together.
 
 Each episode loads fresh encounters into one :class:`EncounterSimulator` and steps all of them
 until every one has ended; each step's transitions of the encounters still live go into the
@@ -8,26 +8,22 @@ its encounters' returns, as in the paper.
 
 from __future__ import annotations
 
-import copy
 import time
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from daa_service.core.observation import ObservationSpec
-from daa_service.policy.network import NetworkSpec, QNetwork
-from daa_service.policy.policy_file import Policy, PolicyError, PolicyMetadata, load_policy
-from sim.controllers import PolicyController
-from sim.envs import default_observation
-from sim.evaluate import EvaluationReport, evaluate
-from sim.scenarios import Encounters, Scenario
+from daa_service.policy.network import QNetwork
+from daa_service.policy.policy_file import PolicyError, load_policy
+from sim.scenarios import Encounters
 from sim.simulator import EncounterSimulator, StepResult
 from sim.train.config import ConfigError, TrainConfig
 from sim.train.demonstrations import Demonstrator
 from sim.train.dqn import DQNLearner, ReplayBuffer, epsilon_at
 from sim.train.nstep import NStepReturns
+from sim.train.report import Checkpoints, EpisodeMetrics, TrainResult, start_run, track_positions
 from sim.train.shaping import shaping_term
 
 
@@ -41,46 +37,6 @@ class Rollout:
     steps: int  # simulator steps until all were done
     mean_max_q: float  # mean over visited states of max_a Q
     tracks: np.ndarray  # (T + 1, N, 1 + K, 2) ownship then intruder positions
-
-
-@dataclass
-class EpisodeMetrics:
-    """One row of metrics.csv."""
-
-    episode: int
-    avg_reward: float
-    avg_q: float
-    epsilon: float
-    success_rate: float
-    collision_rate: float
-    loss: float  # mean TD loss of the episode's updates (NaN before learning starts)
-    steps: int
-    checkpoint_collisions: float = float("nan")  # greedy collisions at a checkpoint evaluation
-    teacher_share: float = float("nan")  # imitation only: 1 if the teacher flew the episode, else 0
-
-
-@dataclass
-class TrainResult:
-    """What :func:`train` produced."""
-
-    config: TrainConfig
-    scenario: Scenario
-    observation: ObservationSpec
-    network: QNetwork
-    metrics: list[EpisodeMetrics]
-    tracks: dict[int, tuple[np.ndarray, np.ndarray]]  # episode -> (tracks, present) of its encounters
-    best_episode: int  # the episode whose network ``network`` is (the last without checkpoints)
-    env_steps: int  # encounter-steps simulated during training
-    gradient_updates: int
-    seconds: float
-
-
-def seed_everything(seed: int, threads: int) -> np.random.Generator:
-    """Seed torch, make it deterministic and single-threaded; return the run's numpy generator."""
-    torch.manual_seed(seed)
-    torch.set_num_threads(threads)
-    torch.use_deterministic_algorithms(True)
-    return np.random.default_rng(seed)
 
 
 class _Agent:
@@ -201,38 +157,20 @@ def _initial_weights(config: TrainConfig, observation: ObservationSpec, network:
     return start.network.state_dict()
 
 
-def track_positions(sim: EncounterSimulator) -> np.ndarray:
-    """Ownship then intruder positions (N, 1 + K, 2) of every slot, for track plots."""
-    picture = sim.picture()
-    return np.concatenate([picture.own_position[:, None, :], picture.intruder_position], axis=1)
-
-
-def network_spec(config: TrainConfig, observation: ObservationSpec) -> NetworkSpec:
-    return NetworkSpec(
-        input_size=observation.size,
-        output_size=config.actions.size,
-        hidden_layers=config.hidden_layers,
-        activation=config.activation,
-        dueling=config.dueling,
-    )
-
-
 def default_track_episodes(config: TrainConfig) -> tuple[int, ...]:
     """Early (half-way through exploration) and last episode."""
     early = min(config.episodes - 1, config.epsilon_decay_episodes // 2)
     return tuple(sorted({early, config.episodes - 1}))
 
 
-def train(
+def train_dqn(
     config: TrainConfig,
     progress: bool = False,
     track_episodes: tuple[int, ...] | None = None,
 ) -> TrainResult:
     """Train a Q-network as ``config`` says; keep the tracks of ``track_episodes`` (default: early, last)."""
-    rng = seed_everything(config.seed, config.torch_threads)
-    scenario = config.scenario
-    observation = config.observation or default_observation(scenario)
-    network = QNetwork(network_spec(config, observation))
+    begun = start_run(config)
+    rng, scenario, observation, network = begun.rng, begun.scenario, begun.observation, begun.network
     if config.init_policy is not None:
         network.load_state_dict(_initial_weights(config, observation, network))
     learner = DQNLearner(
@@ -251,9 +189,7 @@ def train(
     track_episodes = default_track_episodes(config) if track_episodes is None else track_episodes
     metrics: list[EpisodeMetrics] = []
     tracks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    best = BestCheckpoint()
-    checkpoint_rng = np.random.default_rng(config.eval_seed + 1)
-    checkpoint_set = scenario.sample(checkpoint_rng, config.checkpoint_encounters)
+    checkpoints = Checkpoints(config, scenario, observation)
     env_steps = 0
     start = time.perf_counter()
 
@@ -283,11 +219,8 @@ def train(
             steps=rollout.steps,
         )
         if _is_checkpoint(config, episode):
-            policy = as_policy(network, observation, config)
-            report = evaluate(PolicyController(policy), scenario, encounters=checkpoint_set)
+            checkpoints.evaluate(row, network)
             network.train()
-            row.checkpoint_collisions = report.collisions
-            best.offer(report, episode, network)
         metrics.append(row)
         bar.set_postfix(
             eps=f"{row.epsilon:.2f}", reward=f"{row.avg_reward:.1f}", success=f"{row.success_rate:.2f}"
@@ -300,7 +233,7 @@ def train(
         network.eval(),
         metrics,
         tracks,
-        best.restore(network, config.episodes - 1),
+        checkpoints.restore(network, config.episodes - 1),
         env_steps,
         learner.updates,
         seconds,
@@ -314,49 +247,3 @@ def _is_checkpoint(config: TrainConfig, episode: int) -> bool:
         return False
     last = episode == config.episodes - 1
     return last or (episode >= config.epsilon_decay_episodes and (episode + 1) % every == 0)
-
-
-def as_policy(
-    network: QNetwork,
-    observation: ObservationSpec,
-    config: TrainConfig,
-    evaluation: dict | None = None,
-    training: dict | None = None,
-) -> Policy:
-    """The network as a policy with its metadata, as saved and as ``daa-eval`` flies it."""
-    metadata = PolicyMetadata(
-        observation=observation,
-        actions=config.actions,
-        dt_s=config.scenario.dt_s,
-        network=network.spec,
-        scenario=config.scenario.model_dump(mode="json"),
-        training=training or {},
-        evaluation=evaluation or {},
-    )
-    return Policy(network, metadata)
-
-
-class BestCheckpoint:
-    """The best network of the checkpoint evaluations by :func:`checkpoint_score`; ties go to the later."""
-
-    def __init__(self) -> None:
-        self.score: tuple[float, float, float] | None = None
-        self.episode = -1
-        self.state: dict = {}
-
-    def offer(self, report: EvaluationReport, episode: int, network: QNetwork) -> None:
-        score = checkpoint_score(report)
-        if self.score is None or score >= self.score:  # the later network has trained longer
-            self.score, self.episode, self.state = score, episode, copy.deepcopy(network.state_dict())
-
-    def restore(self, network: QNetwork, last_episode: int) -> int:
-        """Load the best network into ``network``; its episode (``last_episode`` if none was offered)."""
-        if self.score is None:
-            return last_episode
-        network.load_state_dict(self.state)
-        return self.episode
-
-
-def checkpoint_score(report: EvaluationReport) -> tuple[float, float, float]:
-    """Higher is better: fewest collisions, then success rate, then 1st-percentile separation."""
-    return (-report.collisions, report.success_rate, report.min_separation_m.p1)

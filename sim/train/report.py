@@ -1,24 +1,163 @@
-"""What a training run leaves behind: metrics.csv, curves and track plots, the policy directory."""
+"""The plumbing every training algorithm shares: what it returns, checkpoints, and what a run leaves behind.
+
+An algorithm (:mod:`sim.train.loop` for the DQN, :mod:`sim.train.imitation` for DAgger) returns a
+:class:`TrainResult` with one :class:`EpisodeMetrics` per episode, keeps its best network with
+:class:`Checkpoints`, and :func:`write_outputs` turns the result into metrics.csv, curves, track
+plots, summary.json and the policy directory.
+"""
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from matplotlib.figure import Figure
 
-from daa_service.policy.policy_file import save_policy
+from daa_service.core.observation import ObservationSpec
+from daa_service.policy.network import NetworkSpec, QNetwork
+from daa_service.policy.policy_file import Policy, PolicyMetadata, save_policy
+from sim.controllers import PolicyController
+from sim.envs import default_observation
+from sim.evaluate import EvaluationReport, evaluate
 from sim.plots import save_tracks_figure
-from sim.simulator import RewardConfig
-from sim.train.loop import EpisodeMetrics, TrainResult, as_policy
+from sim.scenarios import Scenario
+from sim.simulator import EncounterSimulator, RewardConfig
+from sim.train.config import TrainConfig
 
 CONVERGENCE_WINDOW = 10
 CONVERGENCE_TOLERANCE = 0.05
+
+
+@dataclass
+class EpisodeMetrics:
+    """One row of metrics.csv."""
+
+    episode: int
+    avg_reward: float
+    avg_q: float
+    epsilon: float
+    success_rate: float
+    collision_rate: float
+    loss: float  # mean training loss of the episode's updates (NaN before learning starts)
+    steps: int
+    checkpoint_collisions: float = float("nan")  # greedy collisions at a checkpoint evaluation
+    teacher_share: float = float("nan")  # imitation only: 1 if the teacher flew the episode, else 0
+
+
+@dataclass
+class TrainResult:
+    """What a training algorithm returns (:func:`sim.train.train`), whichever it is."""
+
+    config: TrainConfig
+    scenario: Scenario
+    observation: ObservationSpec
+    network: QNetwork
+    metrics: list[EpisodeMetrics]
+    tracks: dict[int, tuple[np.ndarray, np.ndarray]]  # episode -> (tracks, present) of its encounters
+    best_episode: int  # the episode whose network ``network`` is (the last without checkpoints)
+    env_steps: int  # encounter-steps simulated during training
+    gradient_updates: int
+    seconds: float
+
+
+def track_positions(sim: EncounterSimulator) -> np.ndarray:
+    """Ownship then intruder positions (N, 1 + K, 2) of every slot, for track plots."""
+    picture = sim.picture()
+    return np.concatenate([picture.own_position[:, None, :], picture.intruder_position], axis=1)
+
+
+@dataclass
+class RunStart:
+    """What every algorithm starts from: the run's numpy generator, the observation and a fresh network."""
+
+    rng: np.random.Generator
+    scenario: Scenario
+    observation: ObservationSpec
+    network: QNetwork
+
+
+def start_run(config: TrainConfig) -> RunStart:
+    """Seed numpy and torch (deterministic, ``torch_threads`` threads), then build the network.
+
+    The order is part of the run's determinism: the network's initial weights are torch's first draws.
+    """
+    torch.manual_seed(config.seed)
+    torch.set_num_threads(config.torch_threads)
+    torch.use_deterministic_algorithms(True)
+    rng = np.random.default_rng(config.seed)
+    scenario = config.scenario
+    observation = config.observation or default_observation(scenario)
+    spec = NetworkSpec(
+        input_size=observation.size,
+        output_size=config.actions.size,
+        hidden_layers=config.hidden_layers,
+        activation=config.activation,
+        dueling=config.dueling,
+    )
+    return RunStart(rng, scenario, observation, QNetwork(spec))
+
+
+def as_policy(
+    network: QNetwork,
+    observation: ObservationSpec,
+    config: TrainConfig,
+    evaluation: dict | None = None,
+    training: dict | None = None,
+) -> Policy:
+    """The network as a policy with its metadata, as saved and as ``daa-eval`` flies it."""
+    metadata = PolicyMetadata(
+        observation=observation,
+        actions=config.actions,
+        dt_s=config.scenario.dt_s,
+        network=network.spec,
+        scenario=config.scenario.model_dump(mode="json"),
+        training=training or {},
+        evaluation=evaluation or {},
+    )
+    return Policy(network, metadata)
+
+
+class Checkpoints:
+    """Checkpoint evaluations: the greedy network on fixed encounters (seed ``eval_seed + 1``),
+    through :func:`sim.evaluate.evaluate` as ``daa-eval`` flies it; the best network is kept
+    (:func:`checkpoint_score`; ties go to the later one, which has trained longer)."""
+
+    def __init__(self, config: TrainConfig, scenario: Scenario, observation: ObservationSpec) -> None:
+        self.config, self.scenario, self.observation = config, scenario, observation
+        rng = np.random.default_rng(config.eval_seed + 1)
+        self.encounters = scenario.sample(rng, config.checkpoint_encounters)
+        self.score: tuple[float, float, float] | None = None
+        self.episode = -1
+        self.state: dict = {}
+
+    def evaluate(self, row: EpisodeMetrics, network: QNetwork) -> None:
+        """Fly the network, record its collisions in ``row`` and keep it if it is the best so far."""
+        policy = as_policy(network, self.observation, self.config)
+        report = evaluate(PolicyController(policy), self.scenario, encounters=self.encounters)
+        row.checkpoint_collisions = report.collisions
+        score = checkpoint_score(report)
+        if self.score is None or score >= self.score:
+            self.score, self.episode, self.state = score, row.episode, copy.deepcopy(network.state_dict())
+
+    def restore(self, network: QNetwork, last_episode: int) -> int:
+        """Load the best network into ``network``; its episode (``last_episode`` if none was evaluated)."""
+        if self.score is None:
+            return last_episode
+        network.load_state_dict(self.state)
+        return self.episode
+
+
+def checkpoint_score(report: EvaluationReport) -> tuple[float, float, float]:
+    """Higher is better: fewest collisions, then success rate, then 1st-percentile separation."""
+    return (-report.collisions, report.success_rate, report.min_separation_m.p1)
 
 
 def _good_windows(rewards, reward: RewardConfig, window: int, tolerance: float) -> np.ndarray:

@@ -1,4 +1,8 @@
-"""A complete training run: train, evaluate the greedy policy with ``sim.evaluate``, write outputs."""
+"""One interface for every training algorithm: train, evaluate the greedy policy, write the outputs.
+
+:func:`train` picks the algorithm the configuration names (DAgger with an ``[imitation]`` table,
+else the DQN); :func:`run` is a complete ``daa-train`` run.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +12,16 @@ from sim.controllers import PolicyController
 from sim.evaluate import evaluate
 from sim.train.config import TrainConfig
 from sim.train.imitation import train_by_imitation
-from sim.train.loop import TrainResult, as_policy, train
-from sim.train.report import write_outputs
+from sim.train.loop import train_dqn
+from sim.train.report import TrainResult, as_policy, write_outputs
+
+
+def train(
+    config: TrainConfig, progress: bool = False, track_episodes: tuple[int, ...] | None = None
+) -> TrainResult:
+    """Train as ``config`` says; keep the tracks of ``track_episodes`` (default: the algorithm's)."""
+    algorithm = train_dqn if config.imitation is None else train_by_imitation
+    return algorithm(config, progress=progress, track_episodes=track_episodes)
 
 
 def evaluate_result(result: TrainResult) -> dict[str, Any]:
@@ -24,5 +36,5 @@ def evaluate_result(result: TrainResult) -> dict[str, Any]:
 
 def run(config: TrainConfig, progress: bool = False) -> dict[str, Any]:
     """Train as ``config`` says and write the run directory and the policy; return the report."""
-    result = (train if config.imitation is None else train_by_imitation)(config, progress=progress)
+    result = train(config, progress=progress)
     return write_outputs(result, evaluate_result(result))
