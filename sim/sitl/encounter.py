@@ -1,0 +1,502 @@
+"""One encounter on ArduPilot SITL: take off, fly the AUTO mission, meet an intruder, measure.
+
+Topology (all loopback UDP, ephemeral ports)::
+
+    SITL SERIAL0 ──────────────────────────────► harness (ground station: set-up, ADS-B in, truth)
+    SITL SERIAL2 ──[MAVProxy]──► tap (relay) ──► daa-service (udpin)
+
+The tap is ``sim.loopback.relay.Relay`` without faults: it forwards both ways and records every
+message the service and the autopilot exchange (setpoints, mode changes, COMMAND_ACKs), each
+stamped with the vehicle time of the latest GLOBAL_POSITION_INT the service had been given.
+With ``router="mavproxy"`` MAVProxy sits between SERIAL2 and the tap, as on a companion
+computer that shares one telemetry port. The service is started as ``python -m daa_service``
+with its defaults (the default shipped policy) plus ``service_args``.
+
+Measurements (vehicle time, SI): the smallest slant and horizontal range between the vehicle's
+true position (SIM_STATE) and the intruder's scripted position; a loss of separation below
+``LOSS_M``; an NMAC (152.4 m horizontally and 30.5 m vertically at once); the service's
+engagement, release, its commands and the autopilot's answers; the reaction time from the
+engagement (the first ADS-B report that made the threat HIGH arrived just before the fix that
+engaged) to a measurable change of the true track (course by more than ``TRACK_CHANGE_DEG`` or
+ground speed by more than ``TRACK_CHANGE_MPS``); the hand-back: the mode the vehicle returns to,
+the delay from release to AUTO, and whether it then reaches the mission item it was flying to.
+"""
+
+from __future__ import annotations
+
+import bisect
+import contextlib
+import json
+import math
+import tempfile
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from sim.loopback.relay import MessageLog, Relay
+from sim.sitl import processes
+from sim.sitl.geometry import GEOMETRIES, Intruder, place
+from sim.sitl.processes import DEFAULT_HOME, SitlError
+from sim.sitl.vehicle import Autopilot, Waypoint, enum_name, result_name
+
+LOSS_M = 50.0
+NMAC_HORIZONTAL_M, NMAC_VERTICAL_M = 152.4, 30.5
+TRACK_CHANGE_DEG = 5.0
+TRACK_CHANGE_MPS = 2.0
+SIM_ADSB = "sim-adsb"
+_LOG_KEYS_DROPPED = frozenset({"timestamp", "event", "level", "vehicle_time_s"})
+KINDS = (*GEOMETRIES, SIM_ADSB)
+ADSB_REPORT_PERIOD_S = 1.0
+"""Vehicle seconds between two reports of one intruder from the simulated receiver."""
+CRUISE_HEIGHT_M = {"copter": 50.0, "plane": 60.0}
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A vehicle's mission (east, north, height from home) and where the encounter happens on it."""
+
+    items: tuple[Waypoint, ...]
+    leg: int
+    """The mission item (1-based) flown when the intruder appears; the hand-back must reach it."""
+    start_north_m: float
+    """The intruder appears once the vehicle is this far north on the leg."""
+
+
+PLANS = {
+    "copter": Plan(
+        (Waypoint(0.0, 250.0, 50.0), Waypoint(0.0, 1300.0, 50.0), Waypoint(0.0, 1400.0, 50.0)),
+        leg=2,
+        start_north_m=350.0,
+    ),
+    "plane": Plan(
+        (
+            Waypoint(0.0, 0.0, 60.0, command=22, param1=15.0),  # MAV_CMD_NAV_TAKEOFF, 15° pitch
+            Waypoint(0.0, 1300.0, 60.0),
+            Waypoint(0.0, 4200.0, 60.0),
+            Waypoint(0.0, 5000.0, 60.0),
+        ),
+        leg=3,
+        start_north_m=1700.0,
+    ),
+}
+HARNESS_PARAMS = {
+    "copter": {"ADSB_TYPE": 1, "AVD_ENABLE": 0, "WPNAV_SPEED": 1000, "RTL_ALT": 5000},
+    "plane": {"ADSB_TYPE": 1, "AVD_ENABLE": 0, "TKOFF_ALT": 60, "AIRSPEED_CRUISE": 22},
+}
+"""Written to a defaults file read at boot (ADS-B receivers are set up at boot)."""
+SIM_ADSB_PARAMS = {"SIM_ADSB_COUNT": 5, "SIM_ADSB_RADIUS": 1500, "SIM_ADSB_ALT": 60}
+"""On top of ../shared/sitl/params/adsb.parm: SITL's own traffic near the vehicle's altitude."""
+
+
+@dataclass
+class EncounterConfig:
+    vehicle: str = "copter"
+    kind: str = "head-on"
+    """A scripted geometry, or ``sim-adsb`` for SITL's own simulated traffic."""
+    seed: int = 0
+    service: bool = True
+    router: str = "direct"
+    """``direct`` (SITL SERIAL2 → service) or ``mavproxy`` (SERIAL2 → MAVProxy → service)."""
+    speedup: float = 5.0
+    sitl_dir: Path | None = None
+    service_args: list[str] = field(default_factory=list)
+    wall_timeout_s: float = 600.0
+    after_cpa_s: float = 150.0
+    """Vehicle seconds the run may go on after the planned closest approach (hand-back)."""
+    home: tuple[float, float, float, float] = DEFAULT_HOME
+
+    def check(self) -> None:
+        if self.vehicle not in PLANS:
+            raise SitlError(f"vehicle {self.vehicle!r} is not copter or plane")
+        if self.kind not in KINDS:
+            raise SitlError(f"encounter {self.kind!r} is not one of {', '.join(KINDS)}")
+        if self.router not in ("direct", "mavproxy"):
+            raise SitlError(f"router {self.router!r} is not direct or mavproxy")
+        if not (math.isfinite(self.speedup) and 0 < self.speedup <= 20):
+            raise SitlError(f"speedup {self.speedup} is not within (0, 20]")
+
+
+class EncounterRun:
+    """Everything one run starts (SITL, MAVProxy, tap, service) and measures; a context manager."""
+
+    def __init__(self, config: EncounterConfig, log=lambda line: None) -> None:
+        config.check()
+        self.config = config
+        self.log = log
+        self.plan = PLANS[config.vehicle]
+        self._started: list = []
+        self._scratch = Path(tempfile.mkdtemp(prefix="daa-sitl-run-"))
+        self.autopilot: Autopilot | None = None
+        self.tap = MessageLog()
+        self.relay: Relay | None = None
+        self.service = None
+        self.intruders: list[Intruder] = []
+        self.reports: dict[int, list[tuple]] = {}
+        self._last_report_s = -math.inf
+
+    def __enter__(self) -> EncounterRun:
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop every process and thread started, newest first; remove the scratch directory."""
+        if self.relay is not None:
+            self.relay.stop()
+        if self.autopilot is not None:
+            self.autopilot.close()
+        for managed in reversed(self._started):
+            managed.stop()
+        self._started.clear()
+        for path in self._scratch.glob("*"):
+            path.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            self._scratch.rmdir()
+
+    # ---- set-up -------------------------------------------------------------------------
+
+    def _defaults_files(self) -> list[Path]:
+        params = dict(HARNESS_PARAMS[self.config.vehicle])
+        files = []
+        if self.config.kind == SIM_ADSB:
+            files.append(processes.sitl_dir(self.config.sitl_dir) / "params" / "adsb.parm")
+            params |= SIM_ADSB_PARAMS
+        harness = self._scratch / "harness.parm"
+        harness.write_text("".join(f"{name} {value}\n" for name, value in params.items()))
+        return [*files, harness]
+
+    def start(self) -> None:
+        c = self.config
+        harness_port, front_port = processes.free_udp_port(), processes.free_udp_port()
+        serials = {0: harness_port}
+        if c.kind != SIM_ADSB:  # else SERIAL1 is SITL's simulated ADS-B receiver
+            serials[1] = processes.free_udp_port()
+        if c.service:
+            if c.router == "mavproxy":
+                master = processes.free_udp_port()
+                serials[2] = master
+                self._started.append(processes.start_mavproxy(master, [front_port]))
+            else:
+                serials[2] = front_port
+        directory = processes.sitl_dir(c.sitl_dir)
+        self.autopilot = Autopilot(harness_port, c.vehicle, c.home)
+        self._started.append(
+            processes.start_sitl(c.vehicle, serials, c.speedup, directory, c.home, self._defaults_files())
+        )
+        if c.service:
+            service_port = processes.free_udp_port()
+            self.relay = Relay(
+                ("127.0.0.1", front_port),
+                ("127.0.0.1", service_port),
+                duration_s=c.wall_timeout_s + 60.0,
+                tap=self.tap,
+            ).start()
+            self.service = processes.start_service(
+                f"udpin:127.0.0.1:{service_port}", c.service_args, self._scratch / "decisions.jsonl"
+            )
+            self._started.append(self.service)
+
+    def _alive(self) -> None:
+        for managed in self._started:
+            if not managed.alive():
+                raise SitlError(f"{managed.name} exited early:\n{managed.tail()}")
+
+    def take_off(self) -> None:
+        """Heartbeat, streams, mission, arm, and off along the mission in AUTO."""
+        ap, c = self.autopilot, self.config
+        scale = 1.0 / min(c.speedup, 5.0)
+        ap.wait_for(lambda: ap.mode is not None, 60.0, "the autopilot's heartbeat")
+        ap.request_streams()
+        if c.kind == SIM_ADSB:
+            ap.request_streams({"ADSB_VEHICLE": 10.0})
+        ap.upload_mission(list(self.plan.items))
+        ap.wait_for(lambda: ap.fix is not None and ap.fix.lat != 0, 120.0 * scale + 30, "a GPS fix")
+        if c.vehicle == "copter":
+            ap.set_mode("GUIDED")
+            ap.arm(240.0 * scale + 30)
+            ap.command(22, 0, 0, 0, 0, 0, 0, CRUISE_HEIGHT_M["copter"])  # MAV_CMD_NAV_TAKEOFF
+            ap.wait_for(lambda: ap.truth and ap.truth[3] > 45.0, 90.0 * scale + 30, "the take-off")
+            ap.set_mode("AUTO")
+        else:
+            ap.set_mode("AUTO")
+            ap.arm(240.0 * scale + 30)
+        self.log(f"t={ap.time_s:6.1f} s airborne in AUTO")
+
+    # ---- the encounter ------------------------------------------------------------------
+
+    def fly(self) -> dict:
+        """Wait for the leg, place the intruder, fly until after the hand-back; the result."""
+        ap, c, plan = self.autopilot, self.config, self.plan
+        scale = 1.0 / min(c.speedup, 5.0)
+
+        def on_leg() -> bool:
+            return bool(
+                ap.record.mission_current
+                and ap.record.mission_current[-1][1] == plan.leg
+                and ap.truth is not None
+                and ap.truth[2] >= plan.start_north_m
+                and ap.truth[3] > 0.8 * CRUISE_HEIGHT_M[c.vehicle]
+            )
+
+        ap.wait_for(on_leg, 300.0 * scale + 60, f"the vehicle on mission leg {plan.leg}")
+        t0 = ap.time_s
+        if c.kind == SIM_ADSB:
+            end_s = t0 + 60.0 + c.after_cpa_s
+        else:
+            t, east, north, up, v_east, v_north, _ = ap.truth
+            intruder = place(
+                c.kind,
+                c.vehicle,
+                c.seed,
+                t,
+                np.array([east, north, up]),
+                math.atan2(v_east, v_north),
+                math.hypot(v_east, v_north),
+            )
+            self.intruders.append(intruder)
+            self.log(f"t={t:6.1f} s intruder {c.kind} placed: {intruder.as_dict()}")
+            end_s = intruder.start_s + intruder.time_to_cpa_s + (c.after_cpa_s if c.service else 10.0)
+        wall_end = time.monotonic() + c.wall_timeout_s
+        while ap.time_s < end_s:
+            if time.monotonic() > wall_end:
+                raise SitlError(f"wall-clock timeout ({c.wall_timeout_s:.0f} s) during the encounter")
+            self._alive()
+            ap.pump(0.02)
+            self._report_traffic()
+            if self._finished():
+                break
+        ap.pump(0.5)
+        return self.result(t0)
+
+    def _report_traffic(self) -> None:
+        ap = self.autopilot
+        if ap.time_s - self._last_report_s >= ADSB_REPORT_PERIOD_S:
+            self._last_report_s = ap.time_s
+            for intruder in self.intruders:
+                ap.send_adsb(intruder.icao, intruder.callsign, intruder.at(ap.time_s), intruder.velocity_mps)
+
+    def _finished(self) -> bool:
+        """After the closest approach, range opening, and (with the service) the leg's item reached."""
+        ap = self.autopilot
+        if not self.intruders:
+            return False
+        intruder = self.intruders[0]
+        if ap.time_s < intruder.start_s + intruder.time_to_cpa_s + 5.0:
+            return False
+        if not self.config.service:
+            return False
+        return any(seq == self.plan.leg and t > intruder.start_s for t, seq in ap.record.reached)
+
+    # ---- measuring ----------------------------------------------------------------------
+
+    def result(self, t0: float) -> dict:
+        ap, c = self.autopilot, self.config
+        truth = np.array(ap.record.truth, dtype=float)
+        truth = truth[truth[:, 0] >= t0]
+        separation = self._separation(truth)
+        events = self._service_events()
+        exchange = self._exchange()
+        engaged = next((e["t_s"] for e in events if e["event"] == "engaged"), None)
+        released = next((e["t_s"] for e in events if e["event"] == "released"), None)
+        result = {
+            "vehicle": c.vehicle,
+            "encounter": c.kind,
+            "seed": c.seed,
+            "service": c.service,
+            "router": c.router,
+            "speedup": c.speedup,
+            "intruders": [i.as_dict() for i in self.intruders],
+            **separation,
+            "engaged_s": engaged,
+            "released_s": released,
+            "reaction_s": _reaction(truth, engaged),
+            "handback": self._handback(released),
+            "modes": ap.record.modes,
+            "mission_current": ap.record.mission_current,
+            "reached": ap.record.reached,
+            "service_messages": exchange["counts"],
+            "service_received": dict(
+                Counter(m.get_type() for _, way, m in self.tap.messages if way == "to_service")
+            ),
+            "acks": exchange["acks"],
+            "service_commands": exchange["commands"][:60],
+            "service_events": events[:60],
+            "autopilot_statustext": [s for s in ap.record.statustext if s[0] >= t0][:40],
+            "adsb_reports_sent": ap.record.adsb_sent,
+            "vehicle_time_s": round(ap.time_s - t0, 1),
+        }
+        self.tracks = {"truth": truth.round(2).tolist(), "intruders": self._intruder_tracks(truth)}
+        return result
+
+    def _intruder_tracks(self, truth: np.ndarray) -> dict[str, list]:
+        if self.intruders:
+            return {
+                i.callsign: np.column_stack([truth[:, 0], [i.at(t) for t in truth[:, 0]]]).round(2).tolist()
+                for i in self.intruders
+                if len(truth)
+            }
+        return {f"{icao:06X}": track for icao, track in self._reported_traffic().items()}
+
+    def _reported_traffic(self) -> dict[int, list]:
+        """SITL's own traffic as the service received it: (t_s, east, north, up) per ICAO address."""
+        ap, tracks = self.autopilot, {}
+        for t, _, message in self._stamped("to_service", "ADSB_VEHICLE"):
+            east, north = ap.local(message.lat * 1e-7, message.lon * 1e-7)
+            tracks.setdefault(message.ICAO_address, []).append(
+                [
+                    round(t, 2),
+                    round(east, 1),
+                    round(north, 1),
+                    round(message.altitude * 1e-3 - ap.home_alt_m, 1),
+                ]
+            )
+        return tracks
+
+    def _separation(self, truth: np.ndarray) -> dict:
+        if not len(truth):
+            return {"min_range_m": None, "loss": None, "nmac": None}
+        if self.intruders:
+            others = {i.callsign: np.array([i.at(t) for t in truth[:, 0]]) for i in self.intruders}
+        else:
+            others = {}
+            for name, track in self._reported_traffic().items():
+                track = np.array(track)
+                if len(track) > 1:
+                    others[f"{name:06X}"] = np.column_stack(
+                        [
+                            np.interp(truth[:, 0], track[:, 0], track[:, k], left=np.nan, right=np.nan)
+                            for k in (1, 2, 3)
+                        ]
+                    )
+        best = {"min_range_m": math.inf, "loss": False, "nmac": False, "intruder": None}
+        for name, position in others.items():
+            delta = position - truth[:, 1:4]
+            horizontal = np.hypot(delta[:, 0], delta[:, 1])
+            slant = np.hypot(horizontal, delta[:, 2])
+            if np.all(np.isnan(slant)):
+                continue
+            k = int(np.nanargmin(slant))
+            nmac = bool(np.any((horizontal < NMAC_HORIZONTAL_M) & (np.abs(delta[:, 2]) < NMAC_VERTICAL_M)))
+            best["nmac"] |= nmac
+            if slant[k] < best["min_range_m"]:
+                best |= {
+                    "min_range_m": round(float(slant[k]), 2),
+                    "min_horizontal_m": round(float(np.nanmin(horizontal)), 2),
+                    "vertical_at_min_m": round(float(delta[k, 2]), 2),
+                    "cpa_s": round(float(truth[k, 0]), 2),
+                    "intruder": name,
+                }
+        if best["intruder"] is None:
+            return {"min_range_m": None, "loss": None, "nmac": None, "traffic_seen": len(others)}
+        best["loss"] = best["min_range_m"] < LOSS_M
+        best["traffic_seen"] = len(others)
+        return best
+
+    def _stamped(self, direction: str, kind: str | None = None):
+        """(vehicle time, wall, message) of the tap's messages, vehicle time from the latest fix."""
+        vehicle_s = None
+        for wall, way, message in list(self.tap.messages):
+            if way == "to_service" and message.get_type() == "GLOBAL_POSITION_INT":
+                vehicle_s = message.time_boot_ms * 1e-3
+            if way == direction and (kind is None or message.get_type() == kind) and vehicle_s is not None:
+                yield vehicle_s, wall, message
+
+    def _exchange(self) -> dict:
+        """What the service sent the autopilot, and the autopilot's COMMAND_ACKs to it."""
+        counts: Counter[str] = Counter()
+        commands, acks = [], Counter()
+        for t, _, message in self._stamped("to_vehicle"):
+            kind = message.get_type()
+            counts[kind] += 1
+            if kind in ("COMMAND_LONG", "COMMAND_INT"):
+                name = _cmd_name(message.command)
+                commands.append(
+                    [round(t, 2), name, [round(float(message.param1), 2), round(float(message.param2), 2)]]
+                )
+            elif kind in ("MISSION_SET_CURRENT", "SET_MODE"):
+                commands.append(
+                    [round(t, 2), kind, [getattr(message, "seq", getattr(message, "custom_mode", 0))]]
+                )
+            elif kind == "STATUSTEXT":
+                commands.append([round(t, 2), "STATUSTEXT", message.text])
+        for _, _, message in self._stamped("to_service", "COMMAND_ACK"):
+            acks[f"{_cmd_name(message.command)}:{result_name(message.result)}"] += 1
+        return {"counts": dict(counts), "commands": commands, "acks": dict(acks)}
+
+    def _service_events(self) -> list[dict]:
+        """The service's log events that matter here, in vehicle time."""
+        if self.service is None:
+            return []
+        marks = self.autopilot.record.wall_to_vehicle
+        walls = [w for w, _ in marks]
+        events = []
+        for line in self.service.output.read_text(errors="replace").splitlines():
+            try:
+                entry = json.loads(line)
+            except ValueError:
+                continue
+            name = entry.get("event", "")
+            if name in ("started", "autopilot_found") or not isinstance(entry, dict):
+                continue
+            t = entry.get("vehicle_time_s")
+            if t is None and "timestamp" in entry and marks:
+                wall = datetime.fromisoformat(entry["timestamp"].replace("Z", "+00:00")).timestamp()
+                i = min(max(bisect.bisect(walls, wall) - 1, 0), len(marks) - 1)
+                t = marks[i][1] + (wall - marks[i][0]) * self.config.speedup
+            keep = {k: v for k, v in entry.items() if k not in _LOG_KEYS_DROPPED}
+            events.append({"t_s": None if t is None else round(float(t), 2), "event": name, **keep})
+        return events
+
+    def _handback(self, released_s: float | None) -> dict | None:
+        """After release: the mode returned to, the delay to AUTO, and when the leg's item was reached."""
+        if released_s is None:
+            return None
+        ap = self.autopilot
+        after = [(t, mode) for t, mode in ap.record.modes if t >= released_s - 0.5]
+        auto = next((t for t, mode in after if mode == "AUTO"), None)
+        if auto is None and ap.mode == "AUTO" and not any(m != "AUTO" for _, m in ap.record.modes[1:]):
+            auto = released_s  # never left AUTO
+        reached = next((t for t, seq in ap.record.reached if seq == self.plan.leg and t >= released_s), None)
+        return {
+            "mode_after": after[-1][1] if after else ap.mode,
+            "auto_s": auto,
+            "resume_delay_s": None if auto is None else round(max(auto - released_s, 0.0), 2),
+            "reached_leg_item_s": reached,
+        }
+
+
+def _reaction(truth: np.ndarray, engaged_s: float | None) -> float | None:
+    """Vehicle seconds from ``engaged_s`` to the first measurable change of the true track."""
+    if engaged_s is None or not len(truth):
+        return None
+    k0 = int(np.searchsorted(truth[:, 0], engaged_s))
+    if k0 >= len(truth):
+        return None
+    v0 = truth[k0, 4:6]
+    course0, speed0 = math.atan2(v0[0], v0[1]), float(np.hypot(*v0))
+    for row in truth[k0:]:
+        course, speed = math.atan2(row[4], row[5]), float(np.hypot(row[4], row[5]))
+        turned = abs(math.degrees(math.remainder(course - course0, 2 * math.pi))) > TRACK_CHANGE_DEG
+        if (turned and speed > 1.0) or abs(speed - speed0) > TRACK_CHANGE_MPS:
+            return round(float(row[0] - engaged_s), 2)
+    return None
+
+
+def _cmd_name(command: int) -> str:
+    return enum_name("MAV_CMD", command).removeprefix("MAV_CMD_")
+
+
+def run_encounter(config: EncounterConfig, log=lambda line: None) -> tuple[dict, dict]:
+    """Fly one encounter from start to finish; (result, tracks). Everything is stopped afterwards."""
+    wall0 = time.monotonic()
+    with EncounterRun(config, log) as run:
+        run.start()
+        run.take_off()
+        result = run.fly()
+        result["wall_s"] = round(time.monotonic() - wall0, 1)
+        return result, run.tracks
