@@ -3,7 +3,8 @@
 Each benchmark is a script that prints one JSON object. They run one after another (never side
 by side, so they do not disturb each other); a failing benchmark is recorded with its error and
 the others still run. Usage: ``python bench/run_all.py [NAME ...]`` (default: all); naming some
-replaces only their entries, the others' stay. Each entry records when it ran. Then
+replaces only their entries, the others' stay. Each entry records when and on which machine it
+ran. Then
 docs/benchmarks.md is regenerated from the file (``scripts/bench_docs.py``).
 """
 
@@ -46,7 +47,7 @@ def run(script: Path) -> dict[str, object]:
         result = json.loads(done.stdout)
     except json.JSONDecodeError:
         return {"error": "did not print one JSON object", "stdout": done.stdout[-2000:], "seconds": seconds}
-    result.pop("machine", None)  # recorded once at the top
+    result.setdefault("machine", machine_info())  # entries are rerun one at a time, maybe elsewhere
     result["wall_seconds"] = seconds
     return result
 
@@ -55,7 +56,6 @@ def main() -> None:
     out = BENCH_DIR / "results.json"
     names = sys.argv[1:]
     results: dict[str, object] = json.loads(out.read_text()) if names and out.exists() else {}
-    results |= {"machine": machine_info(), "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     for script in benchmarks(names):
         print(f"running {script.name} ...", file=sys.stderr, flush=True)
         results[script.stem] = run(script) | {"ran": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}

@@ -9,9 +9,9 @@ Every position the service projects (tracks, the picture the policy sees) goes t
 of a few kilometres against tolerances of tens of metres and run once per report or per track at
 every fix: the plausibility of successive reports of one aircraft and the ranking of aircraft
 waiting for a place in a full track table. Why not pyproj there: ``python bench/geodesy.py``
-measures pyproj at three times the shortcut's CPU cost for the 50 tracks of a full table (159 µs
-against 51 µs per call on this project's 2-core machine), a tenth of the 1 ms a decision may take,
-for a difference under a metre at 3 km (docs/benchmarks.md).
+measures pyproj at over three times the shortcut's CPU cost for the 50 tracks of a full table, the
+difference about a tenth of the 1 ms a decision may take, for results that differ by under a metre
+at 3 km (the figures: docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -19,16 +19,16 @@ from __future__ import annotations
 import numpy as np
 from pyproj import Geod
 
+Degrees = np.ndarray | float
+Metres = np.ndarray | float
+
 _WGS84 = Geod(ellps="WGS84")
 _WGS84_A_M = 6_378_137.0
 _WGS84_E2 = 6.694_379_990_14e-3
 
 
 def east_north_offset(
-    ref_lat_deg: np.ndarray | float,
-    ref_lon_deg: np.ndarray | float,
-    lat_deg: np.ndarray | float,
-    lon_deg: np.ndarray | float,
+    ref_lat_deg: Degrees, ref_lon_deg: Degrees, lat_deg: Degrees, lon_deg: Degrees
 ) -> tuple[np.ndarray, np.ndarray]:
     """East and north (m) of points from the reference point; arrays broadcast."""
     ref_lat, ref_lon, lat, lon = _float_arrays(ref_lat_deg, ref_lon_deg, lat_deg, lon_deg)
@@ -38,10 +38,7 @@ def east_north_offset(
 
 
 def offset_to_lat_lon(
-    ref_lat_deg: np.ndarray | float,
-    ref_lon_deg: np.ndarray | float,
-    east_m: np.ndarray | float,
-    north_m: np.ndarray | float,
+    ref_lat_deg: Degrees, ref_lon_deg: Degrees, east_m: Metres, north_m: Metres
 ) -> tuple[np.ndarray, np.ndarray]:
     """Latitude and longitude (deg) of points east/north (m) of the reference point."""
     ref_lat, ref_lon, east, north = _float_arrays(ref_lat_deg, ref_lon_deg, east_m, north_m)
@@ -50,7 +47,7 @@ def offset_to_lat_lon(
     return lat, lon
 
 
-def metres_per_degree(lat_deg: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+def metres_per_degree(lat_deg: Degrees) -> tuple[np.ndarray, np.ndarray]:
     """Metres per degree of longitude and of latitude at ``lat_deg`` on the WGS-84 ellipsoid (from
     its prime-vertical and meridian radii there)."""
     phi = np.radians(lat_deg)
@@ -61,24 +58,20 @@ def metres_per_degree(lat_deg: np.ndarray | float) -> tuple[np.ndarray, np.ndarr
 
 
 def nearby_offset(
-    ref_lat_deg: np.ndarray | float,
-    ref_lon_deg: np.ndarray | float,
-    lat_deg: np.ndarray | float,
-    lon_deg: np.ndarray | float,
+    ref_lat_deg: Degrees, ref_lon_deg: Degrees, lat_deg: Degrees, lon_deg: Degrees
 ) -> tuple[np.ndarray, np.ndarray]:
     """East and north (m) on the plane tangent at the reference, scaled by :func:`metres_per_degree`
     there: off :func:`east_north_offset` by at most 0.1 m at 1 km and 0.9 m at 3 km at 47°, 1.1 m
     and 9.3 m up to ±85° latitude (tested), for short distances only. Arrays broadcast."""
     east_per_deg, north_per_deg = metres_per_degree(ref_lat_deg)
-    return wrap_lon_deg(np.subtract(lon_deg, ref_lon_deg)) * east_per_deg, np.subtract(
-        lat_deg, ref_lat_deg
-    ) * north_per_deg
+    east = wrap_lon_deg(np.subtract(lon_deg, ref_lon_deg)) * east_per_deg
+    return east, np.subtract(lat_deg, ref_lat_deg) * north_per_deg
 
 
-def wrap_lon_deg(delta_deg):
+def wrap_lon_deg(delta_deg: Degrees) -> Degrees:
     """A longitude difference into [-180, 180) degrees (across the antimeridian)."""
     return (delta_deg + 180.0) % 360.0 - 180.0
 
 
-def _float_arrays(*values: np.ndarray | float) -> list[np.ndarray]:
+def _float_arrays(*values: Degrees | Metres) -> list[np.ndarray]:
     return np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in values))

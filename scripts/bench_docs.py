@@ -43,14 +43,17 @@ HEADLINES: dict[str, list[tuple[str, str]]] = {
     ],
     "flood": [("decision CPU p99 under the flood, ms", "decision_p99_ms_under_flood")],
     "network_faults": [("restarts ending safe", "restart.safe")],
+    "geodesy": [
+        ("CPU per call at 50 points, pyproj µs", "cost.50_points.pyproj_us"),
+        ("flat shortcut µs", "cost.50_points.flat_us"),
+    ],
 }
 """Figures shown first for each known benchmark: (label, dotted path into its JSON)."""
 
-PROSE_KEYS = ("benchmark", "what", "target", "note")
+PROSE_KEYS = ("benchmark", "what", "target", "note", "machine", "ran")
 
 
 def render(results: dict[str, Any]) -> str:
-    machine = results.get("machine", {})
     lines = [
         "# Benchmarks",
         "",
@@ -58,27 +61,28 @@ def render(results: dict[str, Any]) -> str:
         "",
         "Speed and robustness figures measured by the scripts under `bench/` (`make bench` runs them",
         "one after another into `bench/results.json` and regenerates this page; `python bench/run_all.py",
-        "NAME` reruns one). Wall-clock figures depend on the machine and on what else it runs; each",
-        "benchmark records the load average it saw where it measures wall time.",
-        "",
-        f"Machine: {machine_line(machine)}. Results started {results.get('started', 'unknown')}.",
+        "NAME` reruns one). Wall-clock figures depend on the machine and on what else it runs: each",
+        "benchmark records when and where it ran, and the load average it saw where it measures wall",
+        "time.",
         "",
         "| benchmark | headline | target | met |",
         "| --- | --- | --- | --- |",
     ]
-    names = [name for name in results if name not in ("machine", "started")]
+    names = sorted(results)
     for name in names:
         entry = results[name]
         lines.append(
             f"| [`{name}`](#{name.replace('_', '-')}) | {headline(name, entry)} | "
-            f"{entry.get('target', '') if isinstance(entry, dict) else ''} | {met(entry)} |"
+            f"{entry.get('target', '')} | {met(entry)} |"
         )
     for name in names:
         lines += ["", f"## {name.replace('_', '-')}", "", f"`python bench/{name}.py`", ""]
         entry = results[name]
-        if not isinstance(entry, dict) or "error" in entry:
-            lines.append(f"Failed: {entry.get('error') if isinstance(entry, dict) else entry}")
+        if "error" in entry:
+            lines.append(f"Failed: {entry['error']}")
             continue
+        ran = entry.get("ran", "at an unrecorded time")
+        lines += [f"Ran {ran} on {machine_line(entry.get('machine', {}))}.", ""]
         for key, label in (("what", ""), ("target", "Target: "), ("note", "Note: ")):
             if key in entry:
                 lines += [f"{label}{str(entry[key]).rstrip('.')}.", ""]
@@ -87,6 +91,8 @@ def render(results: dict[str, Any]) -> str:
 
 
 def machine_line(machine: dict[str, Any]) -> str:
+    if not machine:
+        return "an unrecorded machine"
     processor = machine.get("processor") or machine.get("machine", "?")
     parts = [f"{machine.get('cpu_count', '?')} CPUs ({processor})"]
     if "memory_kib" in machine:
@@ -95,9 +101,7 @@ def machine_line(machine: dict[str, Any]) -> str:
     return ", ".join(parts)
 
 
-def headline(name: str, entry: Any) -> str:
-    if not isinstance(entry, dict):
-        return ""
+def headline(name: str, entry: dict[str, Any]) -> str:
     if "error" in entry:
         return "failed"
     shown = []
@@ -108,9 +112,7 @@ def headline(name: str, entry: Any) -> str:
     return "; ".join(shown)
 
 
-def met(entry: Any) -> str:
-    if not isinstance(entry, dict):
-        return ""
+def met(entry: dict[str, Any]) -> str:
     verdict = entry.get("target_met", entry.get("under_target"))
     return {True: "yes", False: "**no**"}.get(verdict, "")
 

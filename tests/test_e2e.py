@@ -19,10 +19,11 @@ import torch
 
 from daa_service.policy import load_policy
 from sim.loopback.parity import PARITY_TOLERANCE_M, in_process_outcome
+from sim.loopback.relay import Relay
 from sim.loopback.runner import LoopbackConfig, LoopbackRun
 from sim.loopback.world import select_encounter
 from sim.scenarios import make_scenario
-from tests.support.flights import LONG_HEAD_ON
+from tests.support.flights import LONG_HEAD_ON, hand_over, start_service, wait_until_started
 from tests.support.policies import shipped_policy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -127,28 +128,33 @@ def test_through_mavproxy_the_encounter_still_ends_safe(service_port, udp_port, 
 
 
 def test_service_restarted_mid_encounter_re_engages_and_the_encounter_ends_safe(spawn, udp_port, tmp_path):
-    """The service engages 30 s before the closest approach (1.7 s in), is stopped, and a new one started;
-    the vehicle flies back towards the intruder meanwhile (the stopped service released it).
+    """The service engages 30 s before the closest approach (1.7 s in), is stopped, and a new one takes
+    over; the vehicle flies back towards the intruder meanwhile (the stopped service released it).
 
-    At speedup 1 the new service has most of the 28 s left to the closest approach to start in (less
-    the time its turn needs): a process start on a loaded machine takes seconds, not vehicle time."""
+    The new service is started beforehand on a port of its own and hears nothing until the relay
+    between daa-sim and the services turns to it, once the first has exited: the test proves the
+    hand-over, not how fast a process starts on a loaded machine."""
     policy_dir = shipped_policy("head-on")
     encounters = tmp_path / "long.json"
     encounters.write_text(json.dumps(LONG_HEAD_ON))
-    port = udp_port()
-    first = _service(spawn, port, policy_dir)
-    sim = spawn(
-        [sys.executable, "-m", "sim.loopback", "--mavlink", f"udpout:127.0.0.1:{port}",
-         "--encounters-file", str(encounters), "--speedup", "1", "--wait-for-service", "30"]
-    )  # fmt: skip
-    for line in sim.stderr:  # progress lines; the pytest timeout bounds the wait
-        if "DAA engaged" in line:
-            break
-    time.sleep(1.0)  # 1 s of the encounter
-    first.send_signal(signal.SIGTERM)
-    assert first.wait(10) == 0
-    _service(spawn, port, policy_dir)
-    out, err = sim.communicate(timeout=90)
+    first_port, second_port = udp_port(), udp_port()
+    logs = tmp_path / "first.log", tmp_path / "second.log"
+    first = start_service(spawn, first_port, policy_dir, logs[0])
+    start_service(spawn, second_port, policy_dir, logs[1])
+    wait_until_started(*logs)
+    with Relay(("127.0.0.1", 0), ("127.0.0.1", first_port)) as relay:
+        sim = spawn(
+            [sys.executable, "-m", "sim.loopback", "--mavlink", f"udpout:127.0.0.1:{relay.address[1]}",
+             "--encounters-file", str(encounters), "--speedup", "2", "--wait-for-service", "30"]
+        )  # fmt: skip
+        for line in sim.stderr:  # progress lines; the pytest timeout bounds the wait
+            if "DAA engaged" in line:
+                break
+        time.sleep(0.5)  # 1 s of the encounter at speedup 2
+        first.send_signal(signal.SIGTERM)
+        assert first.wait(10) == 0
+        hand_over(relay, second_port)
+        out, err = sim.communicate(timeout=90)
     result = json.loads(out)
     texts = [(s["t_s"], s["text"].split(":")[0].split(" (")[0]) for s in result["alerts"]["statustext"]]
     engaged = [t for t, text in texts if text == "DAA engaged"]

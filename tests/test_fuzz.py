@@ -144,16 +144,23 @@ def policy():
     return _policy()
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(st.lists(st.binary(min_size=1, max_size=400), min_size=1, max_size=8))
-def test_arbitrary_bytes_never_reach_a_handler_error(policy, datagrams):
+ARBITRARY_BYTES = st.binary(min_size=1, max_size=400).flatmap(
+    lambda data: st.sampled_from([data, b"\xfd" + data])
+)
+"""Any bytes, also behind a MAVLink 2 start byte so that the parser reads on."""
+HOSTILE_FRAMES = HostileFrames(seed=0).strategy().map(lambda kind_frame: kind_frame[1])
+"""Every kind of :class:`HostileFrames`, drawn (and shrunk) by hypothesis."""
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.one_of(ARBITRARY_BYTES, HOSTILE_FRAMES), min_size=1, max_size=16))
+def test_arbitrary_and_hostile_datagrams_never_reach_a_handler_error(policy, datagrams):
     link = MemoryLink()
     service = Service(ServiceSettings(), policy, link, clock=lambda: 0.0)
     vehicle = ScriptedVehicle()
     link.inject(vehicle.heartbeat())
     link.inject(vehicle.position(10.0, 47.0, 8.0, 500.0, 12.0, 0.0))
     for data in datagrams:
-        link.inject(b"\xfd" + data)
         link.inject(data)
     for message in link.recv(0.0):
         service.handle(message)

@@ -26,7 +26,6 @@ from __future__ import annotations
 import itertools
 import math
 import multiprocessing
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,7 +41,7 @@ from sim.evaluate import Outcomes, rollout
 from sim.scenarios import Encounters, Scenario
 from sim.simulator import EncounterSimulator, RewardConfig
 from sim.train.config import ImitationConfig, TrainConfig
-from sim.train.report import Checkpoints, EpisodeMetrics, TrainResult, start_run, track_positions
+from sim.train.report import EpisodeMetrics, RunRecord, TrainResult, start_run, track_positions
 
 
 @dataclass
@@ -181,14 +180,10 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
     rng, scenario, observation, network = begun.rng, begun.scenario, begun.observation, begun.network.eval()
     spec = network.spec
     generator = torch.Generator().manual_seed(config.seed)
-    track_episodes = (0, config.episodes - 1) if track_episodes is None else track_episodes
-    checkpoints = Checkpoints(config, scenario, observation)
+    record = RunRecord(begun, config, (0, config.episodes - 1) if track_episodes is None else track_episodes)
     data_x: list[np.ndarray] = []
     data_y: list[np.ndarray] = []
-    metrics: list[EpisodeMetrics] = []
-    tracks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     env_steps = updates = 0
-    start = time.perf_counter()
     bar = tqdm(range(config.episodes), desc="daa-train (DAgger)", unit="ep", disable=not progress)
     for episode in bar:
         by_teacher = episode < imitation.teacher_episodes
@@ -210,8 +205,6 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
         data_x += [f.observations for f in flights]
         data_y += [f.labels for f in flights]
         env_steps += sum(len(f.labels) for f in flights)
-        if episode in track_episodes:
-            tracks[episode] = (flights[0].tracks, flights[0].present)
 
         torch.manual_seed(config.seed + episode)
         network = QNetwork(spec)
@@ -234,22 +227,10 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
             teacher_share=1.0 if by_teacher else 0.0,
         )
         if config.checkpoint_every_episodes and (episode + 1) % config.checkpoint_every_episodes == 0:
-            checkpoints.evaluate(row, network)
-        metrics.append(row)
+            record.checkpoint(row, network)
+        record.add(row, (flights[0].tracks, flights[0].present))
         bar.set_postfix(data=len(x), loss=f"{loss:.3f}", success=f"{row.success_rate:.3f}")
-    best_episode = checkpoints.restore(network, config.episodes - 1)
-    return TrainResult(
-        config,
-        scenario,
-        observation,
-        network.eval(),
-        metrics,
-        tracks,
-        best_episode,
-        env_steps,
-        updates,
-        time.perf_counter() - start,
-    )
+    return record.finish(network, env_steps, updates)
 
 
 def _chunks(n: int, parts: int) -> list[slice]:

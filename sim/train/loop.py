@@ -8,7 +8,6 @@ its encounters' returns, as in the paper.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +22,7 @@ from sim.train.config import ConfigError, TrainConfig
 from sim.train.demonstrations import Demonstrator
 from sim.train.dqn import DQNLearner, ReplayBuffer, epsilon_at
 from sim.train.nstep import NStepReturns
-from sim.train.report import Checkpoints, EpisodeMetrics, TrainResult, start_run, track_positions
+from sim.train.report import EpisodeMetrics, RunRecord, TrainResult, start_run, track_positions
 from sim.train.shaping import shaping_term
 
 
@@ -186,12 +185,10 @@ def train_dqn(
     buffer = ReplayBuffer(config.replay_capacity, observation.size, rng)
     agent = _Agent(config, learner, buffer, rng, observation, config.simulations_per_episode)
     sim = EncounterSimulator(scenario, config.simulations_per_episode, config.actions, config.reward)
-    track_episodes = default_track_episodes(config) if track_episodes is None else track_episodes
-    metrics: list[EpisodeMetrics] = []
-    tracks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    checkpoints = Checkpoints(config, scenario, observation)
+    record = RunRecord(
+        begun, config, default_track_episodes(config) if track_episodes is None else track_episodes
+    )
     env_steps = 0
-    start = time.perf_counter()
 
     bar = tqdm(range(config.episodes), desc="daa-train", unit="ep", disable=not progress)
     for episode in bar:
@@ -206,8 +203,6 @@ def train_dqn(
         encounters = scenario.sample(rng, sim.num_encounters)
         rollout = run_episode(sim, observation, encounters, agent)
         env_steps += int(sim.steps.sum())
-        if episode in track_episodes:
-            tracks[episode] = (rollout.tracks, sim.present.copy())
         row = EpisodeMetrics(
             episode=episode,
             avg_reward=float(rollout.returns.mean()),
@@ -219,25 +214,13 @@ def train_dqn(
             steps=rollout.steps,
         )
         if _is_checkpoint(config, episode):
-            checkpoints.evaluate(row, network)
+            record.checkpoint(row, network)
             network.train()
-        metrics.append(row)
+        record.add(row, (rollout.tracks, sim.present.copy()))
         bar.set_postfix(
             eps=f"{row.epsilon:.2f}", reward=f"{row.avg_reward:.1f}", success=f"{row.success_rate:.2f}"
         )
-    seconds = time.perf_counter() - start
-    return TrainResult(
-        config,
-        scenario,
-        observation,
-        network.eval(),
-        metrics,
-        tracks,
-        checkpoints.restore(network, config.episodes - 1),
-        env_steps,
-        learner.updates,
-        seconds,
-    )
+    return record.finish(network, env_steps, learner.updates)
 
 
 def _is_checkpoint(config: TrainConfig, episode: int) -> bool:

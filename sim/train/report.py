@@ -1,8 +1,8 @@
 """The plumbing every training algorithm shares: what it returns, checkpoints, and what a run leaves behind.
 
 An algorithm (:mod:`sim.train.loop` for the DQN, :mod:`sim.train.imitation` for DAgger) returns a
-:class:`TrainResult` with one :class:`EpisodeMetrics` per episode, keeps its best network with
-:class:`Checkpoints`, and :func:`write_outputs` turns the result into metrics.csv, curves, track
+:class:`TrainResult`, built by a :class:`RunRecord` of its episodes (metrics, tracks, checkpoints
+and the best network), and :func:`write_outputs` turns the result into metrics.csv, curves, track
 plots, summary.json and the policy directory.
 """
 
@@ -13,6 +13,7 @@ import csv
 import dataclasses
 import json
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -125,34 +126,60 @@ def as_policy(
     return Policy(network, metadata)
 
 
-class Checkpoints:
-    """Checkpoint evaluations: the greedy network on fixed encounters (seed ``eval_seed + 1``),
-    through :func:`sim.evaluate.evaluate` as ``daa-eval`` flies it; the best network is kept
-    (:func:`checkpoint_score`; ties go to the later one, which has trained longer)."""
+class RunRecord:
+    """What an algorithm records while it trains, and the :class:`TrainResult` it ends with.
 
-    def __init__(self, config: TrainConfig, scenario: Scenario, observation: ObservationSpec) -> None:
-        self.config, self.scenario, self.observation = config, scenario, observation
+    One :class:`EpisodeMetrics` row per episode; the tracks of ``track_episodes``; and checkpoint
+    evaluations: the greedy network on fixed encounters (seed ``eval_seed + 1``) through
+    :func:`sim.evaluate.evaluate` as ``daa-eval`` flies it, the best one kept
+    (:func:`checkpoint_score`; ties go to the later one, which has trained longer).
+    """
+
+    def __init__(self, begun: RunStart, config: TrainConfig, track_episodes: tuple[int, ...]) -> None:
+        self.begun, self.config, self.track_episodes = begun, config, track_episodes
         rng = np.random.default_rng(config.eval_seed + 1)
-        self.encounters = scenario.sample(rng, config.checkpoint_encounters)
-        self.score: tuple[float, float, float] | None = None
-        self.episode = -1
-        self.state: dict = {}
+        self.checkpoint_encounters = begun.scenario.sample(rng, config.checkpoint_encounters)
+        self.metrics: list[EpisodeMetrics] = []
+        self.tracks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.best: tuple[tuple[float, float, float], int, dict] | None = None  # score, episode, weights
+        self.started = time.perf_counter()
 
-    def evaluate(self, row: EpisodeMetrics, network: QNetwork) -> None:
+    def add(self, row: EpisodeMetrics, tracks: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Record an episode (and its tracks, if it is one of ``track_episodes``)."""
+        self.metrics.append(row)
+        if tracks is not None and row.episode in self.track_episodes:
+            self.tracks[row.episode] = tracks
+
+    def checkpoint(self, row: EpisodeMetrics, network: QNetwork) -> None:
         """Fly the network, record its collisions in ``row`` and keep it if it is the best so far."""
-        policy = as_policy(network, self.observation, self.config)
-        report = evaluate(PolicyController(policy), self.scenario, encounters=self.encounters)
+        policy = as_policy(network, self.begun.observation, self.config)
+        report = evaluate(
+            PolicyController(policy), self.begun.scenario, encounters=self.checkpoint_encounters
+        )
         row.checkpoint_collisions = report.collisions
         score = checkpoint_score(report)
-        if self.score is None or score >= self.score:
-            self.score, self.episode, self.state = score, row.episode, copy.deepcopy(network.state_dict())
+        if self.best is None or score >= self.best[0]:
+            self.best = (score, row.episode, copy.deepcopy(network.state_dict()))
 
-    def restore(self, network: QNetwork, last_episode: int) -> int:
-        """Load the best network into ``network``; its episode (``last_episode`` if none was evaluated)."""
-        if self.score is None:
-            return last_episode
-        network.load_state_dict(self.state)
-        return self.episode
+    def finish(self, network: QNetwork, env_steps: int, gradient_updates: int) -> TrainResult:
+        """The result, with the best checkpoint loaded into ``network`` (the last network without one)."""
+        episode = self.config.episodes - 1
+        if self.best is not None:
+            _, episode, state = self.best
+            network.load_state_dict(state)
+        begun = self.begun
+        return TrainResult(
+            self.config,
+            begun.scenario,
+            begun.observation,
+            network.eval(),
+            self.metrics,
+            self.tracks,
+            episode,
+            env_steps,
+            gradient_updates,
+            time.perf_counter() - self.started,
+        )
 
 
 def checkpoint_score(report: EvaluationReport) -> tuple[float, float, float]:

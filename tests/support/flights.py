@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from sim.loopback.relay import MessageLog
+from sim.loopback.relay import MessageLog, Relay
 from sim.loopback.runner import LoopbackConfig, LoopbackRun
 from sim.loopback.world import select_encounter
 from sim.scenarios import load_encounter_file
@@ -81,3 +81,16 @@ def long_head_on(tmp_path: Path):
 
 def setpoints(log: MessageLog, after: float = float("-inf"), before: float = float("inf")) -> list:
     return log.find("to_vehicle", "SET_POSITION_TARGET_LOCAL_NED", after, before)
+
+
+def wait_until_started(*logs: Path) -> None:
+    """Until each service (its JSON log) has loaded its policy and opened its link: a test that hands
+    a running encounter over to one does not depend on how long a process takes to start."""
+    for log in logs:
+        wait_for(lambda log=log: '"event": "started"' in log.read_text(), 120.0, f"the service of {log.name}")
+
+
+def hand_over(relay: Relay, port: int) -> float:
+    """Turn the relay (and so the vehicle's link) to the service on ``port``; the wall time of the switch."""
+    relay.target = ("127.0.0.1", port)
+    return time.monotonic()

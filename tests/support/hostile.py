@@ -18,6 +18,7 @@ import random
 from collections.abc import Iterator
 
 import numpy as np
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from daa_service.geodesy import offset_to_lat_lon
@@ -114,33 +115,43 @@ class HostileFrames:
 
     def frames(self, count: int) -> Iterator[tuple[str, bytes]]:
         """``count`` (kind, frame) pairs, the kinds in equal shares, shuffled."""
-        makers = [(name, getattr(self, name)) for name in KINDS]
         for _ in range(count):
-            name, make = self.rng.choice(makers)
-            yield name, make()
+            kind = self.rng.choice(KINDS)
+            yield kind, self.make(kind, self.rng)
 
-    def random_bytes(self) -> bytes:
-        data = self.rng.randbytes(self.rng.randint(1, 300))
-        if self.rng.random() < 0.5:  # start like a MAVLink 2 frame, so the parser reads on
+    def make(self, kind: str, rng: random.Random) -> bytes:
+        """One frame of ``kind``, drawn with ``rng`` (the seeded one, or hypothesis's)."""
+        return getattr(self, kind)(rng)
+
+    def random_bytes(self, rng: random.Random) -> bytes:
+        data = rng.randbytes(rng.randint(1, 300))
+        if rng.random() < 0.5:  # start like a MAVLink 2 frame, so the parser reads on
             data = b"\xfd" + data
         return data
 
-    def bit_flipped(self) -> bytes:
-        frame = bytearray(self._pick())
-        for _ in range(self.rng.randint(1, 8)):
-            bit = self.rng.randrange(8 * len(frame))
+    def bit_flipped(self, rng: random.Random) -> bytes:
+        frame = bytearray(rng.choice(self._pool))
+        for _ in range(rng.randint(1, 8)):
+            bit = rng.randrange(8 * len(frame))
             frame[bit // 8] ^= 1 << (bit % 8)
         return bytes(frame)
 
-    def truncated(self) -> bytes:
-        frame = self._pick()
-        return frame[: self.rng.randrange(1, len(frame))]
+    def truncated(self, rng: random.Random) -> bytes:
+        frame = rng.choice(self._pool)
+        return frame[: rng.randrange(1, len(frame))]
 
-    def extreme_values(self) -> bytes:
-        return self.rng.choice(self.extreme)
+    def extreme_values(self, rng: random.Random) -> bytes:
+        return rng.choice(self.extreme)
 
-    def duplicate_icao(self) -> bytes:
-        return self.rng.choice(self.duplicates)
+    def duplicate_icao(self, rng: random.Random) -> bytes:
+        return rng.choice(self.duplicates)
+
+    def strategy(self) -> st.SearchStrategy[tuple[str, bytes]]:
+        """The same frames as a hypothesis strategy: hypothesis draws the kind and drives the random
+        source, so a failing frame is shrunk and replayed like any other example."""
+        return st.tuples(st.sampled_from(KINDS), st.randoms(use_true_random=False)).map(
+            lambda drawn: (drawn[0], self.make(*drawn))
+        )
 
     def _duplicate(self) -> bytes:
         """One ICAO at contradicting places, speeds and altitudes, from the autopilot's receiver."""
@@ -150,9 +161,6 @@ class HostileFrames:
             r(0, 35999), r(0, 40000), 0, b"DUP", 14, r(0, 2), ADSB_ALL_VALID, 1200,
         )  # fmt: skip
         return self._pack(message, 1)
-
-    def _pick(self) -> bytes:
-        return self.rng.choice(self._pool)
 
 
 def _raw(value):
