@@ -106,8 +106,9 @@ def test_outcome_is_the_same_at_speedup_2_and_20(service_port):
 
 
 def test_through_mavproxy_the_encounter_still_ends_safe(service_port, udp_port, spawn, tmp_path):
-    """MAVProxy routes both ways; the service commands in yaw mode (COMMAND_LONG and its ACK)."""
-    service = service_port("head-on", "--setpoint-mode", "yaw")
+    """MAVProxy routes both ways; the service commands a plane (COMMAND_INT GUIDED_CHANGE_HEADING and
+    its ACK). Not CONDITION_YAW: on a copter that turns the nose only, as ArduCopter does."""
+    service = service_port("head-on")
     front = udp_port()
     spawn(
         [str(Path(sys.executable).parent / "mavproxy.py"), "--master", f"udpin:127.0.0.1:{front}",
@@ -116,13 +117,13 @@ def test_through_mavproxy_the_encounter_still_ends_safe(service_port, udp_port, 
     )  # fmt: skip
     sim = spawn(
         [sys.executable, "-m", "sim.loopback", "--mavlink", f"udpout:127.0.0.1:{front}", "--seed", "6",
-         "--speedup", "10", "--wait-for-service", "30", "--json",
+         "--vehicle", "plane", "--speedup", "10", "--wait-for-service", "30", "--json",
          "--reference-policy", str(_policy_dir("head-on"))]
     )  # fmt: skip
     out, err = sim.communicate(timeout=90)
     result = json.loads(out)
     assert sim.returncode == 0 and result["outcome"] == "safe" and result["service_heard"], err
-    assert result["setpoints"]["condition_yaw"] > 0 and result["setpoints"]["velocity"] == 0
+    assert result["setpoints"]["change_heading"] > 0 and result["setpoints"]["velocity"] == 0
     assert result["ignored_messages"] > 0  # MAVProxy's own requests to the vehicle
     # No parity bound here: a router adds its own scheduling to the lockstep; parity is tested without it.
     assert result["in_process"]["collision"] is False

@@ -52,6 +52,25 @@ def test_vehicle_turns_no_faster_than_its_limit_and_the_short_way():
     assert vehicle.speed_mps == pytest.approx(10.0)
 
 
+def test_vehicle_nose_pointed_on_its_own_leaves_the_track_alone():
+    """ArduCopter's CONDITION_YAW: the nose turns at its rate, the velocity stays; a course command
+    brings the nose back onto the track."""
+    vehicle = Vehicle(np.zeros(2), np.array([0.0, 10.0]), VehicleLimits())  # northbound
+    vehicle.point_nose(math.radians(90.0), math.radians(30.0))
+    for _ in range(20):
+        vehicle.step(0.1)
+    assert math.degrees(vehicle.yaw_rad) == pytest.approx(60.0)  # 30°/s for 2 s
+    assert vehicle.course_rad == pytest.approx(0.0) and vehicle.velocity == pytest.approx([0.0, 10.0])
+    for _ in range(20):
+        vehicle.step(0.1)
+    assert math.degrees(vehicle.yaw_rad) == pytest.approx(90.0) and vehicle.course_rad == pytest.approx(0.0)
+    vehicle.command(math.radians(10.0))
+    for _ in range(20):
+        vehicle.step(0.1)
+    assert math.degrees(vehicle.course_rad) == pytest.approx(10.0)
+    assert vehicle.yaw_rad == pytest.approx(vehicle.course_rad)
+
+
 def test_vehicle_cancel_returns_to_its_mission_course_and_speed():
     vehicle = Vehicle(np.zeros(2), np.array([0.0, 12.0]), VehicleLimits(turn_rate_rad_s=math.radians(20)))
     vehicle.command(math.radians(60.0), speed_mps=8.0)
@@ -244,16 +263,17 @@ def test_reports_decode_back_to_the_encounter_and_an_unprotected_head_on_collide
         assert (msg.vx, msg.vy, msg.vz, msg.hdg) == (0, units.m_to_cm(own[1]), 0, 9000)
         assert msg.alt == units.m_to_mm(ALT0)
 
-    # ADS-B: once a second from component 156, as ArduPilot's simulated receiver, tslc 1 s.
+    # ADS-B: once a second from component 156, as ArduPilot's simulated receiver; the position was
+    # received half a second before it is sent, which ArduPilot's integer tslc reports as 0 s.
     assert len(adsb) == pytest.approx(result["duration_s"], abs=1.0)
     for fix_t, msg in adsb:
         assert (msg.get_srcSystem(), msg.get_srcComponent()) == (1, 156)
-        assert (msg.altitude_type, msg.tslc, msg.squawk, msg.flags) == (0, 1, 1200, 511)
+        assert (msg.altitude_type, msg.tslc, msg.squawk, msg.flags) == (0, 0, 1200, 511)
         assert (
             msg.callsign == "INTR1" and msg.ICAO_address == 0xA00001 and msg.altitude == units.m_to_mm(ALT0)
         )
         assert msg.heading == 27000 and msg.hor_velocity == units.m_to_cm(-intruder[1])
-        at = fix_t - msg.tslc  # the service stamps it with its latest fix time, back-dated by tslc
+        at = fix_t + 0.1 - 0.5  # sent just before this tick's fix, received 0.5 s earlier
         np.testing.assert_allclose(_east_north(msg), [intruder[0] + intruder[1] * at, intruder[2]], atol=0.02)
 
 
@@ -320,6 +340,28 @@ def test_plane_takes_change_heading_cancel_and_condition_yaw_with_acks(peer, tmp
     assert result["setpoints"] | {"first_s": None, "last_s": None} == {
         "velocity": 0, "change_heading": 1, "condition_yaw": 1, "cancel": 1, "first_s": None, "last_s": None
     }  # fmt: skip
+
+
+def test_copter_condition_yaw_turns_the_nose_not_the_track(peer, tmp_path):
+    path = tmp_path / "far.json"
+    path.write_text(json.dumps({"area_m": [5000, 5000], "max_steps": 8,
+                                "encounters": [_spec(2500, 2500, 10, 0, 2500, -30000, 0, 40)]}))  # fmt: skip
+    run = _fly_in_thread(peer.port, path, vehicle="copter")
+    acks, fixes = [], {}
+    for msg in peer.messages(run):
+        if msg.get_type() == "COMMAND_ACK":
+            acks.append((msg.command, msg.result))
+        elif msg.get_type() == "GLOBAL_POSITION_INT":
+            t = round(_world_time(msg), 1)
+            fixes[t] = (msg.hdg / 100.0, msg.vx, msg.vy)
+            if t == 1.0:
+                peer.command("long", 115, 180.0, 20.0, 0.0, 0.0)  # CONDITION_YAW 180° at 20°/s, absolute
+    result = run.result(timeout=30)
+    assert acks == [(115, 0)] and result["setpoints"]["condition_yaw"] == 1
+    assert fixes[4.0][0] == pytest.approx(90.0 + 20.0 * 3.0, abs=0.02)  # 20°/s over the 30 ticks since 1.0 s
+    assert fixes[7.0][0] == pytest.approx(180.0)
+    assert {(vx, vy) for _, vx, vy in fixes.values()} == {(0, 1000)}  # still eastbound at 10 m/s
+    assert result["max_course_change_deg"] == 0.0
 
 
 @pytest.mark.parametrize(

@@ -71,6 +71,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=ARDUPILOT_SITL_HOME,
         help="LAT,LON,ALT of the encounter's (0, 0) (default: ArduPilot SITL's home)",
     )
+    parser.add_argument(
+        "--adsb-age",
+        type=_non_negative,
+        default=0.5,
+        help="age (s) of the intruder position in each ADS-B report; tslc carries its whole seconds",
+    )
     parser.add_argument("--turn-rate-deg-s", type=_positive, default=10.0, help="vehicle's largest turn rate")
     parser.add_argument("--system-id", type=int, default=1, help="vehicle's MAVLink system id (1-255)")
     parser.add_argument(
@@ -117,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             system_id=args.system_id,
             wait_for_service_s=args.wait_for_service,
             signing_key=key,
+            adsb_age_s=args.adsb_age,
         )
         reference = None
         if args.reference_policy is not None:

@@ -2,7 +2,8 @@
 
 Outgoing, the autopilot (component 1) sends HEARTBEAT, GLOBAL_POSITION_INT and ATTITUDE, and the
 ADS-B receiver (component 156, its own sequence numbers) sends ADSB_VEHICLE as ArduPilot's
-simulated receiver does: altitude type QNH, ``tslc`` 1 s, squawk 1200, every flag but SOURCE_UAT.
+simulated receiver does: altitude type QNH, squawk 1200, every flag but SOURCE_UAT, and ``tslc``
+as ArduPilot computes it, the whole seconds since the report was received.
 Every wire unit goes through ``daa_service.mavlink_units`` and every lat/lon through
 ``daa_service.geodesy``.
 
@@ -31,8 +32,6 @@ from daa_service.signing import Signing
 
 AUTOPILOT_COMPONENT = 1
 ADSB_COMPONENT = mavlink.MAV_COMP_ID_ADSB
-ADSB_TSLC_S = 1
-"""Age of every ADS-B report: it carries where the intruder was this long ago."""
 ADSB_FLAGS = sum(
     getattr(mavlink, f"ADSB_FLAGS_{name}")
     for name in (
@@ -151,9 +150,22 @@ class VehicleLink:
         )
 
     def send_ownship(
-        self, time_s: float, position, course_rad: float, speed_mps: float, yaw_rate: float
+        self,
+        time_s: float,
+        position,
+        course_rad: float,
+        speed_mps: float,
+        turn_rate: float,
+        yaw_rad: float | None = None,
+        yaw_rate: float | None = None,
     ) -> None:
-        """GLOBAL_POSITION_INT and ATTITUDE at vehicle time ``time_s`` (level flight, home at MSL)."""
+        """GLOBAL_POSITION_INT and ATTITUDE at vehicle time ``time_s`` (level flight, home at MSL).
+
+        The velocity is along ``course_rad``; the heading (``hdg``, ATTITUDE yaw) is ``yaw_rad``,
+        the course unless the nose points elsewhere.
+        """
+        yaw_rad = course_rad if yaw_rad is None else yaw_rad
+        yaw_rate = turn_rate if yaw_rate is None else yaw_rate
         time_ms = units.s_to_ms(time_s)
         lat, lon = self._lat_lon_e7(position[0], position[1])
         alt_mm = units.m_to_mm(self.altitude_m)
@@ -168,14 +180,15 @@ class VehicleLink:
             units.m_to_cm(north),
             units.m_to_cm(east),
             0,
-            units.rad_to_cdeg(course_rad),
+            units.rad_to_cdeg(yaw_rad),
         )
-        roll = math.atan2(speed_mps * yaw_rate, 9.80665)  # coordinated turn
-        yaw = math.remainder(course_rad, 2.0 * math.pi)
+        roll = math.atan2(speed_mps * turn_rate, 9.80665)  # coordinated turn
+        yaw = math.remainder(yaw_rad, 2.0 * math.pi)
         self.conn.mav.attitude_send(time_ms, roll, 0.0, yaw, 0.0, 0.0, yaw_rate)
 
-    def send_adsb(self, index: int, position, velocity) -> None:
-        """One ADSB_VEHICLE for intruder ``index``: ``position`` (m) and ``velocity`` (m/s), east, north."""
+    def send_adsb(self, index: int, position, velocity, tslc_s: int) -> None:
+        """One ADSB_VEHICLE for intruder ``index``: ``position`` (m) and ``velocity`` (m/s), east, north,
+        received ``tslc_s`` whole seconds ago."""
         lat, lon = offset_to_lat_lon(self.origin_lat, self.origin_lon, position[0], position[1])
         message = units.encode_adsb_vehicle(
             self.adsb,
@@ -187,7 +200,7 @@ class VehicleLink:
             float(velocity[1]),
             f"INTR{index + 1}".encode(),
             mavlink.ADSB_EMITTER_TYPE_LIGHT,
-            ADSB_TSLC_S,
+            tslc_s,
             ADSB_FLAGS,
         )
         self.adsb.send(message)

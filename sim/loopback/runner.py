@@ -6,9 +6,13 @@ service stamps tracks, alerts and decisions with it, so the decisions fall at th
 times whatever the wall clock does. ``speedup`` only sets how much wall time a tick gets
 (0.1 s / speedup). Each tick:
 
-1. on whole seconds, a HEARTBEAT and one ADSB_VEHICLE per intruder, carrying where the intruder
-   was ``tslc`` (1 s) before the latest vehicle time the service has seen (the one it stamps the
-   report with); then GLOBAL_POSITION_INT and ATTITUDE of this tick;
+1. on whole seconds, a HEARTBEAT and one ADSB_VEHICLE per intruder, as ArduPilot forwards its
+   receiver's reports: the position is the one received ``adsb_age_s`` earlier (the receiver
+   hears each aircraft about once a second and the autopilot passes on the latest, so half a
+   second old on average), and ``tslc`` is that age in whole seconds, as ArduPilot computes it
+   (``(now - last_update_ms) / 1000``, truncated): 0 for a report under a second old. The
+   service's back-dating by ``tslc`` therefore leaves the fraction of a second unaccounted for,
+   as on a real autopilot; then GLOBAL_POSITION_INT and ATTITUDE of this tick;
 2. *lockstep*: on the service's decision instants (vehicle time a multiple of its decision
    period) the loop waits for the setpoint that answers the report: up to ``lockstep_timeout_s``
    of wall time while the service is commanding (a setpoint within the last 1.5 periods), and up
@@ -36,7 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.loopback.link import ADSB_TSLC_S, Alert, CancelOverride, CourseCommand, ServiceHeartbeat, VehicleLink
+from sim.loopback.link import Alert, CancelOverride, CourseCommand, ServiceHeartbeat, VehicleLink
 from sim.loopback.vehicle import VehicleLimits
 from sim.loopback.world import LoopbackWorld
 from sim.scenarios import Encounters, Scenario
@@ -74,6 +78,8 @@ class LoopbackConfig:
     """Period of the service's decisions; the scenario's ``dt_s`` when unset."""
     signing_key: bytes | None = None
     """MAVLink 2 signing key (32 bytes): sign everything sent, refuse unsigned input."""
+    adsb_age_s: float = 0.5
+    """Age of the intruder position in each ADS-B report (s): received this long before it is sent."""
 
 
 @dataclass
@@ -152,6 +158,7 @@ class LoopbackRun:
         link.send_heartbeat()
         pre_roll = vehicle.position - vehicle.velocity * TICK_S
         link.send_ownship(self.vehicle_time_s(-TICK_S), pre_roll, vehicle.course_rad, vehicle.speed_mps, 0.0)
+        tslc = math.floor(self.config.adsb_age_s)
         tick_wall = TICK_S / self.config.speedup
         deadline = time.monotonic()
         self.log(
@@ -161,14 +168,15 @@ class LoopbackRun:
             vehicle_ms = round(1000 * self.vehicle_time_s(world.time_s))
             if vehicle_ms % 1000 == 0:
                 link.send_heartbeat()
-                ages = TICK_S + ADSB_TSLC_S
-                for j, position in enumerate(world.intruder_positions_at_age(ages)):
-                    link.send_adsb(j, position, world.intruder_velocity[j])
+                for j, position in enumerate(world.intruder_positions_at_age(self.config.adsb_age_s)):
+                    link.send_adsb(j, position, world.intruder_velocity[j], tslc)
             link.send_ownship(
                 self.vehicle_time_s(world.time_s),
                 vehicle.position,
                 vehicle.course_rad,
                 vehicle.speed_mps,
+                vehicle.turn_rate_rad_s,
+                vehicle.yaw_rad,
                 vehicle.yaw_rate_rad_s,
             )
             self._report_wall = time.monotonic()
@@ -217,8 +225,13 @@ class LoopbackRun:
                 self.log(f"t={now:6.1f} s STATUSTEXT {event.severity}: {event.text}")
             return
         if isinstance(event, CourseCommand):
-            course = vehicle.course_rad + event.course_rad if event.relative else event.course_rad
-            vehicle.command(course, event.speed_mps, event.rate_rad_s)
+            nose_only = event.source == "condition_yaw" and self.config.vehicle == "copter"
+            base = vehicle.yaw_rad if event.source == "condition_yaw" else vehicle.course_rad
+            target = base + event.course_rad if event.relative else event.course_rad
+            if nose_only:  # ArduCopter: CONDITION_YAW turns the nose; the track is the mission's or GUIDED's
+                vehicle.point_nose(target, event.rate_rad_s)
+            else:
+                vehicle.command(target, event.speed_mps, event.rate_rad_s)
             tally.setpoints[event.source] += 1
             tally.commanding = True
         elif isinstance(event, CancelOverride):

@@ -6,6 +6,9 @@ changes speed by at most ``acceleration`` × dt; then it moves along its new vel
 move, as the encounter simulator does over its longer step). Commands come from the avoidance
 service; cancelling the override returns to the course and speed the vehicle started with
 (ArduPlane's ``HEADING_TYPE_DEFAULT``: back to the mission leg).
+
+The nose (yaw) follows the course unless it is pointed on its own (:meth:`Vehicle.point_nose`,
+ArduCopter's CONDITION_YAW): then it turns at the yaw rate while the track stays where it was.
 """
 
 from __future__ import annotations
@@ -43,7 +46,14 @@ class Vehicle:
         self.commanded_course_rad = self.course_rad
         self.commanded_speed_mps = self.speed_mps
         self.turn_rate_cap_rad_s = limits.turn_rate_rad_s
+        self.turn_rate_rad_s = 0.0
+        """Rate of change of the course (rad/s) over the last step."""
+        self.yaw_rad = self.course_rad
         self.yaw_rate_rad_s = 0.0
+        """Rate of change of the yaw (rad/s) over the last step."""
+        self.commanded_yaw_rad: float | None = None
+        """Where the nose is pointed on its own; None: it follows the course."""
+        self.yaw_rate_cap_rad_s = limits.turn_rate_rad_s
 
     @property
     def velocity(self) -> np.ndarray:
@@ -59,6 +69,13 @@ class Vehicle:
             self.commanded_speed_mps = float(np.clip(speed_mps, 0.0, self.limits.max_speed_mps))
         cap = self.limits.turn_rate_rad_s
         self.turn_rate_cap_rad_s = min(cap, rate_rad_s) if rate_rad_s and rate_rad_s > 0 else cap
+        self.commanded_yaw_rad = None
+
+    def point_nose(self, yaw_rad: float, rate_rad_s: float | None = None) -> None:
+        """Turn the nose to ``yaw_rad`` (at ``rate_rad_s`` at most); the course is not changed."""
+        self.commanded_yaw_rad = float(yaw_rad) % (2.0 * math.pi)
+        cap = self.limits.turn_rate_rad_s
+        self.yaw_rate_cap_rad_s = rate_rad_s if rate_rad_s and rate_rad_s > 0 else cap
 
     def cancel_override(self) -> None:
         """Return to the mission course and speed."""
@@ -70,7 +87,16 @@ class Vehicle:
         max_turn = self.turn_rate_cap_rad_s * dt_s
         turn = float(np.clip(error, -max_turn, max_turn))
         self.course_rad = (self.course_rad + turn) % (2.0 * math.pi)
-        self.yaw_rate_rad_s = turn / dt_s
+        self.turn_rate_rad_s = turn / dt_s
+        if self.commanded_yaw_rad is None:
+            yaw_turn = float(wrap_angle_rad(self.course_rad - self.yaw_rad))
+        else:
+            max_yaw = self.yaw_rate_cap_rad_s * dt_s
+            yaw_turn = float(
+                np.clip(wrap_angle_rad(self.commanded_yaw_rad - self.yaw_rad), -max_yaw, max_yaw)
+            )
+        self.yaw_rad = (self.yaw_rad + yaw_turn) % (2.0 * math.pi)
+        self.yaw_rate_rad_s = yaw_turn / dt_s
         max_dv = self.limits.acceleration_mps2 * dt_s
         self.speed_mps += float(np.clip(self.commanded_speed_mps - self.speed_mps, -max_dv, max_dv))
         self.position += self.velocity * dt_s

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import signal
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from sim.sitl.encounter import KINDS, EncounterConfig, run_encounter
-from sim.sitl.processes import SITL_DIR_ENV, SitlError, stop_all
+from sim.sitl.encounter import DEFAULT_SERVICE_ARGS, KINDS, EncounterConfig, run_encounter
+from sim.sitl.processes import SERVICE_COMMAND, SITL_DIR_ENV, SitlError, stop_all
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,7 +37,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-service", action="store_true", help="fly it unequipped (no daa-service)")
     parser.add_argument("--baseline", action="store_true", help="also fly it unequipped, in parallel")
     parser.add_argument(
-        "--service-arg", action="append", default=[], help="extra daa-service argument (repeatable)"
+        "--service-arg",
+        action="append",
+        default=list(DEFAULT_SERVICE_ARGS),
+        help=f"a daa-service argument (repeatable; default {' '.join(DEFAULT_SERVICE_ARGS)})",
+    )
+    parser.add_argument(
+        "--service-command",
+        help="how to start the service, e.g. 'daa-service' for an installed one (default: this checkout's)",
     )
     parser.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit of the encounter (s)")
     parser.add_argument("--plot", type=Path, help="draw the tracks to this PNG")
@@ -59,6 +67,9 @@ def main(argv: list[str] | None = None) -> int:
             speedup=args.speedup,
             sitl_dir=args.sitl_dir,
             service_args=args.service_arg,
+            service_command=tuple(shlex.split(args.service_command))
+            if args.service_command
+            else SERVICE_COMMAND,
             wall_timeout_s=args.timeout,
         )
         for service in ([False] if args.no_service else [True, False] if args.baseline else [True])

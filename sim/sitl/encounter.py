@@ -45,6 +45,8 @@ from sim.sitl.vehicle import Autopilot, Waypoint, enum_name, result_name
 
 LOSS_M = 50.0
 NMAC_HORIZONTAL_M, NMAC_VERTICAL_M = 152.4, 30.5
+HANDBACK_SLACK_S = 1.0
+"""A log line's vehicle time is that of the next fix the harness heard: up to this much late."""
 TRACK_CHANGE_DEG = 5.0
 TRACK_CHANGE_MPS = 2.0
 SIM_ADSB = "sim-adsb"
@@ -68,19 +70,19 @@ class Plan:
 
 PLANS = {
     "copter": Plan(
-        (Waypoint(0.0, 250.0, 50.0), Waypoint(0.0, 1300.0, 50.0), Waypoint(0.0, 1400.0, 50.0)),
+        (Waypoint(0.0, 150.0, 50.0), Waypoint(0.0, 1000.0, 50.0), Waypoint(0.0, 1100.0, 50.0)),
         leg=2,
-        start_north_m=350.0,
+        start_north_m=200.0,
     ),
     "plane": Plan(
         (
             Waypoint(0.0, 0.0, 60.0, command=22, param1=15.0),  # MAV_CMD_NAV_TAKEOFF, 15° pitch
-            Waypoint(0.0, 1300.0, 60.0),
-            Waypoint(0.0, 4200.0, 60.0),
-            Waypoint(0.0, 5000.0, 60.0),
+            Waypoint(0.0, 900.0, 60.0),
+            Waypoint(0.0, 3600.0, 60.0),
+            Waypoint(0.0, 4400.0, 60.0),
         ),
         leg=3,
-        start_north_m=1700.0,
+        start_north_m=1100.0,
     ),
 }
 HARNESS_PARAMS = {
@@ -88,8 +90,11 @@ HARNESS_PARAMS = {
     "plane": {"ADSB_TYPE": 1, "AVD_ENABLE": 0, "TKOFF_ALT": 60, "AIRSPEED_CRUISE": 22},
 }
 """Written to a defaults file read at boot (ADS-B receivers are set up at boot)."""
-SIM_ADSB_PARAMS = {"SIM_ADSB_COUNT": 5, "SIM_ADSB_RADIUS": 1500, "SIM_ADSB_ALT": 60}
-"""On top of ../shared/sitl/params/adsb.parm: SITL's own traffic near the vehicle's altitude."""
+DEFAULT_SERVICE_ARGS = ("--set-guided-mode",)
+"""An ArduPilot vehicle flying AUTO takes setpoints only in GUIDED: the service may switch it."""
+SIM_ADSB_PARAMS = {"SIM_ADSB_COUNT": 10, "SIM_ADSB_RADIUS": 1000}
+"""On top of ../shared/sitl/params/adsb.parm: more of SITL's own traffic, nearer; ``SIM_ADSB_ALT``
+(metres above mean sea level, ± SITL's random spread) is set to the vehicle's cruise altitude."""
 
 
 @dataclass
@@ -103,7 +108,9 @@ class EncounterConfig:
     """``direct`` (SITL SERIAL2 → service) or ``mavproxy`` (SERIAL2 → MAVProxy → service)."""
     speedup: float = 5.0
     sitl_dir: Path | None = None
-    service_args: list[str] = field(default_factory=list)
+    service_args: list[str] = field(default_factory=lambda: list(DEFAULT_SERVICE_ARGS))
+    service_command: tuple[str, ...] = processes.SERVICE_COMMAND
+    """How to start daa-service (default: this checkout's, by this interpreter)."""
     wall_timeout_s: float = 600.0
     after_cpa_s: float = 150.0
     """Vehicle seconds the run may go on after the planned closest approach (hand-back)."""
@@ -134,6 +141,8 @@ class EncounterRun:
         self.tap = MessageLog()
         self.relay: Relay | None = None
         self.service = None
+        self.sitl = None
+        self.ownship_start: dict | None = None
         self.intruders: list[Intruder] = []
         self.reports: dict[int, list[tuple]] = {}
         self._last_report_s = -math.inf
@@ -165,7 +174,8 @@ class EncounterRun:
         files = []
         if self.config.kind == SIM_ADSB:
             files.append(processes.sitl_dir(self.config.sitl_dir) / "params" / "adsb.parm")
-            params |= SIM_ADSB_PARAMS
+            cruise_msl_m = self.config.home[2] + CRUISE_HEIGHT_M[self.config.vehicle]
+            params |= SIM_ADSB_PARAMS | {"SIM_ADSB_ALT": round(cruise_msl_m)}
         harness = self._scratch / "harness.parm"
         harness.write_text("".join(f"{name} {value}\n" for name, value in params.items()))
         return [*files, harness]
@@ -185,9 +195,10 @@ class EncounterRun:
                 serials[2] = front_port
         directory = processes.sitl_dir(c.sitl_dir)
         self.autopilot = Autopilot(harness_port, c.vehicle, c.home)
-        self._started.append(
-            processes.start_sitl(c.vehicle, serials, c.speedup, directory, c.home, self._defaults_files())
+        self.sitl = processes.start_sitl(
+            c.vehicle, serials, c.speedup, directory, c.home, self._defaults_files()
         )
+        self._started.append(self.sitl)
         if c.service:
             service_port = processes.free_udp_port()
             self.relay = Relay(
@@ -197,7 +208,10 @@ class EncounterRun:
                 tap=self.tap,
             ).start()
             self.service = processes.start_service(
-                f"udpin:127.0.0.1:{service_port}", c.service_args, self._scratch / "decisions.jsonl"
+                f"udpin:127.0.0.1:{service_port}",
+                c.service_args,
+                self._scratch / "decisions.jsonl",
+                c.service_command,
             )
             self._started.append(self.service)
 
@@ -210,7 +224,10 @@ class EncounterRun:
         """Heartbeat, streams, mission, arm, and off along the mission in AUTO."""
         ap, c = self.autopilot, self.config
         scale = 1.0 / min(c.speedup, 5.0)
-        ap.wait_for(lambda: ap.mode is not None, 60.0, "the autopilot's heartbeat")
+        try:
+            ap.wait_for(lambda: ap.mode is not None, 120.0, "the autopilot's heartbeat")
+        except SitlError as error:
+            raise SitlError(f"{error}; SITL said:\n{self.sitl.tail()}") from None
         ap.request_streams()
         if c.kind == SIM_ADSB:
             ap.request_streams({"ADSB_VEHICLE": 10.0})
@@ -246,9 +263,14 @@ class EncounterRun:
         ap.wait_for(on_leg, 300.0 * scale + 60, f"the vehicle on mission leg {plan.leg}")
         t0 = ap.time_s
         if c.kind == SIM_ADSB:
-            end_s = t0 + 60.0 + c.after_cpa_s
+            end_s = t0 + c.after_cpa_s
         else:
-            t, east, north, up, v_east, v_north, _ = ap.truth
+            t, east, north, up, v_east, v_north, v_up = ap.truth
+            self.ownship_start = {
+                "t_s": round(t, 2),
+                "position_m": [round(east, 2), round(north, 2), round(up, 2)],
+                "velocity_mps": [round(v_east, 3), round(v_north, 3), round(v_up, 3)],
+            }
             intruder = place(
                 c.kind,
                 c.vehicle,
@@ -281,10 +303,10 @@ class EncounterRun:
                 ap.send_adsb(intruder.icao, intruder.callsign, intruder.at(ap.time_s), intruder.velocity_mps)
 
     def _finished(self) -> bool:
-        """After the closest approach, range opening, and (with the service) the leg's item reached."""
+        """Scripted: after the closest approach, with the service once the leg's item is reached."""
         ap = self.autopilot
-        if not self.intruders:
-            return False
+        if not self.intruders:  # SITL's own traffic: until the leg's item is reached
+            return any(seq == self.plan.leg for _, seq in ap.record.reached)
         intruder = self.intruders[0]
         if ap.time_s < intruder.start_s + intruder.time_to_cpa_s + 5.0:
             return False
@@ -310,6 +332,7 @@ class EncounterRun:
             "service": c.service,
             "router": c.router,
             "speedup": c.speedup,
+            "ownship_start": self.ownship_start,
             "intruders": [i.as_dict() for i in self.intruders],
             **separation,
             "engaged_s": engaged,
@@ -398,12 +421,12 @@ class EncounterRun:
         return best
 
     def _stamped(self, direction: str, kind: str | None = None):
-        """(vehicle time, wall, message) of the tap's messages, vehicle time from the latest fix."""
-        vehicle_s = None
+        """(vehicle time, wall, message) of the tap's messages; vehicle time of the latest fix, 0 before."""
+        vehicle_s = 0.0
         for wall, way, message in list(self.tap.messages):
             if way == "to_service" and message.get_type() == "GLOBAL_POSITION_INT":
                 vehicle_s = message.time_boot_ms * 1e-3
-            if way == direction and (kind is None or message.get_type() == kind) and vehicle_s is not None:
+            if way == direction and (kind is None or message.get_type() == kind):
                 yield vehicle_s, wall, message
 
     def _exchange(self) -> dict:
@@ -446,8 +469,7 @@ class EncounterRun:
             t = entry.get("vehicle_time_s")
             if t is None and "timestamp" in entry and marks:
                 wall = datetime.fromisoformat(entry["timestamp"].replace("Z", "+00:00")).timestamp()
-                i = min(max(bisect.bisect(walls, wall) - 1, 0), len(marks) - 1)
-                t = marks[i][1] + (wall - marks[i][0]) * self.config.speedup
+                t = marks[min(bisect.bisect(walls, wall), len(marks) - 1)][1]  # the next fix heard
             keep = {k: v for k, v in entry.items() if k not in _LOG_KEYS_DROPPED}
             events.append({"t_s": None if t is None else round(float(t), 2), "event": name, **keep})
         return events
@@ -457,7 +479,7 @@ class EncounterRun:
         if released_s is None:
             return None
         ap = self.autopilot
-        after = [(t, mode) for t, mode in ap.record.modes if t >= released_s - 0.5]
+        after = [(t, mode) for t, mode in ap.record.modes if t >= released_s - HANDBACK_SLACK_S]
         auto = next((t for t, mode in after if mode == "AUTO"), None)
         if auto is None and ap.mode == "AUTO" and not any(m != "AUTO" for _, m in ap.record.modes[1:]):
             auto = released_s  # never left AUTO

@@ -61,18 +61,21 @@ def free_udp_port() -> int:
 
 
 def stop_process(process: subprocess.Popen, grace_s: float = STOP_GRACE_S) -> None:
-    """SIGTERM to the process's group, SIGKILL after ``grace_s``; waits for it."""
+    """SIGTERM to the process's group, SIGKILL after ``grace_s``; waits for it, then kills what is left."""
     _live.discard(process)
-    if process.poll() is not None:
-        return
-    for signum in (signal.SIGTERM, signal.SIGKILL):
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(process.pid, signum)
+    if process.poll() is None:
+        _signal_group(process, signal.SIGTERM)
         try:
             process.wait(grace_s)
-            return
         except subprocess.TimeoutExpired:
-            continue
+            _signal_group(process, signal.SIGKILL)
+            process.wait(grace_s)
+    _signal_group(process, signal.SIGKILL)  # children that outlived their parent
+
+
+def _signal_group(process: subprocess.Popen, signum: int) -> None:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(process.pid, signum)
 
 
 @atexit.register
@@ -155,7 +158,7 @@ def start_sitl(
         "--model", MODELS[vehicle],
         "--speedup", f"{speedup:g}",
         "--defaults", ",".join(str(p) for p in defaults),
-        "--home", ",".join(f"{v:g}" for v in home),
+        "--home", ",".join(f"{v:.7f}".rstrip("0").rstrip(".") for v in home),
         "--wipe",
         "--rc-in-port", str(free_udp_port()),
         "--sim-port-in", str(free_udp_port()),
@@ -182,9 +185,18 @@ def start_mavproxy(master_port: int, out_ports: list[int]) -> Managed:
     return start("mavproxy", args)
 
 
-def start_service(mavlink: str, extra_args: list[str], decision_log: Path | None = None) -> Managed:
-    """``daa-service`` (this interpreter's) on ``mavlink``, JSON log lines to its output file."""
-    args = [sys.executable, "-m", "daa_service", "--mavlink", mavlink, "--log-format", "json", *extra_args]
+SERVICE_COMMAND = (sys.executable, "-m", "daa_service")
+"""This checkout's daa-service, run by this interpreter."""
+
+
+def start_service(
+    mavlink: str,
+    extra_args: list[str],
+    decision_log: Path | None = None,
+    command: tuple[str, ...] = SERVICE_COMMAND,
+) -> Managed:
+    """``daa-service`` (``command``) on ``mavlink``, JSON log lines to its output file."""
+    args = [*command, "--mavlink", mavlink, "--log-format", "json", *extra_args]
     if decision_log is not None:
         args += ["--decision-log", str(decision_log)]
     env = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}

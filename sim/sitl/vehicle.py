@@ -77,7 +77,7 @@ class Record:
     acks: list[tuple[float, str, str]] = field(default_factory=list)
     adsb_sent: int = 0
     wall_to_vehicle: list[tuple[float, float]] = field(default_factory=list)
-    """(time.time(), vehicle time) once a second: maps wall timestamps of other logs."""
+    """(time.time(), vehicle time) of every fix: maps the wall timestamps of other logs."""
 
 
 class Autopilot:
@@ -95,7 +95,6 @@ class Autopilot:
         self.armed = False
         self.fix = None
         self.truth: tuple | None = None
-        self._last_wall_mark = -math.inf
         self._acks: list = []
         self._mission_requests: list = []
         self._params: dict[str, float] = {}
@@ -124,10 +123,7 @@ class Autopilot:
         if kind == "GLOBAL_POSITION_INT":
             self.time_s = units.ms_to_s(m.time_boot_ms)
             self.fix = m
-            wall = time.time()
-            if wall - self._last_wall_mark >= 1.0:
-                self._last_wall_mark = wall
-                self.record.wall_to_vehicle.append((wall, self.time_s))
+            self.record.wall_to_vehicle.append((time.time(), self.time_s))
         elif kind == "SIM_STATE":
             lat = units.deg_e7_to_deg(m.lat_int) if m.lat_int else m.lat
             lon = units.deg_e7_to_deg(m.lon_int) if m.lon_int else m.lon

@@ -1,0 +1,70 @@
+"""The SITL harness's own parts, without SITL: intruder placement, process clean-up, bad input."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from sim.sitl import processes
+from sim.sitl.cli import main
+from sim.sitl.geometry import GEOMETRIES, MAX_MISS_M, TIME_TO_CPA_S, place
+
+
+@pytest.mark.parametrize("vehicle", ["copter", "plane"])
+@pytest.mark.parametrize("geometry", GEOMETRIES)
+def test_unmitigated_closest_approach_is_within_the_drawn_miss(geometry, vehicle):
+    """Flown straight, the two meet at the drawn time, ``miss_m`` apart and co-altitude: a loss of 50 m."""
+    own, course, speed = np.array([30.0, 400.0, 50.0]), math.radians(20.0), 10.0
+    own_velocity = np.array([speed * math.sin(course), speed * math.cos(course), 0.0])
+    for seed in range(20):
+        intruder = place(geometry, vehicle, seed, 100.0, own, course, speed)
+        t = intruder.time_to_cpa_s
+        assert TIME_TO_CPA_S[0] <= t <= TIME_TO_CPA_S[1]
+        at_meeting = intruder.at(100.0 + t) - (own + own_velocity * t)
+        assert np.linalg.norm(at_meeting) == pytest.approx(abs(intruder.miss_m), abs=1e-6)
+        assert abs(at_meeting[2]) < 1e-6
+        relative = np.asarray(intruder.velocity_mps) - own_velocity
+        start = intruder.at(100.0) - own
+        closest = np.linalg.norm(start - relative * (start @ relative) / (relative @ relative))
+        assert closest <= abs(intruder.miss_m) + 1e-6 <= MAX_MISS_M + 1e-6
+        assert (intruder.velocity_mps[2] > 0) == (geometry == "climbing")
+
+
+def test_seeds_give_different_encounters_and_the_same_seed_the_same():
+    args = ("crossing", "copter", 3, 0.0, np.zeros(3), 0.0, 10.0)
+    assert place(*args) == place(*args)
+    assert (
+        len({place("crossing", "copter", s, 0.0, np.zeros(3), 0.0, 10.0).position_m for s in range(20)}) == 20
+    )
+
+
+def test_stop_ends_the_whole_process_group(tmp_path):
+    """A child's own children die with it (SITL and MAVProxy fork helpers)."""
+    sleep = "import time; time.sleep(60)"
+    script = f"import subprocess, sys, time; subprocess.Popen([sys.executable, '-c', {sleep!r}]); {sleep}"
+    managed = processes.start("sleeper", [sys.executable, "-c", script])
+    time.sleep(0.5)
+    group = managed.process.pid
+    managed.stop()
+    assert managed.process.poll() is not None
+    assert not managed.workdir.exists()
+    listing = subprocess.run(["ps", "-o", "stat=", "-g", str(group)], capture_output=True, text=True).stdout
+    assert [state for state in listing.split() if not state.startswith("Z")] == []  # zombies are dead
+    assert processes.live_processes() == []
+
+
+def test_missing_binaries_is_one_line_and_exit_2(tmp_path, capsys):
+    assert main(["--sitl-dir", str(tmp_path), "--json"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("daa-sitl: no ArduPilot SITL in") and "\n" not in err
+    assert processes.live_processes() == []
+
+
+def test_bad_speedup_is_refused(capsys):
+    assert main(["--speedup", "0", "--json"]) == 2
+    assert "speedup" in capsys.readouterr().err
