@@ -16,21 +16,23 @@ import signal
 import time
 
 import pytest
-from test_e2e import _policy_dir
-from test_network_faults import Flight, long_head_on, service_events, setpoints, start_service, wait_for
 
 from sim.loopback.relay import MessageLog, Relay
+from tests.support.flights import Flight, long_head_on, service_events, setpoints, start_service, wait_for
+from tests.support.policies import shipped_policy
 
 pytestmark = pytest.mark.timeout(120)
 
 RE_ENGAGE_LIMIT_S = 2.0
-SPEEDUP = 4.0
+SPEEDUP = 1.0
+"""Real time: a process start on a loaded machine takes seconds of wall time, and the encounter must
+still be under way when the new service answers (the re-engagement is measured in vehicle time)."""
 HELD_BACK = ("GLOBAL_POSITION_INT", "ATTITUDE", "ADSB_VEHICLE", "COMMAND_ACK")
 """What the vehicle sends but its heartbeat: held back while the service restarts."""
 
 
 def test_kill_9_mid_avoidance_then_restart_re_engages_within_2_s_and_ends_safe(spawn, udp_port, tmp_path):
-    port, policy = udp_port(), _policy_dir("head-on")
+    port, policy = udp_port(), shipped_policy("head-on")
     first_log = tmp_path / "first.log"
     first = start_service(spawn, port, policy, first_log)
     log = MessageLog()
@@ -45,7 +47,7 @@ def test_kill_9_mid_avoidance_then_restart_re_engages_within_2_s_and_ends_safe(s
         killed = time.monotonic()
         held = relay.cut("to_service", HELD_BACK)
         second = start_service(spawn, port, policy, tmp_path / "second.log")
-        wait_for(lambda: log.find("to_vehicle", "HEARTBEAT", after=killed), 30.0, "the new service")
+        wait_for(lambda: log.find("to_vehicle", "HEARTBEAT", after=killed), 60.0, "the new service")
         relay.restore(held)
         result = flight.result()
     second.terminate()
@@ -56,8 +58,7 @@ def test_kill_9_mid_avoidance_then_restart_re_engages_within_2_s_and_ends_safe(s
     assert resumed, "the restarted service never commanded"
     re_engaged_wall = resumed[0][0]
     vehicle_delay_s = log.vehicle_time_s(re_engaged_wall) - log.vehicle_time_s(first_fix_wall)
-    assert vehicle_delay_s <= RE_ENGAGE_LIMIT_S, vehicle_delay_s
-    assert re_engaged_wall - first_fix_wall <= RE_ENGAGE_LIMIT_S
+    assert vehicle_delay_s <= RE_ENGAGE_LIMIT_S, vehicle_delay_s  # wall clock: bench/network_faults.py
     assert not setpoints(log, after=killed + 0.1, before=held.end)  # nobody commanded in between
 
     texts = [s["text"] for s in result["alerts"]["statustext"]]
