@@ -5,9 +5,11 @@ any bearing) it starts ``daa-service`` with ``--policy`` (default the service's 
 ``policies/general``) on an ephemeral UDP port of 127.0.0.1, flies the encounter of ``--seed``
 with ``daa-sim`` (a copter, then a plane) against it, prints each outcome beside the in-process
 rollout of the same encounter and policy, and draws the tracks flown over MAVLink into
-``demo-out/loopback-tracks.png``.
+``demo-out/loopback-tracks.png``. Then, when the ArduPilot SITL binaries are there
+(../shared/sitl), one head-on on ArduCopter SITL with ``daa-sitl``, flown with and without the
+service side by side, drawn into ``demo-out/sitl-copter-head-on.png`` (about a minute).
 Service logs, decision logs and the tracks (JSON) are kept in ``demo-out/`` too.
-Exit status 1 if any encounter collided.
+Exit status 1 if any encounter collided (or the SITL one lost separation with the service).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 from sim.loopback.parity import PARITY_TOLERANCE_M  # noqa: E402
 from sim.plots import save_tracks_figure  # noqa: E402
 from sim.scenarios import make_scenario  # noqa: E402
+from sim.sitl.processes import missing_binaries, sitl_dir  # noqa: E402
 
 SCENARIOS = ("head-on", "head-on-crossing", "random")
 VEHICLES = ("copter", "plane")
@@ -70,6 +73,35 @@ def run_scenario(scenario: str, seed: int, speedup: float, out: Path, policy: Pa
     return results
 
 
+def _shown(path: Path) -> Path:
+    return path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
+
+
+def fly_sitl(seed: int, out: Path, policy: Path) -> dict | None:
+    """The copter head-on on ArduPilot SITL, with and without the service; None without SITL."""
+    if missing_binaries(sitl_dir(), ("copter",)):
+        print(f"ArduPilot SITL: not in {sitl_dir()}, skipped")
+        return None
+    plot = out / "sitl-copter-head-on.png"
+    command = [
+        sys.executable, "-m", "sim.sitl.cli", "--vehicle", "copter", "--encounter", "head-on",
+        "--seed", str(seed), "--baseline", "--speedup", "8", "--json", "--plot", str(plot),
+        "--service-arg=--policy", f"--service-arg={policy}",
+    ]  # fmt: skip
+    done = subprocess.run(command, cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=600)
+    if done.returncode not in (0, 1):
+        raise SystemExit(f"demo: daa-sitl failed ({done.returncode}): {done.stderr.strip()}")
+    result = json.loads(done.stdout)
+    (out / "sitl-copter-head-on.json").write_text(json.dumps(result, indent=1) + "\n")
+    handback = result["handback"] or {}
+    print(
+        f"ArduCopter 4.5.7 SITL head-on (seed {seed}): min {result['min_range_m']:.1f} m with daa-service, "
+        f"{result['baseline']['min_range_m']:.1f} m without; back in {handback.get('mode_after', '-')} "
+        f"{handback.get('resume_delay_s', '-')} s after release; tracks: {_shown(plot)}"
+    )
+    return result
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0, help="encounter seed of every scenario")
@@ -78,6 +110,7 @@ def main() -> int:
     )
     parser.add_argument("--speedup", type=float, default=10.0, help="vehicle seconds per wall second")
     parser.add_argument("--out", type=Path, default=ROOT / "demo-out")
+    parser.add_argument("--no-sitl", action="store_true", help="skip the ArduPilot SITL encounter")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
 
@@ -109,7 +142,8 @@ def main() -> int:
         f"in-process: the same encounter and policy flown by the simulator (parity ±{PARITY_TOLERANCE_M:g} m)"
     )
     print(f"tracks flown over MAVLink: {figure.relative_to(ROOT) if figure.is_relative_to(ROOT) else figure}")
-    return 1 if any(r["collision"] for r in results) else 0
+    sitl = None if args.no_sitl else fly_sitl(args.seed, args.out, policy)
+    return 1 if any(r["collision"] for r in results) or (sitl is not None and sitl["loss"]) else 0
 
 
 if __name__ == "__main__":

@@ -45,6 +45,10 @@ from sim.sitl.vehicle import Autopilot, Waypoint, enum_name, result_name
 
 LOSS_M = 50.0
 NMAC_HORIZONTAL_M, NMAC_VERTICAL_M = 152.4, 30.5
+SETUP_TIMEOUT_S = 240.0
+"""Wall-clock limit of each set-up step (GPS, arming, take-off): generous, a loaded machine slows SITL."""
+MAX_LISTED = 500
+"""At most this many commands and log events are listed in a result."""
 HANDBACK_SLACK_S = 1.0
 """A log line's vehicle time is that of the next fix the harness heard: up to this much late."""
 TRACK_CHANGE_DEG = 5.0
@@ -186,6 +190,7 @@ class EncounterRun:
         serials = {0: harness_port}
         if c.kind != SIM_ADSB:  # else SERIAL1 is SITL's simulated ADS-B receiver
             serials[1] = processes.free_udp_port()
+        serials[2] = processes.free_udp_port()  # an unused UDP client, else SITL listens on 0.0.0.0:5763
         if c.service:
             if c.router == "mavproxy":
                 master = processes.free_udp_port()
@@ -223,7 +228,6 @@ class EncounterRun:
     def take_off(self) -> None:
         """Heartbeat, streams, mission, arm, and off along the mission in AUTO."""
         ap, c = self.autopilot, self.config
-        scale = 1.0 / min(c.speedup, 5.0)
         try:
             ap.wait_for(lambda: ap.mode is not None, 120.0, "the autopilot's heartbeat")
         except SitlError as error:
@@ -232,16 +236,18 @@ class EncounterRun:
         if c.kind == SIM_ADSB:
             ap.request_streams({"ADSB_VEHICLE": 10.0})
         ap.upload_mission(list(self.plan.items))
-        ap.wait_for(lambda: ap.fix is not None and ap.fix.lat != 0, 120.0 * scale + 30, "a GPS fix")
+        ap.wait_for(lambda: ap.fix is not None and ap.fix.lat != 0, SETUP_TIMEOUT_S, "a GPS fix")
         if c.vehicle == "copter":
             ap.set_mode("GUIDED")
-            ap.arm(240.0 * scale + 30)
-            ap.command(22, 0, 0, 0, 0, 0, 0, CRUISE_HEIGHT_M["copter"])  # MAV_CMD_NAV_TAKEOFF
-            ap.wait_for(lambda: ap.truth and ap.truth[3] > 45.0, 90.0 * scale + 30, "the take-off")
+            ap.arm(SETUP_TIMEOUT_S)
+            result = ap.command(22, 0, 0, 0, 0, 0, 0, CRUISE_HEIGHT_M["copter"])  # MAV_CMD_NAV_TAKEOFF
+            if result != 0:
+                raise SitlError(f"take-off refused ({result_name(result)})")
+            ap.wait_for(lambda: ap.truth and ap.truth[3] > 45.0, SETUP_TIMEOUT_S, "the take-off")
             ap.set_mode("AUTO")
         else:
             ap.set_mode("AUTO")
-            ap.arm(240.0 * scale + 30)
+            ap.arm(SETUP_TIMEOUT_S)
         self.log(f"t={ap.time_s:6.1f} s airborne in AUTO")
 
     # ---- the encounter ------------------------------------------------------------------
@@ -249,7 +255,6 @@ class EncounterRun:
     def fly(self) -> dict:
         """Wait for the leg, place the intruder, fly until after the hand-back; the result."""
         ap, c, plan = self.autopilot, self.config, self.plan
-        scale = 1.0 / min(c.speedup, 5.0)
 
         def on_leg() -> bool:
             return bool(
@@ -260,7 +265,7 @@ class EncounterRun:
                 and ap.truth[3] > 0.8 * CRUISE_HEIGHT_M[c.vehicle]
             )
 
-        ap.wait_for(on_leg, 300.0 * scale + 60, f"the vehicle on mission leg {plan.leg}")
+        ap.wait_for(on_leg, 2 * SETUP_TIMEOUT_S, f"the vehicle on mission leg {plan.leg}")
         t0 = ap.time_s
         if c.kind == SIM_ADSB:
             end_s = t0 + c.after_cpa_s
@@ -347,8 +352,8 @@ class EncounterRun:
                 Counter(m.get_type() for _, way, m in self.tap.messages if way == "to_service")
             ),
             "acks": exchange["acks"],
-            "service_commands": exchange["commands"][:60],
-            "service_events": events[:60],
+            "service_commands": exchange["commands"][:MAX_LISTED],
+            "service_events": events[:MAX_LISTED],
             "autopilot_statustext": [s for s in ap.record.statustext if s[0] >= t0][:40],
             "adsb_reports_sent": ap.record.adsb_sent,
             "vehicle_time_s": round(ap.time_s - t0, 1),
