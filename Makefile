@@ -9,7 +9,7 @@ setup: $(STAMP)
 
 $(STAMP): pyproject.toml scripts/install.sh
 	test -x $(PY) || python3 -m venv $(VENV)
-	VENV=$(VENV) EXTRAS=test sh scripts/install.sh
+	VENV=$(VENV) EXTRAS=test,ray sh scripts/install.sh
 	touch $(STAMP)
 
 demo: $(STAMP)

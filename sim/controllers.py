@@ -42,6 +42,8 @@ action set, so they are compared on equal terms.
     The same planner run afresh from the current state at every step, keeping a wider clearance
     (80 m): the teacher the general policy imitates (``sim.train.imitation``). Slower than
     ``oracle`` (a plan per step), but its actions depend only on the current state.
+``ap-avoidance``
+    ArduPilot AP_Avoidance's documented behaviour, copter defaults (:mod:`sim.ap_avoidance`).
 ``policy``
     A trained policy: observations from its own spec, batched greedy inference. It refuses a
     simulator whose time step or action set differs from the policy's.
@@ -59,9 +61,10 @@ from daa_service.core.actions import ActionSet
 from daa_service.core.geometry import closest_approach, rotate_clockwise, velocity_heading_rad, wrap_angle_rad
 from daa_service.core.observation import TrafficPicture
 from daa_service.policy import Policy, load_policy
+from sim.ap_avoidance import ApAvoidanceController
 from sim.simulator import EncounterSimulator
 
-CONTROLLER_NAMES = ("policy", "straight", "geometric", "oracle", "oracle-replanning")
+CONTROLLER_NAMES = ("policy", "straight", "geometric", "oracle", "oracle-replanning", "ap-avoidance")
 _DISTANCE_TIE_M = 1e-3
 _ANGLE_TIE_RAD = 1e-9
 
@@ -446,4 +449,6 @@ def make_controller(name: str, policy: Policy | str | Path | None = None) -> Con
         return OracleController()
     if name == "oracle-replanning":
         return ReplanningOracle()
+    if name == "ap-avoidance":
+        return ApAvoidanceController()
     raise ControllerError(f"unknown controller {name!r} (choose from {', '.join(CONTROLLER_NAMES)})")

@@ -22,6 +22,8 @@ import torch
 from daa_service.core.actions import ActionSet
 from daa_service.policy import Policy, PolicyError, load_policy
 from sim.controllers import CONTROLLER_NAMES, ControllerError, make_controller
+from sim.encounter_model import cli as encounter_model_cli
+from sim.encounter_model.files import has_trajectories
 from sim.evaluate import EvaluationReport, Outcomes, encounter_tracks, evaluate_outcomes, sample_encounters
 from sim.plots import save_tracks_figure
 from sim.scenarios import (
@@ -103,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--batch-size", type=_positive_int, default=10_000, help="Encounters per simulator.")
     parser.add_argument("--threads", type=_positive_int, default=1, help="torch threads for the policy.")
+    encounter_model_cli.add_arguments(parser)
     return parser
 
 
@@ -195,7 +198,23 @@ def save_comparison_plot(
     return path
 
 
+def _encounter_model_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int | None:
+    """Hand ``--encounter-model`` runs and trajectory files to :mod:`sim.encounter_model.cli`."""
+    if args.encounter_model is not None:
+        if args.scenario is not None or args.encounters_file is not None:
+            parser.error("--encounter-model samples its own encounters; drop --scenario/--encounters-file")
+        return encounter_model_cli.run(args, parser)
+    if args.encounters_file is not None:
+        scenario = load_encounter_file(args.encounters_file)
+        if has_trajectories(scenario):
+            return encounter_model_cli.run(args, parser, scenario)
+    return None
+
+
 def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    handled = _encounter_model_run(args, parser)
+    if handled is not None:
+        return handled
     names = args.compare or [args.controller]
     if "policy" in names and args.policy is None:
         parser.error(
@@ -265,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return run(args, parser)
-    except (ScenarioError, PolicyError, ControllerError) as error:
+    except (ScenarioError, PolicyError, ControllerError, *encounter_model_cli.USER_ERRORS) as error:
         print(f"daa-eval: error: {error}", file=sys.stderr)
     except OSError as error:
         print(f"daa-eval: error: {error.filename or ''}: {error.strerror or error}", file=sys.stderr)

@@ -20,6 +20,7 @@ from pydantic import (
     Field,
     TypeAdapter,
     ValidationError,
+    model_validator,
 )
 
 from daa_service.core.validation import describe_validation_error, read_json_object
@@ -189,8 +190,31 @@ class RandomScenario(_Scenario):
         return Encounters(ownship, intruders, present)
 
 
+class Trajectory(BaseModel):
+    """Time-stamped positions an aircraft flies through (straight between them), from ``t_s[0] = 0``.
+
+    States every second are the special case ``t_s = [0, 1, 2, …]``. Past the last point the
+    aircraft flies on at its last segment's velocity.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    t_s: list[Finite] = Field(min_length=2)
+    x: list[Finite]
+    y: list[Finite]
+    z: list[Finite]
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Trajectory:
+        if not len(self.t_s) == len(self.x) == len(self.y) == len(self.z):
+            raise ValueError("t_s, x, y and z must have the same length")
+        if self.t_s[0] != 0 or any(b <= a for a, b in zip(self.t_s, self.t_s[1:], strict=False)):
+            raise ValueError("t_s must start at 0 and increase")
+        return self
+
+
 class AircraftState(BaseModel):
-    """Position (m) and velocity (m/s) of one aircraft, x east, y north."""
+    """Position (m) and velocity (m/s) of one aircraft, x east, y north, z up; optionally a trajectory."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -198,6 +222,11 @@ class AircraftState(BaseModel):
     y: Finite
     vx: Finite
     vy: Finite
+    z: Finite = Field(default=0.0, description="Altitude above ground, m (default: level with the rest).")
+    vz: Finite = Field(default=0.0, description="Vertical speed, m/s, up positive.")
+    trajectory: Trajectory | None = Field(
+        default=None, description="If given, the aircraft flies it instead of a constant velocity."
+    )
 
     def as_state(self) -> list[float]:
         return [self.x, self.vx, self.y, self.vy]
@@ -211,6 +240,10 @@ class EncounterSpec(BaseModel):
     name: str = ""
     ownship: AircraftState
     intruders: list[AircraftState] = Field(min_length=1)
+    weight: Annotated[float, Field(gt=0, allow_inf_nan=False)] = Field(
+        default=1.0, description="Importance weight of the encounter (encounter-model samples)."
+    )
+    tca_s: Finite | None = Field(default=None, description="Time of the unmitigated closest approach, s.")
 
 
 class FileScenario(_Scenario):

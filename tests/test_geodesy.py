@@ -73,9 +73,7 @@ def test_round_trip_and_vectorised():
 @pytest.mark.parametrize(("distance_m", "bound_m"), [(1000.0, 1.1), (3000.0, 9.3)])
 @pytest.mark.parametrize("ref_lat", [0.0, 47.0, 70.0, -85.0, 85.0])
 @pytest.mark.parametrize("ref_lon", [8.0, 179.99])
-def test_the_flat_shortcut_stays_within_its_bound_of_the_geodesic(
-    distance_m, bound_m, ref_lat, ref_lon
-):
+def test_the_flat_shortcut_stays_within_its_bound_of_the_geodesic(distance_m, bound_m, ref_lat, ref_lon):
     # The shortcut serves checks whose tolerances are 150 m (a report's plausible jump) and a rough
     # ranking; the bound is what its docstring promises, at every bearing and across the antimeridian.
     bearing = np.radians(np.arange(0.0, 360.0, 15.0))

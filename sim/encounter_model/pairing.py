@@ -20,7 +20,7 @@ around the ownship), and the encounter rate proportional to the mean relative sp
 aircraft. HMD and VMD are drawn from piecewise-uniform *proposals* that put most encounters close
 (``hmd_proposal``, ``vmd_proposal``), and each encounter gets the weight
 ``w = p(HMD) p(VMD) / (q(HMD) q(VMD)) × mean relative speed``, the last factor normalised to mean 1
-over the sample. Every figure is a weighted mean, ``Σ w x / Σ w``, which is the nominal expectation
+over the run. Every figure is a weighted mean, ``Σ w x / Σ w``, which is the nominal expectation
 (unbiased for the risk ratio, whose normalisations cancel; consistent for rates).
 """
 
@@ -185,7 +185,7 @@ def _layers_near(model: EncounterModel, config: PairingConfig, altitude: int) ->
 def pair_encounters(
     sampler: TrackSampler, config: PairingConfig, n: int, rng: np.random.Generator
 ) -> PairedEncounters:
-    """``n`` paired encounters with their importance weights (normalised so their mean is 1)."""
+    """``n`` paired encounters with their importance weights (up to a common factor: normalise over a run)."""
     layers = _layers_near(sampler.model, config, sampler.altitude)
     parts = []
     needed = n
@@ -194,8 +194,7 @@ def pair_encounters(
         parts.append(part)
         needed -= len(part)
         if needed == 0:
-            paired = PairedEncounters.concatenate(parts)
-            return PairedEncounters(**{**paired.__dict__, "weight": paired.weight / paired.weight.mean()})
+            return PairedEncounters.concatenate(parts)
     raise RuntimeError("too many intruder tracks fell below the floor; lower floor_m or max_vmd_m")
 
 

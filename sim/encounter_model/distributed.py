@@ -1,0 +1,54 @@
+"""Running the blocks of a :class:`~sim.encounter_model.run.ModelRun` on Ray.
+
+``address`` None starts a local Ray with ``workers`` CPUs (and stops it afterwards); an address
+(``auto``, ``ray://host:10001``, …) joins a running cluster. Each block is one Ray task of one CPU;
+a worker process keeps its loaded model, compiled kernels and policy between tasks. Blocks are
+deterministic by seed, so the results equal a single-process run's.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+
+from sim.encounter_model.run import BlockResult, ModelRun
+
+
+class RayUnavailable(RuntimeError):
+    """Ray is not installed (it is the optional ``[ray]`` extra)."""
+
+
+def _fly(fly_one: Callable[[ModelRun, int], BlockResult], run: ModelRun, block: int) -> BlockResult:
+    return fly_one(run, block)
+
+
+def run_blocks_on_ray(
+    run: ModelRun,
+    fly_one: Callable[[ModelRun, int], BlockResult],
+    address: str | None = None,
+    workers: int | None = None,
+) -> list[BlockResult]:
+    """Every block of ``run`` as Ray tasks; results in block order."""
+    try:
+        import ray
+    except ImportError:
+        raise RayUnavailable("Ray is not installed: pip install '.[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        options = {"address": address} if address else {"num_cpus": workers or os.cpu_count() or 1}
+        # Workers inherit this process's environment; one thread each, so N workers use N cores.
+        env = {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        ray.init(
+            **options,
+            include_dashboard=False,
+            log_to_driver=False,
+            configure_logging=False,
+            runtime_env={"env_vars": env},
+        )
+    try:
+        task = ray.remote(num_cpus=1)(_fly)
+        run_ref, fly_ref = ray.put(run), ray.put(fly_one)
+        return ray.get([task.remote(fly_ref, run_ref, block) for block in range(run.blocks)])
+    finally:
+        if started:
+            ray.shutdown()

@@ -1,0 +1,343 @@
+"""Flying paired encounters: intruders on their model trajectories, seen through the sensor model.
+
+The flight runs on the batched simulator for the whole trajectory (no episode rule ends it early:
+the unmitigated closest approach is mid-way), with three additions made between its steps, so the
+simulator's compiled kernel stays what it is:
+
+* **trajectory following**: before each step every intruder's velocity is set to the displacement
+  of its trajectory over the coming second, so the kernel's constant-velocity step lands it exactly
+  on its next trajectory point (past the trajectory's end it flies on at its last velocity);
+* **altitude**: the ownship flies level at its mission altitude unless its controller also
+  commands a vertical rate (``vertical_rate_mps(view)``, as the AP_Avoidance baseline does), held
+  between ``floor_m`` and ``ceiling_m``;
+* **what the controllers see**: a view of the simulator whose traffic picture is the ADS-B
+  tracker's (:mod:`sim.encounter_model.sensor`), or the truth without a sensor model, limited to
+  intruders within ``vertical_filter_m`` (the service's 300 m altitude filter); the oracle always
+  sees the truth. The view's scenario carries the protected volume's radius as its collision
+  distance, which sets the geometric controller's and the oracle's clearances.
+
+Judged on every one-second segment with straight motion inside it (so a fast crossing between two
+samples is not missed): NMAC (152.4 m / 30.5 m), loss of well clear (``well_clear``, F3442 by
+default) and a violation of the chosen volume; the closest horizontal approach and the vertical
+separation then. An **alert** is the first step at which a controller departs from flying its
+intended course level (turns or climbs); ``alert_time_s`` is when.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Protocol
+
+import numpy as np
+
+from daa_service.core.observation import TrafficPicture
+from sim.controllers import Controller
+from sim.encounter_model.pairing import PairedEncounters
+from sim.encounter_model.sensor import AdsbSensorModel, TrafficTracker
+from sim.scenarios import Encounters, make_scenario
+from sim.simulator import EncounterSimulator
+
+VERTICAL_FILTER_M = 300.0
+"""Intruders farther apart vertically are not shown to horizontal controllers (the service's default)."""
+_NEVER_M = 1e-6
+
+
+class Cylinder(Protocol):
+    """A protected volume as far as this module needs it."""
+
+    name: str
+    horizontal_m: float
+
+    @property
+    def half_height_m(self) -> float: ...
+
+
+@dataclass
+class FlightOutcomes:
+    """Per-encounter results of flying paired encounters, arrays (n,)."""
+
+    nmac: np.ndarray
+    lowc: np.ndarray
+    violation: np.ndarray
+    alerted: np.ndarray
+    alert_time_s: np.ndarray  # nan without an alert
+    min_horizontal_m: np.ndarray
+    vertical_at_min_m: np.ndarray
+    steps: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.nmac)
+
+    @classmethod
+    def concatenate(cls, parts: list[FlightOutcomes]) -> FlightOutcomes:
+        return cls(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)})
+
+
+def segment_inside(
+    start_xy: np.ndarray,
+    end_xy: np.ndarray,
+    start_z: np.ndarray,
+    end_z: np.ndarray,
+    radius: float,
+    half: float,
+) -> np.ndarray:
+    """Whether straight relative motion from start to end enters the cylinder (radius, half-height).
+
+    ``start_xy``/``end_xy`` (..., 2) and ``start_z``/``end_z`` (...) are the intruder minus the
+    ownship at the segment's two ends; the segment is inside when some fraction s ∈ [0, 1] has
+    both the horizontal range below ``radius`` and the vertical separation below ``half``.
+    """
+    d = end_xy - start_xy
+    a = np.sum(d * d, axis=-1)
+    b = 2.0 * np.sum(start_xy * d, axis=-1)
+    c = np.sum(start_xy * start_xy, axis=-1) - radius * radius
+    disc = b * b - 4.0 * a * c
+    root = np.sqrt(np.maximum(disc, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        moving = a > 1e-12
+        h_low = np.where(moving, (-b - root) / (2.0 * a), np.where(c < 0, -np.inf, np.inf))
+        h_high = np.where(moving, (-b + root) / (2.0 * a), np.where(c < 0, np.inf, -np.inf))
+        h_low = np.where(moving & (disc <= 0), np.inf, h_low)
+        dz = end_z - start_z
+        climbing = np.abs(dz) > 1e-12
+        v1, v2 = (-half - start_z) / dz, (half - start_z) / dz
+        level_inside = np.abs(start_z) < half
+        v_low = np.where(climbing, np.minimum(v1, v2), np.where(level_inside, -np.inf, np.inf))
+        v_high = np.where(climbing, np.maximum(v1, v2), np.where(level_inside, np.inf, -np.inf))
+    low = np.maximum(np.maximum(h_low, v_low), 0.0)
+    high = np.minimum(np.minimum(h_high, v_high), 1.0)
+    return low < high
+
+
+class _View:
+    """What a controller sees of the simulator: the sensed (or true) picture and the volume's radius."""
+
+    def __init__(self, sim: EncounterSimulator, flight: _Flight, truth: bool) -> None:
+        self._sim = sim
+        self._flight = flight
+        self._truth = truth
+        self.scenario = sim.scenario.model_copy(update={"collision_distance_m": flight.volume.horizontal_m})
+
+    def __getattr__(self, name: str):
+        return getattr(self._sim, name)
+
+    @property
+    def own_altitude_m(self) -> np.ndarray:
+        return self._flight.own_z
+
+    def traffic(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Intruder positions (n, k, 3), velocities (n, k, 3) and presence as this controller sees them."""
+        flight = self._flight
+        if self._truth or flight.tracker is None:
+            return flight.true_position(), flight.true_velocity(), self._sim.present
+        position, velocity, fresh = flight.tracker.picture(flight.now_s())
+        return position, velocity, fresh & self._sim.present
+
+    @property
+    def present(self) -> np.ndarray:
+        return self.picture().present
+
+    def picture(self) -> TrafficPicture:
+        position, velocity, present = self.traffic()
+        if not self._truth:
+            present = present & (np.abs(position[..., 2] - self._flight.own_z[:, None]) <= VERTICAL_FILTER_M)
+        true = self._sim.picture()
+        return TrafficPicture(
+            own_position=true.own_position,
+            own_velocity=true.own_velocity,
+            intended_course_rad=true.intended_course_rad,
+            intruder_position=position[..., :2],
+            intruder_velocity=velocity[..., :2],
+            present=present,
+        )
+
+
+class _Flight:
+    """The state a paired flight keeps beside the simulator."""
+
+    def __init__(
+        self,
+        encounters: PairedEncounters,
+        volume: Cylinder,
+        well_clear: Cylinder,
+        nmac: Cylinder,
+        sensor: AdsbSensorModel | None,
+        rng: np.random.Generator,
+        floor_m: float,
+        ceiling_m: float,
+    ) -> None:
+        n = len(encounters)
+        self.encounters = encounters
+        self.volume, self.well_clear, self.nmac_volume = volume, well_clear, nmac
+        self.sensor = sensor
+        self.rng = rng
+        self.floor_m, self.ceiling_m = floor_m, ceiling_m
+        self.mission_z = encounters.own_position_m[:, 2].copy()
+        self.own_z = self.mission_z.copy()
+        self.own_vz = np.zeros(n)
+        self.tracker = TrafficTracker(n, 1) if sensor is not None else None
+        self.sim: EncounterSimulator | None = None
+        self.last_rel_xy = np.zeros((n, 1, 2))
+        self.last_rel_z = np.zeros((n, 1))
+        self.nmac = np.zeros(n, dtype=bool)
+        self.lowc = np.zeros(n, dtype=bool)
+        self.violation = np.zeros(n, dtype=bool)
+        self.min_horizontal_m = np.full(n, np.inf)
+        self.vertical_at_min_m = np.full(n, np.inf)
+        self.alert_time_s = np.full(n, np.nan)
+
+    def now_s(self) -> np.ndarray:
+        assert self.sim is not None
+        return self.sim.steps * self.sim.scenario.dt_s
+
+    def _trajectory_at(self, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Intruder position and velocity (n, 3) at whole-second ``steps``, extrapolated past the end."""
+        track = self.encounters.intruder_m
+        last = track.shape[1] - 1
+        rows = np.arange(len(steps))
+        index = np.minimum(steps, last - 1)
+        velocity = track[rows, index + 1] - track[rows, index]
+        beyond = np.maximum(steps - last, 0)[:, None]
+        position = track[rows, np.minimum(steps, last)] + velocity * beyond
+        return position, velocity
+
+    def true_position(self) -> np.ndarray:
+        position, _ = self._trajectory_at(self.sim.steps)
+        return position[:, None, :]
+
+    def true_velocity(self) -> np.ndarray:
+        _, velocity = self._trajectory_at(self.sim.steps)
+        return velocity[:, None, :]
+
+    def relative(self) -> tuple[np.ndarray, np.ndarray]:
+        picture = self.sim.picture()
+        rel_xy = picture.intruder_position - picture.own_position[:, None, :]
+        rel_z = self.true_position()[..., 2] - self.own_z[:, None]
+        return rel_xy, rel_z
+
+    def start(self, sim: EncounterSimulator) -> None:
+        """Take the simulator just loaded."""
+        self.sim = sim
+        self._next_second()
+        self._record(*self.relative())
+
+    def after_step(self) -> None:
+        """Judge the second just flown, then set the intruders' velocities for the next one."""
+        self.own_z = np.clip(self.own_z + self.own_vz * self.sim.scenario.dt_s, self.floor_m, self.ceiling_m)
+        rel_xy, rel_z = self.relative()
+        for volume, flag in (
+            (self.nmac_volume, self.nmac),
+            (self.well_clear, self.lowc),
+            (self.volume, self.violation),
+        ):
+            radius, half = volume.horizontal_m, volume.half_height_m
+            flag |= segment_inside(self.last_rel_xy, rel_xy, self.last_rel_z, rel_z, radius, half).any(axis=1)
+        self._record(rel_xy, rel_z)
+        self._next_second()
+
+    def _next_second(self) -> None:
+        sim = self.sim
+        position, velocity = self._trajectory_at(sim.steps)
+        sim.intruders[:, 0, 0], sim.intruders[:, 0, 2] = position[:, 0], position[:, 1]
+        sim.intruders[:, 0, 1], sim.intruders[:, 0, 3] = velocity[:, 0], velocity[:, 1]
+        self.last_rel_xy, self.last_rel_z = self.relative()
+        if self.tracker is not None and self.sensor is not None:
+            reported = position - velocity * self.sensor.latency_s
+            reports = self.sensor.measure(self.rng, reported[:, None, :], velocity[:, None, :])
+            self.tracker.update(self.now_s(), reports, np.ones(len(position), dtype=bool))
+
+    def _record(self, rel_xy: np.ndarray, rel_z: np.ndarray) -> None:
+        horizontal = np.hypot(rel_xy[..., 0], rel_xy[..., 1])[:, 0]
+        closer = horizontal < self.min_horizontal_m
+        self.min_horizontal_m[closer] = horizontal[closer]
+        self.vertical_at_min_m[closer] = np.abs(rel_z[closer, 0])
+
+
+class _Wrapped:
+    """A controller flying through the view, its alerts recorded."""
+
+    def __init__(self, controller: Controller, flight: _Flight, truth: bool) -> None:
+        self.inner = controller
+        self.name = controller.name
+        self.flight = flight
+        self.truth = truth
+        self.view: _View | None = None
+
+    def reset(self, sim: EncounterSimulator) -> None:
+        self.view = _View(sim, self.flight, self.truth)
+        self.inner.reset(self.view)
+
+    def act(self, sim: EncounterSimulator) -> np.ndarray:
+        assert self.view is not None
+        action = self.inner.act(self.view)
+        flight = self.flight
+        vertical = getattr(self.inner, "vertical_rate_mps", None)
+        if vertical is not None:
+            flight.own_vz = vertical(self.view)
+        departs = (action != sim.actions.no_turn_index) | (np.abs(flight.own_vz) > 1e-9)
+        first = departs & np.isnan(flight.alert_time_s)
+        flight.alert_time_s[first] = flight.now_s()[first]
+        return action
+
+
+def fly(
+    controller: Controller,
+    encounters: PairedEncounters,
+    volume: Cylinder,
+    well_clear: Cylinder,
+    nmac: Cylinder,
+    sensor: AdsbSensorModel | None = None,
+    seed: int | np.random.SeedSequence = 0,
+    truth: bool = False,
+    floor_m: float = 10.0,
+    ceiling_m: float = 152.4,
+) -> FlightOutcomes:
+    """Fly ``controller`` through ``encounters`` (one simulator); per-encounter outcomes.
+
+    ``seed`` drives the sensor's errors; ``truth`` shows the controller the true traffic (the oracle).
+    """
+    n = len(encounters)
+    duration = encounters.intruder_m.shape[1] - 1
+    scenario = make_scenario(
+        "random",
+        area_m=(1e9, 1e9),
+        collision_distance_m=_NEVER_M,
+        max_steps=duration + 1,
+        max_intruders_k=1,
+    )
+    track = encounters.intruder_m
+    ownship = np.column_stack(
+        [
+            encounters.own_position_m[:, 0],
+            encounters.own_velocity_mps[:, 0],
+            encounters.own_position_m[:, 1],
+            encounters.own_velocity_mps[:, 1],
+        ]
+    )
+    first_velocity = track[:, 1] - track[:, 0]
+    intruders = np.stack(
+        [track[:, 0, 0], first_velocity[:, 0], track[:, 0, 1], first_velocity[:, 1]], axis=-1
+    )[:, None, :]
+    loaded = Encounters(ownship, intruders, np.ones((n, 1), dtype=bool))
+    flight = _Flight(
+        encounters, volume, well_clear, nmac, sensor, np.random.default_rng(seed), floor_m, ceiling_m
+    )
+    sim = EncounterSimulator(scenario, n, getattr(controller, "actions", None))
+    sim.load(loaded)
+    wrapped = _Wrapped(controller, flight, truth)
+    flight.start(sim)
+    wrapped.reset(sim)
+    for _ in range(duration):
+        sim.step(wrapped.act(sim))
+        sim.done[:] = False  # no episode rule ends a paired flight: it lasts the trajectory
+        flight.after_step()
+    return FlightOutcomes(
+        nmac=flight.nmac,
+        lowc=flight.lowc,
+        violation=flight.violation,
+        alerted=~np.isnan(flight.alert_time_s),
+        alert_time_s=flight.alert_time_s,
+        min_horizontal_m=flight.min_horizontal_m,
+        vertical_at_min_m=flight.vertical_at_min_m,
+        steps=sim.steps.copy(),
+    )

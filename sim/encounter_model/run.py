@@ -1,0 +1,148 @@
+"""A Monte Carlo run on the encounter model: blocks of encounters, flown by every controller.
+
+The run is cut into blocks of ``block_size`` encounters. Block ``b`` draws its encounters and its
+sensor errors from ``numpy.random.SeedSequence([seed, b])`` alone, so a block is the same wherever
+and in whatever order it is computed: one process, ``--workers N`` local Ray workers or a Ray
+cluster give the same encounters, the same flights and the same table. Every controller flies the
+same encounters with the same sensor errors (common random numbers), so their differences are not
+noise. The figures are computed once, on the driver, from the blocks in order.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from daa_service.policy import Policy, load_policy
+from sim.controllers import Controller, make_controller
+from sim.encounter_model.figures import SafetyFigures, safety_figures
+from sim.encounter_model.flight import Cylinder, FlightOutcomes, fly
+from sim.encounter_model.model import load_model
+from sim.encounter_model.pairing import PairedEncounters, PairingConfig, pair_encounters
+from sim.encounter_model.sampler import TrackSampler
+from sim.encounter_model.sensor import AdsbSensorModel
+
+UNEQUIPPED = "straight"
+TRUTH_CONTROLLERS = ("oracle",)
+"""Controllers that see the true traffic instead of the sensor's."""
+
+
+class ModelRun(BaseModel):
+    """Everything that defines a run's encounters and flights (what a worker needs)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    model: str = Field(
+        description="Encounter model (fwse, fwme, rotorcraft, a parameter file) or a file's name."
+    )
+    encounters: int = Field(ge=1)
+    seed: int = 0
+    block_size: int = Field(default=1000, ge=1)
+    controllers: tuple[str, ...] = (UNEQUIPPED,)
+    policy: str | None = Field(default=None, description="Policy directory of the policy controller.")
+    pairing: PairingConfig = PairingConfig()
+    sensor: AdsbSensorModel | None = AdsbSensorModel()
+
+    @property
+    def blocks(self) -> int:
+        return -(-self.encounters // self.block_size)
+
+    def block_length(self, block: int) -> int:
+        return min(self.block_size, self.encounters - block * self.block_size)
+
+
+@dataclass
+class BlockResult:
+    """One block: its encounters and every controller's outcomes and flying time."""
+
+    block: int
+    encounters: PairedEncounters
+    outcomes: dict[str, FlightOutcomes]
+    seconds: dict[str, float]
+
+
+@cache
+def _sampler(model: str) -> TrackSampler:
+    return TrackSampler(load_model(model))
+
+
+def sample_block(run: ModelRun, block: int) -> PairedEncounters:
+    """The encounters of ``block``."""
+    rng = np.random.default_rng(np.random.SeedSequence([run.seed, block, 0]))
+    return pair_encounters(_sampler(run.model), run.pairing, run.block_length(block), rng)
+
+
+@cache
+def _policy(path: str) -> Policy:
+    return load_policy(Path(path))
+
+
+def make_run_controller(name: str, policy: str | None) -> Controller:
+    """A controller by name, its policy loaded once per process."""
+    if name == "policy" and policy is not None:
+        return make_controller(name, _policy(policy))
+    return make_controller(name)
+
+
+@dataclass(frozen=True)
+class BlockFlyer:
+    """Flies one block of a run (picklable, so Ray workers can run it): the volumes it judges by.
+
+    ``given`` replaces the model's encounters (a trajectory encounter file, cut into blocks).
+    """
+
+    volume: Cylinder
+    well_clear: Cylinder
+    nmac: Cylinder
+    given: PairedEncounters | None = None
+
+    def __call__(self, run: ModelRun, block: int) -> BlockResult:
+        if self.given is None:
+            encounters = sample_block(run, block)
+        else:
+            first = block * run.block_size
+            encounters = self.given.take(slice(first, first + run.block_length(block)))
+        outcomes, seconds = {}, {}
+        for name in dict.fromkeys((UNEQUIPPED, *run.controllers)):
+            controller = make_run_controller(name, run.policy)
+            began = time.perf_counter()
+            outcomes[name] = fly(
+                controller,
+                encounters,
+                self.volume,
+                self.well_clear,
+                self.nmac,
+                run.sensor,
+                seed=np.random.SeedSequence([run.seed, block, 1]),
+                truth=name in TRUTH_CONTROLLERS,
+            )
+            seconds[name] = time.perf_counter() - began
+        return BlockResult(block, encounters, outcomes, seconds)
+
+
+def combine(run: ModelRun, results: Iterable[BlockResult]) -> tuple[PairedEncounters, list[SafetyFigures]]:
+    """The encounters in block order and every requested controller's figures."""
+    ordered = sorted(results, key=lambda r: r.block)
+    if [r.block for r in ordered] != list(range(run.blocks)):
+        raise RuntimeError("a block of the run is missing or repeated")
+    encounters = PairedEncounters.concatenate([r.encounters for r in ordered])
+    # Weights are normalised per block; renormalise over the run (same value whatever the sharding).
+    weight = encounters.weight / encounters.weight.mean()
+    unequipped = FlightOutcomes.concatenate([r.outcomes[UNEQUIPPED] for r in ordered])
+    figures = []
+    for name in run.controllers:
+        outcome = FlightOutcomes.concatenate([r.outcomes[name] for r in ordered])
+        seconds = sum(r.seconds[name] for r in ordered)
+        figures.append(safety_figures(name, outcome, unequipped, weight, encounters.tca_s, run.seed, seconds))
+    return encounters, figures
+
+
+def run_blocks_here(run: ModelRun, fly_one: BlockFlyer) -> list[BlockResult]:
+    """Every block in this process, in order."""
+    return [fly_one(run, block) for block in range(run.blocks)]

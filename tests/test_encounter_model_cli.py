@@ -1,0 +1,69 @@
+"""``daa-eval --encounter-model``: the table and JSON, replay from ``--encounters-out``, Ray agreeing."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+
+import pytest
+
+from sim.eval_cli import main
+
+KEYS = {"risk_ratio", "risk_ratio_ci", "lowc_ratio", "alert_rate", "nuisance_alert_rate", "nmac_rate"}
+
+
+def run_json(capsys, *args: str) -> dict:
+    assert main([*args, "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def without_timing(result: dict) -> dict:
+    for figures in result["controllers"].values():
+        figures.pop("seconds")
+    return result
+
+
+def test_compare_reports_the_fields_figures(capsys, tmp_path):
+    out = tmp_path / "enc.json"
+    result = run_json(
+        capsys,
+        "--encounter-model", "fwse", "--encounters", "40", "--block-size", "25", "--seed", "3",
+        "--protection", "nmac", "--compare", "straight,ap-avoidance,geometric,policy",
+        "--policy", "policies/general", "--plot", str(tmp_path / "plot.png"), "--encounters-out", str(out),
+    )  # fmt: skip
+    assert result["encounters"] == 40 and result["protection"] == "nmac"
+    controllers = result["controllers"]
+    assert list(controllers) == ["straight", "ap-avoidance", "geometric", "policy"]
+    for figures in controllers.values():
+        assert set(figures) >= KEYS
+    straight = controllers["straight"]
+    if straight["nmacs"]:
+        assert straight["risk_ratio"] == 1.0 and straight["alert_rate"] == 0.0
+    assert (tmp_path / "plot.png").stat().st_size > 0
+
+    # The written encounters replay to the same figures (same seed and blocks: same sensor errors).
+    replay = run_json(
+        capsys,
+        "--encounters-file", str(out), "--seed", "3", "--block-size", "25", "--protection", "nmac",
+        "--compare", "straight,ap-avoidance,geometric", "--plot", str(tmp_path / "replay.png"),
+    )  # fmt: skip
+    original, replayed = without_timing(result)["controllers"], without_timing(replay)["controllers"]
+    for name, figures in replayed.items():
+        assert figures == original[name]
+
+
+def test_a_bad_model_is_one_line_and_exit_2(capsys, tmp_path):
+    assert main(["--encounter-model", str(tmp_path / "nope.txt"), "--controller", "straight"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "neither a shipped model" in err[0]
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is the optional [ray] extra")
+def test_ray_with_two_workers_gives_the_single_process_table(capsys, tmp_path):
+    common = (
+        "--encounter-model", "rotorcraft", "--encounters", "40", "--block-size", "10", "--seed", "1",
+        "--protection", "f3442", "--compare", "straight,ap-avoidance,geometric",
+    )  # fmt: skip
+    single = run_json(capsys, *common, "--plot", str(tmp_path / "a.png"))
+    on_ray = run_json(capsys, *common, "--workers", "2", "--plot", str(tmp_path / "b.png"))
+    assert without_timing(single) == without_timing(on_ray)
