@@ -84,19 +84,18 @@ def _policy():
     return load_policy(POLICY)
 
 
-ACCEPTED: list[str] = []
+def _decode_adsb(fields: tuple, now_s: float) -> tuple[TrafficReport | None, Decoder]:
+    decoder = Decoder(own_icao=0xABCDEF)
+    return decoder.decode(_parsed(mavlink2.MAVLink_adsb_vehicle_message(*fields)), now_s), decoder
 
 
 @settings(max_examples=300, deadline=None)
 @given(ADSB_FIELDS, st.floats(0.0, 1e6))
 def test_any_adsb_vehicle_decodes_to_a_sane_report_or_a_counted_drop(fields, now_s):
-    decoder = Decoder(own_icao=0xABCDEF)
-    report = decoder.decode(_parsed(mavlink2.MAVLink_adsb_vehicle_message(*fields)), now_s)
+    report, decoder = _decode_adsb(fields, now_s)
     if report is None:
         assert sum(decoder.dropped.values()) == 1
-        ACCEPTED.append("dropped")
         return
-    ACCEPTED.append("accepted")
     assert isinstance(report, TrafficReport) and report.id != 0xABCDEF
     values = [report.time_s, report.lat_deg, report.lon_deg, report.v_east_mps, report.v_north_mps]
     assert all(math.isfinite(v) for v in values) and math.isfinite(report.v_up_mps)
@@ -106,11 +105,17 @@ def test_any_adsb_vehicle_decodes_to_a_sane_report_or_a_counted_drop(fields, now
     assert report.alt_m is None or -1000.0 <= report.alt_m <= 30_000.0
 
 
-def test_the_adsb_property_test_saw_both_outcomes():
-    """Guards the strategies above: a property test that never accepts a report tests little."""
-    if not ACCEPTED:
-        pytest.skip("reads what the property test above recorded; run the module")
-    assert ACCEPTED.count("accepted") > 30 and ACCEPTED.count("dropped") > 30, ACCEPTED.count("accepted")
+def test_the_adsb_strategy_makes_reports_of_both_outcomes():
+    """Guards the strategy above: a property test that never accepts (or never drops) tests little."""
+    accepted: list[bool] = []
+
+    @settings(max_examples=300, deadline=None, derandomize=True, database=None)
+    @given(ADSB_FIELDS, st.floats(0.0, 1e6))
+    def decode(fields, now_s):
+        accepted.append(_decode_adsb(fields, now_s)[0] is not None)
+
+    decode()
+    assert accepted.count(True) > 30 and accepted.count(False) > 30, accepted.count(True)
 
 
 @settings(max_examples=200, deadline=None)
