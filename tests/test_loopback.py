@@ -301,7 +301,7 @@ def test_velocity_setpoint_flown_at_ten_degrees_per_second(peer, tmp_path):
     assert np.all(heading[t > arrived] == pytest.approx(180.0)) and np.allclose(speed, 10.0, atol=0.02)
 
 
-def test_plane_takes_change_heading_cancel_and_condition_yaw_with_acks(peer, tmp_path):
+def test_plane_takes_change_heading_and_cancel_and_refuses_condition_yaw(peer, tmp_path):
     path = tmp_path / "far.json"
     path.write_text(json.dumps({"area_m": [5000, 5000], "max_steps": 22,
                                 "encounters": [_spec(2500, 2500, 20, 0, 2500, -30000, 0, 40)]}))  # fmt: skip
@@ -311,7 +311,7 @@ def test_plane_takes_change_heading_cancel_and_condition_yaw_with_acks(peer, tmp
         3.0: ("long", 43002, 5, 45.0),  # an unknown heading type: denied
         4.0: ("long", 400, 1),  # arming: not something this vehicle takes
         8.0: ("int", 43002, 2, 0.0),  # HEADING_TYPE_DEFAULT: back to the mission course
-        14.0: ("long", 115, 30.0, 0.0, 1.0, 1.0),  # CONDITION_YAW 30° clockwise, relative
+        14.0: ("long", 115, 30.0, 0.0, 1.0, 1.0),  # CONDITION_YAW: ArduPlane 4.5.7 answers UNSUPPORTED
     }
     acks, headings, heartbeat = [], {}, None
     for msg in peer.messages(run):
@@ -332,13 +332,13 @@ def test_plane_takes_change_heading_cancel_and_condition_yaw_with_acks(peer, tmp
         (43002, 2, 42, 196),
         (400, 3, 42, 196),
         (43002, 0, 42, 196),
-        (115, 0, 42, 196),
+        (115, 3, 42, 196),
     ]
     assert headings[6.0] == pytest.approx(45.0)  # reached after 4.5 s at 10°/s
     assert headings[13.0] == pytest.approx(90.0)  # cancelled at 8 s: back to 90° by 12.5 s
-    assert headings[18.0] == pytest.approx(120.0)
+    assert headings[18.0] == pytest.approx(90.0)
     assert result["setpoints"] | {"first_s": None, "last_s": None} == {
-        "velocity": 0, "change_heading": 1, "condition_yaw": 1, "cancel": 1, "first_s": None, "last_s": None
+        "velocity": 0, "change_heading": 1, "condition_yaw": 0, "cancel": 1, "first_s": None, "last_s": None
     }  # fmt: skip
 
 

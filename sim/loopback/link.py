@@ -10,7 +10,8 @@ Every wire unit goes through ``daa_service.mavlink_units`` and every lat/lon thr
 Incoming, what the avoidance service sends is decoded here, at the boundary, into value objects:
 :class:`CourseCommand` and :class:`CancelOverride` from SET_POSITION_TARGET_LOCAL_NED /
 _GLOBAL_INT (velocity, or yaw), MAV_CMD_GUIDED_CHANGE_HEADING and MAV_CMD_CONDITION_YAW (the two
-commands by COMMAND_INT or COMMAND_LONG, each answered with a COMMAND_ACK); :class:`Alert` from
+commands by COMMAND_INT or COMMAND_LONG, each answered with a COMMAND_ACK; a plane answers
+CONDITION_YAW UNSUPPORTED, as ArduPlane 4.5.7 does); :class:`Alert` from
 COLLISION and STATUSTEXT; :class:`ServiceHeartbeat` from an onboard controller's HEARTBEAT.
 """
 
@@ -251,8 +252,10 @@ class VehicleLink:
         result, event = mavlink.MAV_RESULT_UNSUPPORTED, None
         if msg.command == mavlink.MAV_CMD_GUIDED_CHANGE_HEADING:
             result, event = self._change_heading(msg)
-        elif msg.command == mavlink.MAV_CMD_CONDITION_YAW:
-            result, event = self._condition_yaw(msg)
+        elif (
+            msg.command == mavlink.MAV_CMD_CONDITION_YAW and self.vehicle_type != mavlink.MAV_TYPE_FIXED_WING
+        ):
+            result, event = self._condition_yaw(msg)  # ArduPlane 4.5.7 answers UNSUPPORTED (SITL)
         else:
             self.ignored += 1
         self.conn.mav.command_ack_send(

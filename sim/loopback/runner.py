@@ -225,10 +225,10 @@ class LoopbackRun:
                 self.log(f"t={now:6.1f} s STATUSTEXT {event.severity}: {event.text}")
             return
         if isinstance(event, CourseCommand):
-            nose_only = event.source == "condition_yaw" and self.config.vehicle == "copter"
-            base = vehicle.yaw_rad if event.source == "condition_yaw" else vehicle.course_rad
+            nose = event.source == "condition_yaw"  # only a copter takes it (the link refuses it on a plane)
+            base = vehicle.yaw_rad if nose else vehicle.course_rad
             target = base + event.course_rad if event.relative else event.course_rad
-            if nose_only:  # ArduCopter: CONDITION_YAW turns the nose; the track is the mission's or GUIDED's
+            if nose:  # ArduCopter: CONDITION_YAW turns the nose; the track is the mission's or GUIDED's
                 vehicle.point_nose(target, event.rate_rad_s)
             else:
                 vehicle.command(target, event.speed_mps, event.rate_rad_s)
