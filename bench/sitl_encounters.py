@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
+import signal
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -134,15 +136,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--speedup", type=float, default=8.0)
     parser.add_argument("--no-twins", action="store_true", help="skip the loopback twins")
     parser.add_argument("--out", type=Path, help="write every run's result here (JSON)")
+    parser.add_argument("--service-command", help="how to start the service (default: this checkout's)")
     args = parser.parse_args(argv)
     missing = processes.missing_binaries(processes.sitl_dir())
     if missing:
         print(f"sitl_encounters: ArduPilot SITL absent ({', '.join(missing)})", file=sys.stderr)
         return 2
     vehicles, geometries = args.vehicles.split(","), args.geometries.split(",")
+    command = tuple(shlex.split(args.service_command)) if args.service_command else processes.SERVICE_COMMAND
     configs = [
         EncounterConfig(
-            vehicle=v, kind=g, seed=s, service=service, speedup=args.speedup, wall_timeout_s=600.0
+            vehicle=v,
+            kind=g,
+            seed=s,
+            service=service,
+            speedup=args.speedup,
+            wall_timeout_s=600.0,
+            service_command=command,
         )
         for s in range(args.seeds)
         for v in vehicles
@@ -150,8 +160,16 @@ def main(argv: list[str] | None = None) -> int:
         for service in ((True, False) if s < args.baseline_seeds else (True,))
     ]
     started = time.monotonic()
-    with ThreadPoolExecutor(args.parallel) as pool:
+    signal.signal(signal.SIGTERM, _interrupt)
+    pool = ThreadPoolExecutor(args.parallel)
+    try:
         runs = list(pool.map(lambda c: fly(c, not args.no_twins), configs))
+    except KeyboardInterrupt:
+        processes.stop_all()  # the runs then fail fast and no new one starts
+        print("sitl_encounters: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
     summary = {
         v: {g: summarise([r for r in runs if r["vehicle"] == v and r["encounter"] == g]) for g in geometries}
         for v in vehicles
@@ -163,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         "speedup": args.speedup,
         "parallel": args.parallel,
         "service_args": list(DEFAULT_SERVICE_ARGS),
+        "service_command": list(command),
         "wall_s": round(time.monotonic() - started, 1),
         "summary": summary,
         "targets_met": targets(summary),
@@ -172,6 +191,10 @@ def main(argv: list[str] | None = None) -> int:
         args.out.write_text(json.dumps({"report": report, "runs": runs}, indent=1) + "\n")
     print(json.dumps(report, indent=2))
     return 0
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 if __name__ == "__main__":

@@ -200,6 +200,7 @@ class EncounterRun:
                 serials[2] = front_port
         directory = processes.sitl_dir(c.sitl_dir)
         self.autopilot = Autopilot(harness_port, c.vehicle, c.home)
+        self.autopilot.check = self._alive
         self.sitl = processes.start_sitl(
             c.vehicle, serials, c.speedup, directory, c.home, self._defaults_files()
         )

@@ -35,6 +35,7 @@ DEFAULT_HOME = (47.397742, 8.545594, 488.0, 0.0)
 STOP_GRACE_S = 5.0
 
 _live: set[subprocess.Popen] = set()
+_stopping = False
 
 
 class SitlError(Exception):
@@ -80,7 +81,9 @@ def _signal_group(process: subprocess.Popen, signum: int) -> None:
 
 @atexit.register
 def stop_all() -> None:
-    """Stop every process started here that is still running."""
+    """Stop every process started here that is still running, and start no more."""
+    global _stopping
+    _stopping = True
     for process in list(_live):
         stop_process(process, grace_s=1.0)
 
@@ -117,6 +120,8 @@ class Managed:
 
 def start(name: str, args: list[str], env: dict | None = None, keep_workdir: bool = False) -> Managed:
     """Start ``args`` in a new session from a fresh temporary directory, output to a file there."""
+    if _stopping:
+        raise SitlError(f"not starting {name}: stopping")
     workdir = Path(tempfile.mkdtemp(prefix=f"daa-sitl-{name}-"))
     output = workdir / f"{name}.out"
     with output.open("wb") as sink:

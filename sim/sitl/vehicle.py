@@ -98,6 +98,8 @@ class Autopilot:
         self._acks: list = []
         self._mission_requests: list = []
         self._params: dict[str, float] = {}
+        self.check = lambda: None
+        """Called while waiting: raises when the run cannot go on (a process died)."""
 
     def close(self) -> None:
         self.conn.close()
@@ -161,6 +163,7 @@ class Autopilot:
         while not predicate():
             if time.monotonic() > end:
                 raise SitlError(f"timed out after {wall_timeout_s:.0f} s waiting for {what}")
+            self.check()
             self.pump(0.05)
 
     # ---- geometry -----------------------------------------------------------------------
