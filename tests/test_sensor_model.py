@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -71,3 +73,59 @@ def test_tracker_back_dates_by_tslc_projects_and_goes_stale():
     tracker.update(np.array([13.0]), lost, np.array([True]))  # a dropout changes nothing
     assert tracker.picture(np.array([14.0]))[2][0, 0]
     assert not tracker.picture(np.array([14.5]))[2][0, 0]  # 5.5 s after the state it holds
+
+
+def test_the_loopback_sends_its_adsb_through_the_same_sensor_model(udp_port):
+    """daa-sim with the sensor model: dropouts, integer tslc and position errors on the wire."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    from daa_service import mavlink_units as units
+    from daa_service.geodesy import east_north_offset
+    from sim.loopback.runner import ARDUPILOT_SITL_HOME, LoopbackConfig, LoopbackRun
+    from sim.loopback.world import select_encounter
+    from sim.scenarios import make_scenario
+
+    port = udp_port()
+    listener = mavutil.mavlink_connection(f"udp:127.0.0.1:{port}", source_system=42, source_component=196)
+    sensor = AdsbSensorModel(nacp=8, latency_s=1.3, dropout_probability=0.3)
+    scenario = make_scenario("head-on")
+    encounter = select_encounter(scenario, 2)
+    config = LoopbackConfig(
+        mavlink=f"udpout:127.0.0.1:{port}", speedup=50.0, wait_for_service_s=0.0, adsb_sensor=sensor
+    )
+    lat0, lon0, _ = ARDUPILOT_SITL_HOME
+    intruder = encounter.intruders[0, 0]
+    seen, fix_t = [], None
+    with ThreadPoolExecutor(1) as pool:
+        run = pool.submit(LoopbackRun(config, scenario, encounter).run)
+        while True:
+            msg = listener.recv_match(blocking=True, timeout=0.2)
+            if msg is None:
+                if run.done():
+                    break
+                continue
+            if msg.get_type() == "GLOBAL_POSITION_INT":
+                fix_t = units.ms_to_s(msg.time_boot_ms) - config.boot_time_s
+            elif msg.get_type() == "ADSB_VEHICLE":
+                seen.append((fix_t, msg))
+        result = run.result(timeout=5)
+    listener.close()
+    seconds = int(result["duration_s"])
+    assert seconds >= 15
+    # Binomial(seconds, 0.7): at least 4 standard deviations inside.
+    expected, sd = 0.7 * seconds, math.sqrt(seconds * 0.21)
+    assert abs(len(seen) - expected) < 4 * sd + 1
+    errors = []
+    for t, msg in seen:
+        assert msg.tslc == 1  # 1.3 s old, in whole seconds
+        at = t + 0.1 - 1.3  # sent just before the tick's fix, the state 1.3 s old
+        east, north = east_north_offset(
+            lat0, lon0, units.deg_e7_to_deg(msg.lat), units.deg_e7_to_deg(msg.lon)
+        )
+        errors.append(math.hypot(east - (intruder[0] + intruder[1] * at), north - intruder[2]))
+    # Errors of NACp 8 (95 % within 92.6 m): present, and none absurd (P(> 2 × bound) ≈ 1e-5 each).
+    assert np.median(errors) > 5.0 and max(errors) < 2 * 92.6

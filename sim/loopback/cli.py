@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from daa_service.signing import SigningError, load_signing_key
+from sim.encounter_model.sensor import AdsbSensorModel
 from sim.loopback.link import LinkError
 from sim.loopback.runner import ARDUPILOT_SITL_HOME, LoopbackConfig, LoopbackRun
 from sim.loopback.vehicle import VehicleLimits
@@ -77,6 +78,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.5,
         help="age (s) of the intruder position in each ADS-B report; tslc carries its whole seconds",
     )
+    parser.add_argument(
+        "--adsb-sensor",
+        action="store_true",
+        help="send ADS-B through daa-eval's sensor model (NACp 9, NACv 2, 0.6 s latency, 5%% dropouts), "
+        "seeded by --seed",
+    )
     parser.add_argument("--turn-rate-deg-s", type=_positive, default=10.0, help="vehicle's largest turn rate")
     parser.add_argument("--system-id", type=int, default=1, help="vehicle's MAVLink system id (1-255)")
     parser.add_argument(
@@ -124,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
             wait_for_service_s=args.wait_for_service,
             signing_key=key,
             adsb_age_s=args.adsb_age,
+            adsb_sensor=AdsbSensorModel() if args.adsb_sensor else None,
+            adsb_sensor_seed=args.seed,
         )
         reference = None
         if args.reference_policy is not None:

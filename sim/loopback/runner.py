@@ -12,7 +12,9 @@ times whatever the wall clock does. ``speedup`` only sets how much wall time a t
    second old on average), and ``tslc`` is that age in whole seconds, as ArduPilot computes it
    (``(now - last_update_ms) / 1000``, truncated): 0 for a report under a second old. The
    service's back-dating by ``tslc`` therefore leaves the fraction of a second unaccounted for,
-   as on a real autopilot; then GLOBAL_POSITION_INT and ATTITUDE of this tick;
+   as on a real autopilot. With ``adsb_sensor`` the reports go through the sensor model that
+   ``daa-eval`` flies (:mod:`sim.encounter_model.sensor`: its latency and ``tslc``, NACp/NACv
+   errors, dropouts); then GLOBAL_POSITION_INT and ATTITUDE of this tick;
 2. *lockstep*: on the service's decision instants (vehicle time a multiple of its decision
    period) the loop waits for the setpoint that answers the report: up to ``lockstep_timeout_s``
    of wall time while the service is commanding (a setpoint within the last 1.5 periods), and up
@@ -40,6 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sim.encounter_model.sensor import AdsbSensorModel
 from sim.loopback.link import Alert, CancelOverride, CourseCommand, ServiceHeartbeat, VehicleLink
 from sim.loopback.vehicle import VehicleLimits
 from sim.loopback.world import LoopbackWorld
@@ -80,6 +83,10 @@ class LoopbackConfig:
     """MAVLink 2 signing key (32 bytes): sign everything sent, refuse unsigned input."""
     adsb_age_s: float = 0.5
     """Age of the intruder position in each ADS-B report (s): received this long before it is sent."""
+    adsb_sensor: AdsbSensorModel | None = None
+    """ADS-B errors as ``daa-eval`` models them (its latency replaces ``adsb_age_s``); None: exact reports."""
+    adsb_sensor_seed: int = 0
+    """Seed of the sensor model's errors."""
 
 
 @dataclass
@@ -120,6 +127,7 @@ class LoopbackRun:
         self._answered = True
         self._max_deviation_rad = 0.0
         self.link: VehicleLink | None = None
+        self._sensor_rng = np.random.default_rng(config.adsb_sensor_seed)
 
     def vehicle_time_s(self, world_time_s: float) -> float:
         return self.config.boot_time_s + world_time_s
@@ -168,8 +176,7 @@ class LoopbackRun:
             vehicle_ms = round(1000 * self.vehicle_time_s(world.time_s))
             if vehicle_ms % 1000 == 0:
                 link.send_heartbeat()
-                for j, position in enumerate(world.intruder_positions_at_age(self.config.adsb_age_s)):
-                    link.send_adsb(j, position, world.intruder_velocity[j], tslc)
+                self._send_adsb(tslc)
             link.send_ownship(
                 self.vehicle_time_s(world.time_s),
                 vehicle.position,
@@ -191,6 +198,22 @@ class LoopbackRun:
             if outcome is not None:
                 self.log(f"t={world.time_s:6.1f} s {outcome}, min separation {world.min_separation_m:.1f} m")
                 return outcome
+
+    def _send_adsb(self, tslc: int) -> None:
+        """This second's ADSB_VEHICLE reports: exact, or through the sensor model (errors, dropouts)."""
+        world, sensor = self.world, self.config.adsb_sensor
+        if sensor is None:
+            for j, position in enumerate(world.intruder_positions_at_age(self.config.adsb_age_s)):
+                self.link.send_adsb(j, position, world.intruder_velocity[j], tslc)
+            return
+        positions = world.intruder_positions_at_age(sensor.latency_s)
+        level = np.zeros((len(positions), 1))  # everyone flies at the origin's altitude
+        reports = sensor.measure(
+            self._sensor_rng, np.hstack([positions, level]), np.hstack([world.intruder_velocity, level])
+        )
+        for j in np.flatnonzero(reports.received):
+            position, velocity = reports.position_m[j, :2], reports.velocity_mps[j, :2]
+            self.link.send_adsb(int(j), position, velocity, int(reports.tslc_s[j]))
 
     def _lockstep(self, now_s: float) -> None:
         commanding = self.tally.commanding
