@@ -126,6 +126,33 @@ def targets(summary: dict) -> dict:
     return met
 
 
+COLUMNS = (
+    "vehicle", "geometry", "runs", "losses < 50 m", "NMACs", "min range: min / median (m)",
+    "unequipped: losses / runs", "AUTO ≤ 2 s after release", "next waypoint reached",
+    "reaction: median / p95 (s)", "loopback − SITL: median / max abs (m)", "same verdict",
+)  # fmt: skip
+
+
+def markdown(summary: dict) -> str:
+    """The figures as a Markdown table, one row per vehicle and geometry."""
+    rows = [COLUMNS, ("---",) * len(COLUMNS)]
+    for vehicle, geometries in summary.items():
+        for geometry, c in geometries.items():
+            failed = f" (+{len(c['failed_runs'])} failed)" if c["failed_runs"] else ""
+            ranges, reaction, twins = c["min_range_m"], c["reaction_s"], c["parity"]
+            rows.append((
+                vehicle, geometry, f"{c['runs']}{failed}", c["losses"], c["nmacs"],
+                f"{ranges.get('min')} / {ranges.get('median')}",
+                f"{c['baseline']['losses']} / {c['baseline']['runs']}",
+                f"{c['resumed_within_2s']} / {c['released']}",
+                f"{c['reached_next_waypoint']} / {c['released']}",
+                f"{reaction.get('median')} / {reaction.get('p95')}",
+                f"{twins['loopback_minus_sitl_m'].get('median')} / {twins['abs_difference_m'].get('max')}",
+                f"{twins['same_verdict']} / {twins['twins']}",
+            ))  # fmt: skip
+    return "".join("| " + " | ".join(str(v) for v in row) + " |\n" for row in rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--vehicles", default="copter,plane")
@@ -137,7 +164,36 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-twins", action="store_true", help="skip the loopback twins")
     parser.add_argument("--out", type=Path, help="write every run's result here (JSON)")
     parser.add_argument("--service-command", help="how to start the service (default: this checkout's)")
+    parser.add_argument(
+        "--summarise",
+        type=Path,
+        nargs="+",
+        help="summarise the runs of earlier --out files instead of flying",
+    )
+    parser.add_argument("--markdown", type=Path, help="also write the figures as a Markdown table here")
     args = parser.parse_args(argv)
+    if args.summarise:
+        runs = [run for path in args.summarise for run in json.loads(path.read_text())["runs"]]
+        vehicles = sorted({r["vehicle"] for r in runs}, key=["copter", "plane"].index)
+        geometries = [g for g in GEOMETRIES if any(r["encounter"] == g for r in runs)]
+        summary = {
+            v: {
+                g: summarise([r for r in runs if r["vehicle"] == v and r["encounter"] == g])
+                for g in geometries
+            }
+            for v in vehicles
+        }
+        report = {
+            "benchmark": "sitl_encounters",
+            "from": [str(p) for p in args.summarise],
+            "summary": summary,
+            "targets_met": targets(summary),
+            "machine": machine_info(),
+        }
+        if args.markdown is not None:
+            args.markdown.write_text(markdown(summary))
+        print(json.dumps(report, indent=2))
+        return 0
     missing = processes.missing_binaries(processes.sitl_dir())
     if missing:
         print(f"sitl_encounters: ArduPilot SITL absent ({', '.join(missing)})", file=sys.stderr)
@@ -189,6 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     if args.out is not None:
         args.out.write_text(json.dumps({"report": report, "runs": runs}, indent=1) + "\n")
+    if args.markdown is not None:
+        args.markdown.write_text(markdown(summary))
     print(json.dumps(report, indent=2))
     return 0
 
