@@ -9,14 +9,10 @@ and then avoids a head-on encounter flown by daa-sim.
 from __future__ import annotations
 
 import itertools
-import json
 import math
 import os
 import socket
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import pytest
 import torch
@@ -36,12 +32,11 @@ from daa_service.settings import ServiceSettings
 from sim.loopback.runner import LoopbackConfig, LoopbackRun
 from sim.loopback.world import select_encounter
 from sim.scenarios import make_scenario
+from tests.support.flights import service_events, start_service
 from tests.support.hostile import KINDS, HostileFrames
 from tests.support.policies import shipped_policy
 from tests.support.vehicle import ADSB_ALL_VALID, ScriptedVehicle
 
-ROOT = Path(__file__).resolve().parents[1]
-POLICY = ROOT / "policies" / "head-on"
 torch.set_num_threads(1)
 
 u8, u16, i16 = st.integers(0, 2**8 - 1), st.integers(0, 2**16 - 1), st.integers(-(2**15), 2**15 - 1)
@@ -80,8 +75,7 @@ def _parsed(message) -> object:
 
 
 def _policy():
-    shipped_policy("head-on")
-    return load_policy(POLICY)
+    return load_policy(shipped_policy("head-on"))
 
 
 def _decode_adsb(fields: tuple, now_s: float) -> tuple[TrafficReport | None, Decoder]:
@@ -230,25 +224,11 @@ def _rss_kib(pid: int) -> int:
         return next(int(line.split()[1]) for line in status if line.startswith("VmRSS:"))
 
 
-def _stopped_stats(log_file: Path) -> dict:
-    for line in log_file.read_text().splitlines():
-        record = json.loads(line)
-        if record["event"] == "stopped":
-            return record
-    raise AssertionError("no 'stopped' log line")
-
-
 @pytest.mark.timeout(120)
 def test_fuzzed_over_udp_the_service_lives_keeps_its_heartbeat_and_avoids(spawn, udp_port, tmp_path):
-    _policy()
     port = udp_port()
     log_file = tmp_path / "service.log"
-    with log_file.open("w") as stderr:
-        service = spawn(
-            [sys.executable, "-m", "daa_service", "--mavlink", f"udp:127.0.0.1:{port}",
-             "--policy", str(POLICY), "--log-format", "json"],
-            stdout=subprocess.DEVNULL, stderr=stderr,
-        )  # fmt: skip
+    service = start_service(spawn, port, shipped_policy("head-on"), log_file)
     peer = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
     vehicle = ScriptedVehicle()
     deadline = time.monotonic() + 60
@@ -289,6 +269,6 @@ def test_fuzzed_over_udp_the_service_lives_keeps_its_heartbeat_and_avoids(spawn,
 
     service.terminate()
     assert service.wait(20) == 0
-    stopped = _stopped_stats(log_file)
+    [stopped] = [event for event in service_events(log_file) if event["event"] == "stopped"]
     assert "handler_error" not in stopped["counters"]
     assert stopped["dropped"]["BAD_DATA"] > 1000 and stopped["dropped"]["UNKNOWN"] > 0

@@ -11,7 +11,6 @@ import pickle
 import re
 import shutil
 import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -37,11 +36,10 @@ from daa_service.settings import ServiceSettings
 from daa_service.signing import Signing, SigningError, load_signing_key
 from daa_service.tracks import OwnshipState, TrackTable, TrustRules
 from sim.loopback import cli as sim_cli
+from tests.support.flights import start_service
 from tests.support.policies import shipped_policy
 from tests.support.vehicle import ScriptedVehicle
 
-ROOT = Path(__file__).resolve().parents[1]
-POLICY = ROOT / "policies" / "head-on"
 LAT0, LON0, ALT = 47.0, 8.0, 500.0
 torch.set_num_threads(1)
 
@@ -259,17 +257,13 @@ def _forger_plays_a_threat(peer, vehicle: ScriptedVehicle, seconds: float) -> li
 
 @pytest.mark.timeout(120)
 def test_signed_service_refuses_a_forging_peer_and_flies_daa_sim_signed(spawn, udp_port, tmp_path):
-    shipped_policy("head-on")
     key = os.urandom(32)
     key_file = _key_file(tmp_path / "daa.key", key.hex().encode() + b"\n")
     port = udp_port()
     log_file = tmp_path / "service.log"
-    with log_file.open("w") as stderr:
-        service = spawn(
-            [sys.executable, "-m", "daa_service", "--mavlink", f"udp:127.0.0.1:{port}",
-             "--policy", str(POLICY), "--signing-key-file", str(key_file), "--log-format", "json"],
-            stdout=subprocess.DEVNULL, stderr=stderr,
-        )  # fmt: skip
+    service = start_service(
+        spawn, port, shipped_policy("head-on"), log_file, "--signing-key-file", str(key_file)
+    )
 
     unsigned_peer = mavutil.mavlink_connection(
         f"udpout:127.0.0.1:{port}", source_system=1, source_component=1
@@ -318,8 +312,7 @@ def test_signed_service_refuses_a_forging_peer_and_flies_daa_sim_signed(spawn, u
 
 
 def _copy_policy(tmp_path: Path) -> Path:
-    shipped_policy("head-on")
-    return Path(shutil.copytree(POLICY, tmp_path / "policy"))
+    return Path(shutil.copytree(shipped_policy("head-on"), tmp_path / "policy"))
 
 
 def test_a_tampered_policy_stops_the_service_with_exit_2_before_the_link_opens(tmp_path, capsys):
