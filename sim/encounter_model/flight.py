@@ -168,6 +168,7 @@ class _Flight:
     ) -> None:
         n = len(encounters)
         self.encounters = encounters
+        self._track_velocity = np.diff(encounters.intruder_m, axis=1)
         self.volume, self.well_clear, self.nmac_volume = volume, well_clear, nmac
         self.sensor = sensor
         self.rng = rng
@@ -187,27 +188,26 @@ class _Flight:
         self.alert_time_s = np.full(n, np.nan)
 
     def now_s(self) -> np.ndarray:
-        assert self.sim is not None
         return self.sim.steps * self.sim.scenario.dt_s
 
-    def _trajectory_at(self, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Intruder position and velocity (n, 3) at whole-second ``steps``, extrapolated past the end."""
-        track = self.encounters.intruder_m
+    def _trajectory_at(self, step: int) -> tuple[np.ndarray, np.ndarray]:
+        """Intruder positions and velocities (n, 3) at whole second ``step``, extrapolated past the end."""
+        track, velocity = self.encounters.intruder_m, self._track_velocity
         last = track.shape[1] - 1
-        rows = np.arange(len(steps))
-        index = np.minimum(steps, last - 1)
-        velocity = track[rows, index + 1] - track[rows, index]
-        beyond = np.maximum(steps - last, 0)[:, None]
-        position = track[rows, np.minimum(steps, last)] + velocity * beyond
-        return position, velocity
+        if step <= last:
+            return track[:, step], velocity[:, min(step, last - 1)]
+        return track[:, last] + velocity[:, -1] * (step - last), velocity[:, -1]
+
+    @property
+    def step(self) -> int:
+        """Seconds flown (every slot flies in step: no episode ends early)."""
+        return int(self.sim.steps[0])
 
     def true_position(self) -> np.ndarray:
-        position, _ = self._trajectory_at(self.sim.steps)
-        return position[:, None, :]
+        return self._trajectory_at(self.step)[0][:, None, :]
 
     def true_velocity(self) -> np.ndarray:
-        _, velocity = self._trajectory_at(self.sim.steps)
-        return velocity[:, None, :]
+        return self._trajectory_at(self.step)[1][:, None, :]
 
     def relative(self) -> tuple[np.ndarray, np.ndarray]:
         picture = self.sim.picture()
@@ -237,7 +237,7 @@ class _Flight:
 
     def _next_second(self) -> None:
         sim = self.sim
-        position, velocity = self._trajectory_at(sim.steps)
+        position, velocity = self._trajectory_at(self.step)
         sim.intruders[:, 0, 0], sim.intruders[:, 0, 2] = position[:, 0], position[:, 1]
         sim.intruders[:, 0, 1], sim.intruders[:, 0, 3] = velocity[:, 0], velocity[:, 1]
         self.last_rel_xy, self.last_rel_z = self.relative()

@@ -33,10 +33,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from sim.encounter_model.model import EncounterModel
-from sim.encounter_model.sampler import FT_M, Tracks, TrackSampler, horizontal_speed
+from sim.encounter_model.sampler import FT_M, Tracks, TrackSampler, draw_accepted, horizontal_speed
 
 _HEADINGS_FOR_MEAN_SPEED = 72
-_MAX_REDRAWS = 100
 
 
 class PiecewiseUniform(BaseModel):
@@ -93,7 +92,7 @@ class PairingConfig(BaseModel):
     ownship_speed_mps: tuple[float, float] = (5.0, 30.0)
     ownship_altitude_m: tuple[float, float] = (50 * FT_M, 400 * FT_M)
     tca_s: int = Field(default=60, ge=5, description="Time of the unmitigated closest approach.")
-    after_tca_s: int = Field(default=60, ge=1, description="Seconds of track after the closest approach.")
+    after_tca_s: int = Field(default=30, ge=1, description="Seconds of track after the closest approach.")
     max_hmd_m: float = Field(default=1500.0, gt=0)
     max_vmd_m: float = Field(default=500 * FT_M, gt=0)
     hmd_proposal: PiecewiseUniform = PiecewiseUniform(edges=(0.0, 200.0, 700.0, 1500.0), weights=(5, 3, 2))
@@ -187,18 +186,18 @@ def pair_encounters(
 ) -> PairedEncounters:
     """``n`` paired encounters with their importance weights (up to a common factor: normalise over a run)."""
     layers = _layers_near(sampler.model, config, sampler.altitude)
-    parts = []
-    needed = n
-    for _ in range(_MAX_REDRAWS):
-        part = _pair(sampler, config, needed, rng, layers)
-        parts.append(part)
-        needed -= len(part)
-        if needed == 0:
-            return PairedEncounters.concatenate(parts)
-    raise RuntimeError("too many intruder tracks fell below the floor; lower floor_m or max_vmd_m")
+    return draw_accepted(
+        n,
+        lambda m: _pair(sampler, config, m, rng, layers),
+        PairedEncounters.take,
+        PairedEncounters.concatenate,
+        "paired encounters above the floor",
+    )
 
 
-def _pair(sampler: TrackSampler, config: PairingConfig, n: int, rng, layers) -> PairedEncounters:
+def _pair(
+    sampler: TrackSampler, config: PairingConfig, n: int, rng, layers
+) -> tuple[PairedEncounters, np.ndarray]:
     tca = config.tca_s
     tracks: Tracks = sampler.sample(n, config.duration_s, rng, layers)
     own_speed = rng.uniform(*config.ownship_speed_mps, n)
@@ -237,12 +236,13 @@ def _pair(sampler: TrackSampler, config: PairingConfig, n: int, rng, layers) -> 
     weight *= mean_relative_speed(own_speed, np.zeros(n), ground_speed, climb)
     keep = (up.min(axis=1) >= config.floor_m) & (np.abs(hmd) <= config.max_hmd_m)
     keep &= np.abs(vmd) <= config.max_vmd_m
-    return PairedEncounters(
-        own_position_m=own_position[keep],
-        own_velocity_mps=np.column_stack([own_velocity, np.zeros(n)])[keep],
-        intruder_m=intruder[keep],
-        weight=weight[keep],
-        hmd_m=hmd[keep],
-        vmd_m=vmd[keep],
-        tca_s=np.full(int(keep.sum()), float(tca)),
+    paired = PairedEncounters(
+        own_position_m=own_position,
+        own_velocity_mps=np.column_stack([own_velocity, np.zeros(n)]),
+        intruder_m=intruder,
+        weight=weight,
+        hmd_m=hmd,
+        vmd_m=vmd,
+        tca_s=np.full(n, float(tca)),
     )
+    return paired, keep

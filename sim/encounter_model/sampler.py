@@ -134,19 +134,13 @@ class TrackSampler:
 
     def initial_bins(self, n: int, rng: np.random.Generator, layers: np.ndarray | None = None) -> np.ndarray:
         """Initial discrete states (n, n_initial); ``layers`` (bins of L) restricts the altitude layer."""
-        bins = np.zeros((n, self.model.initial.size), dtype=np.int64)
-        todo = np.arange(n)
-        for _ in range(_MAX_ATTEMPTS):
-            draw = self._sample_network(
-                self.model.initial, self._initial_cdf, self._initial_order, len(todo), rng
-            )
-            bins[todo] = draw
-            if layers is None:
-                return bins
-            todo = todo[~np.isin(draw[:, self.altitude], layers)]
-            if len(todo) == 0:
-                return bins
-        raise SamplingError(f"{self.model.name}: the altitude layers {layers} are too rare to sample")
+
+        def draw(m: int) -> tuple[np.ndarray, np.ndarray]:
+            bins = self._sample_network(self.model.initial, self._initial_cdf, self._initial_order, m, rng)
+            good = np.ones(m, dtype=bool) if layers is None else np.isin(bins[:, self.altitude], layers)
+            return bins, good
+
+        return draw_accepted(n, draw, lambda b, i: b[i], np.concatenate, f"{self.model.name} initial states")
 
     @staticmethod
     def _sample_network(
@@ -203,18 +197,15 @@ class TrackSampler:
         """``n`` tracks of ``duration_s`` seconds inside the dynamic limits (rejected ones redrawn)."""
         if duration_s < 1:
             raise ValueError("a track lasts at least one second")
-        parts: list[Tracks] = []
-        needed = n
-        for _ in range(_MAX_ATTEMPTS):
-            initial = self.initial_bins(needed, rng, layers)
-            controls = self.controls_per_second(initial, duration_s, rng)
-            tracks = self._integrate(initial, controls, rng)
-            good = self._limits.respected(tracks, self.model)
-            parts.append(_take(tracks, good))
-            needed -= int(good.sum())
-            if needed == 0:
-                return _concatenate(parts)
-        raise SamplingError(f"{self.model.name}: fewer than {n} tracks within the dynamic limits")
+
+        def draw(m: int) -> tuple[Tracks, np.ndarray]:
+            initial = self.initial_bins(m, rng, layers)
+            tracks = self._integrate(initial, self.controls_per_second(initial, duration_s, rng), rng)
+            return tracks, self._limits.respected(tracks, self.model)
+
+        return draw_accepted(
+            n, draw, _take, _concatenate, f"{self.model.name} tracks within the dynamic limits"
+        )
 
     def limits(self, tracks: Tracks) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per track the dynamic limits it was judged by: min speed, max speed, max |ḣ| (SI)."""
@@ -272,6 +263,26 @@ def _run_transitions(
                         0.0 if (low < 0.0 and high > 0.0) else low + (high - low) * u_value[i, t, c]
                     )
                 state[i, control[c]] = b
+
+
+def draw_accepted(n: int, draw, take, concatenate, what: str):
+    """``n`` accepted items by rejection: ``draw(m)`` gives m items and which are accepted.
+
+    Each round draws the missing count divided by the acceptance rate seen so far (plus a margin),
+    so rare acceptance costs a few large draws instead of many small ones; the first accepted items
+    are kept, in order, so a seed gives the same items.
+    """
+    parts, needed, rate = [], n, 1.0
+    for _ in range(_MAX_ATTEMPTS):
+        m = int(np.ceil(needed / max(rate, 0.01) * 1.2)) + 4
+        items, good = draw(m)
+        rate = max(float(good.mean()), 1e-3)
+        chosen = np.flatnonzero(good)[:needed]
+        parts.append(take(items, chosen))
+        needed -= len(chosen)
+        if needed == 0:
+            return concatenate(parts)
+    raise SamplingError(f"too few {what} accepted: the restrictions are too rare to sample")
 
 
 def horizontal_speed(speed_mps: np.ndarray, vertical_rate_mps: np.ndarray) -> np.ndarray:
