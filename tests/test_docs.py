@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -45,3 +46,34 @@ def test_benchmarks_page_is_generated_from_the_results() -> None:
         capture_output=True, text=True, timeout=60, check=False,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
+
+
+COMMAND = re.compile(
+    r"^\s*(daa-(?:eval|train)) ((?:[^\n\\]|\\\n)+)|`(daa-(?:eval|train)) ([^`]+)`", re.MULTILINE
+)
+"""A command line of a code block (continuation lines included), or one quoted inline."""
+
+
+def documented_commands() -> list[tuple[str, str, list[str]]]:
+    """(page, command, arguments) of every daa-eval and daa-train command the pages show (no placeholders)."""
+    found = []
+    for page in [README, *DOCS]:
+        for match in COMMAND.finditer(page.read_text()):
+            command, rest = (match[1], match[2]) if match[1] else (match[3], match[4])
+            args = rest.replace("\\\n", " ").split("#")[0]
+            if "<" not in args:
+                found.append((page.name, command, shlex.split(args)))
+    return found
+
+
+@pytest.mark.parametrize(("page", "command", "args"), documented_commands(), ids=lambda v: str(v)[:40])
+def test_every_documented_command_is_one_the_program_takes(page, command, args):
+    """Flags only (nothing runs): the pages cannot name options the programs do not have."""
+    from sim.eval_cli import build_parser as eval_parser
+    from sim.train.cli import parser as train_parser
+
+    program = {"daa-eval": eval_parser, "daa-train": train_parser}[command]()
+    try:
+        program.parse_args(args)
+    except SystemExit:
+        pytest.fail(f"{page}: `{command} {shlex.join(args)}` is not a valid command line")
