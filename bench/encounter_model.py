@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench._machine import machine_info
 from daa_service.core.protection import NMAC, PRESETS
-from sim.encounter_model.distributed import run_blocks_on_ray
+from sim.encounter_model.distributed import RayUnavailable, run_blocks_on_ray
 from sim.encounter_model.run import BlockFlyer, ModelRun, combine, run_blocks_here
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -66,12 +66,17 @@ def throughput(encounters: int, workers: list[int], block_size: int) -> dict:
     single_s, reference = _timed(run, flyer, None)
     rows.append({"workers": "single process", "seconds": single_s, "identical": True})
     for n in workers:
-        seconds, table = _timed(run, flyer, n)
+        try:
+            seconds, table = _timed(run, flyer, n)
+        except RayUnavailable as error:
+            rows.append({"workers": n, "error": str(error)})
+            continue
         rows.append({"workers": n, "seconds": seconds, "identical": table == reference})
     work = encounters * len(THROUGHPUT_CONTROLLERS)
     for row in rows:
-        row["encounters_per_s"] = work / row["seconds"]
-        row["speedup_vs_single"] = single_s / row["seconds"]
+        if "seconds" in row:
+            row["encounters_per_s"] = work / row["seconds"]
+            row["speedup_vs_single"] = single_s / row["seconds"]
     policy_run = ModelRun(
         model="fwse", encounters=min(encounters, 2000), seed=0, block_size=block_size,
         controllers=("policy",), policy=str(POLICY),

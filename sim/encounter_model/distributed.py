@@ -18,6 +18,27 @@ class RayUnavailable(RuntimeError):
     """Ray is not installed (it is the optional ``[ray]`` extra)."""
 
 
+START_ATTEMPTS = 3
+"""Ray gives its local node 30 s to register; on a loaded machine that can fail, so start again."""
+
+
+def _init(ray, options: dict, env: dict) -> None:
+    for attempt in range(START_ATTEMPTS):
+        try:
+            ray.init(
+                **options,
+                include_dashboard=False,
+                log_to_driver=False,
+                configure_logging=False,
+                runtime_env={"env_vars": env},
+            )
+            return
+        except Exception as error:  # Ray raises a bare Exception when its node times out
+            ray.shutdown()
+            if attempt == START_ATTEMPTS - 1:
+                raise RayUnavailable(f"Ray did not start ({error})") from None
+
+
 def _fly(fly_one: Callable[[ModelRun, int], BlockResult], run: ModelRun, block: int) -> BlockResult:
     return fly_one(run, block)
 
@@ -38,13 +59,7 @@ def run_blocks_on_ray(
         options = {"address": address} if address else {"num_cpus": workers or os.cpu_count() or 1}
         # Workers inherit this process's environment; one thread each, so N workers use N cores.
         env = {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-        ray.init(
-            **options,
-            include_dashboard=False,
-            log_to_driver=False,
-            configure_logging=False,
-            runtime_env={"env_vars": env},
-        )
+        _init(ray, options, env)
     try:
         task = ray.remote(num_cpus=1)(_fly)
         run_ref, fly_ref = ray.put(run), ray.put(fly_one)

@@ -13,7 +13,8 @@ On one set of paired encounters with weights ``w`` (nominal / proposal), for eac
 ``nuisance_alert_rate``  weighted fraction, among the encounters whose unequipped flight stays out
                          of the chosen volume, of those with an alert;
 ``alert_to_cpa_s``       weighted median (and 10th percentile) over alerted encounters of the time
-                         from the first alert to the unmitigated closest approach.
+                         from the first alert to the unmitigated closest approach;
+``min_separation_m``     p1 and p50 over encounters of the closest horizontal approach (unweighted).
 """
 
 from __future__ import annotations
@@ -91,6 +92,9 @@ class SafetyFigures(BaseModel):
     nuisance_alert_rate: float | None
     alert_to_cpa_s_median: float | None
     alert_to_cpa_s_p10: float | None
+    min_separation_m: dict[str, float] = Field(
+        description="p1 and p50 over encounters of the closest horizontal approach flown, unweighted."
+    )
     seconds: float
 
 
@@ -114,8 +118,9 @@ def safety_figures(
     nuisance = (
         float((weight * (outcome.alerted & clear)).sum() / (weight * clear).sum()) if clear.any() else None
     )
-    alerted = outcome.alerted
+    alerted = outcome.alerted & np.isfinite(tca_s)
     lead = tca_s[alerted] - outcome.alert_time_s[alerted]
+    p1, p50 = np.percentile(outcome.min_horizontal_m, [1, 50])
     return SafetyFigures(
         controller=name,
         encounters=len(outcome),
@@ -135,5 +140,6 @@ def safety_figures(
         nuisance_alert_rate=nuisance,
         alert_to_cpa_s_median=weighted_quantile(lead, weight[alerted], 0.5),
         alert_to_cpa_s_p10=weighted_quantile(lead, weight[alerted], 0.1),
+        min_separation_m={"p1": float(p1), "p50": float(p50)},
         seconds=seconds,
     )
