@@ -49,9 +49,9 @@ def test_benchmarks_page_is_generated_from_the_results() -> None:
 
 
 COMMAND = re.compile(
-    r"^\s*(daa-(?:eval|train)) ((?:[^\n\\]|\\\n)+)|`(daa-(?:eval|train)) ([^`]+)`", re.MULTILINE
+    r"^\s*(daa-(?:eval|train)) ((?:[^\n\\`]|\\\n)+)|^`(daa-(?:eval|train)) ([^`]+)`\s*$", re.MULTILINE
 )
-"""A command line of a code block (continuation lines included), or one quoted inline."""
+"""A command line of a code block (continuation lines included), or a line that is one quoted command."""
 
 
 def documented_commands() -> list[tuple[str, str, list[str]]]:
