@@ -221,3 +221,27 @@ def test_safety_figures_of_a_known_set():
     assert figures.alert_rate == pytest.approx(0.75)
     assert figures.nuisance_alert_rate == pytest.approx(0.5)  # one of the two encounters that stay clear
     assert figures.alert_to_cpa_s_median == pytest.approx(20.0)
+
+
+def test_the_trajectory_oracle_avoids_a_turning_intruder_it_sees_coming():
+    """An intruder that turns onto the ownship late: the oracle (planning with the trajectory) clears it."""
+    from sim.encounter_model.oracle import TrajectoryOracle
+
+    t = np.arange(DURATION_S + 1, dtype=np.float64)
+    own0, own_v = np.array([0.0, -15.0 * TCA_S, 60.0]), np.array([0.0, 15.0, 0.0])
+    # Flies west 800 m east of the meeting point, then turns at 3 deg/s to come head-on from the north.
+    heading = np.where(t < 30, -np.pi / 2, np.maximum(-np.pi / 2 - np.radians(3.0) * (t - 30), -np.pi))
+    step = 40.0 * np.stack([np.sin(heading), np.cos(heading)], axis=1)
+    xy = np.vstack([[0.0, 0.0], np.cumsum(step[:-1], axis=0)])
+    xy += own0[:2] + own_v[:2] * TCA_S - xy[TCA_S]  # on the ownship at the closest approach
+    encounters = PairedEncounters(
+        own_position_m=own0[None], own_velocity_mps=own_v[None],
+        intruder_m=np.column_stack([xy, np.full(len(t), 60.0)])[None], weight=np.ones(1),
+        hmd_m=np.zeros(1), vmd_m=np.zeros(1), tca_s=np.array([float(TCA_S)]),
+    )  # fmt: skip
+    assert fly(StraightController(), encounters, NMAC, F3442, NMAC).nmac[0]
+    out = fly(TrajectoryOracle(), encounters, NMAC, F3442, NMAC, truth=True)
+    assert not out.nmac[0] and out.min_horizontal_m[0] >= NMAC.horizontal_m
+    assert out.alerted[0]
+    with pytest.raises(RuntimeError, match="truth"):
+        fly(TrajectoryOracle(), encounters, NMAC, F3442, NMAC, truth=False)

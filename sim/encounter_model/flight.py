@@ -125,6 +125,16 @@ class _View:
     def own_altitude_m(self) -> np.ndarray:
         return self._flight.own_z
 
+    @property
+    def volume(self) -> Cylinder:
+        return self._flight.volume
+
+    def future_traffic(self) -> np.ndarray:
+        """The true intruder positions (n, T + 1 - now, 3) from now to the trajectory's end (oracles only)."""
+        if not self._truth:
+            raise RuntimeError("only a controller shown the truth may see the future")
+        return self._flight.encounters.intruder_m[:, self._flight.step :]
+
     def traffic(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Intruder positions (n, k, 3), velocities (n, k, 3) and presence as this controller sees them."""
         flight = self._flight

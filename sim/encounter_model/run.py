@@ -24,6 +24,7 @@ from sim.controllers import Controller, make_controller
 from sim.encounter_model.figures import SafetyFigures, safety_figures
 from sim.encounter_model.flight import Cylinder, FlightOutcomes, fly
 from sim.encounter_model.model import load_model
+from sim.encounter_model.oracle import TrajectoryOracle
 from sim.encounter_model.pairing import PairedEncounters, PairingConfig, pair_encounters
 from sim.encounter_model.sampler import TrackSampler
 from sim.encounter_model.sensor import AdsbSensorModel
@@ -84,7 +85,9 @@ def _policy(path: str) -> Policy:
 
 
 def make_run_controller(name: str, policy: str | None) -> Controller:
-    """A controller by name, its policy loaded once per process."""
+    """A controller by name, its policy loaded once per process; ``oracle`` knows the trajectories."""
+    if name == "oracle":
+        return TrajectoryOracle()
     if name == "policy" and policy is not None:
         return make_controller(name, _policy(policy))
     return make_controller(name)
