@@ -77,3 +77,16 @@ def test_every_documented_command_is_one_the_program_takes(page, command, args):
         program.parse_args(args)
     except SystemExit:
         pytest.fail(f"{page}: `{command} {shlex.join(args)}` is not a valid command line")
+
+
+def test_the_benchmark_page_shows_a_failed_run_and_any_new_benchmark_whole():
+    from scripts.bench_docs import render
+
+    page = render({
+        "broken": {"error": "exit 1: boom", "ran": "2026-01-01T00:00:00Z"},
+        "new_one": {"what": "a new benchmark", "target": "t", "target_met": False, "speed_per_s": 1234.5,
+                    "runs": [{"seed": 0, "ok": True}, {"seed": 1, "ok": False}]},
+    })  # fmt: skip
+    assert "## broken" in page and "Failed: exit 1: boom" in page
+    assert "| [`new_one`](#new-one) |  | t | **no** |" in page  # in the summary, with its verdict
+    assert "| speed_per_s | 1,234 |" in page and "| seed | ok |" in page and "| 1 | no |" in page
