@@ -1,7 +1,10 @@
-"""Encounter-steps per second: the batched simulator against the single Gymnasium env loop.
+"""Encounter-steps per second: the batched simulator (2-D and 3-D) against the single Gymnasium env loop.
 
-Both are measured in the same run, interleaved over several rounds; the JSON gives the median
-of each and their ratio. Usage: ``python bench/sim_throughput.py [--encounters N] [--rounds R]``.
+All are measured in the same run, interleaved over several rounds; the JSON gives the median of
+each and their ratios. "2-D" is the paper's encounter (level, heading actions, 50 m with no
+vertical limit); "3-D" is the same kernel with a climbing intruder, climb/descend actions
+(floor and ceiling) and the NMAC cylinder. Usage:
+``python bench/sim_throughput.py [--encounters N] [--rounds R]``.
 """
 
 from __future__ import annotations
@@ -20,20 +23,32 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import sim  # noqa: F401  (registers the environments)
 from bench._machine import machine_info
-from sim.scenarios import make_scenario
+from daa_service.core.actions import ActionSet, VerticalActions
+from daa_service.core.protection import NMAC
+from sim.scenarios import Encounters, make_scenario
 from sim.simulator import EncounterSimulator
 
 
-def batched_rate(scenario_name: str, encounters: int, steps: int, seed: int) -> float:
+def batched_rate(scenario_name: str, encounters: int, steps: int, seed: int, three_d: bool = False) -> float:
     """Encounter-steps/s of the batched simulator with random actions.
 
     Every encounter is kept live (``done`` cleared before each step, a few microseconds), so
     finished encounters, which the kernel skips, cannot inflate the figure.
     """
     scenario = make_scenario(scenario_name, area_m=(1e9, 1e9), max_steps=10**9)
-    simulator = EncounterSimulator(scenario, encounters)
-    simulator.load(scenario.sample(np.random.default_rng(seed), encounters))
-    actions = np.random.default_rng(seed).integers(0, 5, size=(steps, encounters))
+    drawn = scenario.sample(np.random.default_rng(seed), encounters)
+    actions_set, volume = ActionSet(), None
+    if three_d:
+        actions_set, volume = ActionSet(vertical=VerticalActions(floor_m=-1e9, ceiling_m=1e9)), NMAC
+        k = drawn.present.shape[1]
+        climbing = np.tile([0.0, 3.0], (encounters, k, 1))  # every intruder climbs 3 m/s from 0 m
+        own = np.tile([60.0, 0.0], (encounters, 1))
+        drawn = Encounters(
+            drawn.ownship, drawn.intruders, drawn.present, own, climbing, np.full((encounters, k), 1e9)
+        )
+    simulator = EncounterSimulator(scenario, encounters, actions_set, protection=volume)
+    simulator.load(drawn)
+    actions = np.random.default_rng(seed).integers(0, actions_set.size, size=(steps, encounters))
     simulator.step(actions[0])  # compiled kernels are loaded before timing
     start = time.perf_counter()
     for step_actions in actions[1:]:
@@ -63,23 +78,32 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
 
-    batched = {"head-on": [], "random": []}
+    runs = {
+        "head-on": ("head-on", False),
+        "random": ("random", False),
+        "head-on-3d": ("head-on", True),
+        "random-3d": ("random", True),
+    }
+    batched: dict[str, list[float]] = {name: [] for name in runs}
     single = []
     for round_index in range(args.rounds):
-        for name in batched:
-            batched[name].append(batched_rate(name, args.encounters, args.steps, round_index))
+        for name, (scenario, three_d) in runs.items():
+            batched[name].append(batched_rate(scenario, args.encounters, args.steps, round_index, three_d))
         single.append(single_env_rate("daa/HeadOn-v0", args.single_steps, round_index))
-    batched_median = statistics.median(batched["head-on"])
+    median = {name: statistics.median(rates) for name, rates in batched.items()}
     single_median = statistics.median(single)
     print(json.dumps({
         "benchmark": "sim_throughput",
         "encounters": args.encounters,
         "rounds": args.rounds,
-        "batched_head_on_steps_per_s": batched_median,
-        "batched_random_3_intruders_steps_per_s": statistics.median(batched["random"]),
+        "batched_head_on_steps_per_s": median["head-on"],
+        "batched_random_3_intruders_steps_per_s": median["random"],
+        "batched_head_on_3d_steps_per_s": median["head-on-3d"],
+        "batched_random_3_intruders_3d_steps_per_s": median["random-3d"],
+        "ratio_3d_to_2d_head_on": median["head-on-3d"] / median["head-on"],
         "single_env_steps_per_s": single_median,
-        "ratio_batched_to_single": batched_median / single_median,
-        "targets": {"batched_steps_per_s": 20e6, "ratio": 100},
+        "ratio_batched_to_single": median["head-on"] / single_median,
+        "targets": {"batched_steps_per_s": 20e6, "batched_3d_head_on_steps_per_s": 50e6, "ratio": 100},
         "machine": machine_info(),
     }, indent=2))  # fmt: skip
 

@@ -1,9 +1,12 @@
 """Acting: heading setpoints as MAVLink messages for the autopilot, in one of three modes.
 
 ``velocity``  SET_POSITION_TARGET_LOCAL_NED, velocity along the heading at the given ground speed
-              plus yaw (type mask 2503); ArduCopter GUIDED, PX4 offboard. The service repeats it.
+              plus yaw (type mask 2503), with the commanded vertical speed as its down component;
+              ArduCopter GUIDED, PX4 offboard. The service repeats it.
 ``plane``     COMMAND_INT MAV_CMD_GUIDED_CHANGE_HEADING (course over ground); ArduPlane GUIDED.
-              Cancelled with HEADING_TYPE_DEFAULT.
+              Cancelled with HEADING_TYPE_DEFAULT. A vertical resolution is a target altitude:
+              COMMAND_INT MAV_CMD_GUIDED_CHANGE_ALTITUDE (frame GLOBAL, metres above mean sea
+              level, param3 the climb or descent rate), which ArduPlane accepts in GUIDED.
 ``yaw``       COMMAND_LONG MAV_CMD_CONDITION_YAW, absolute heading (yaw only, not the course).
 
 Messages are built here and sent by the link; nothing in this module touches a socket.
@@ -25,6 +28,7 @@ VELOCITY_YAW_TYPE_MASK = 2503
 MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_GLOBAL = 0
 MAV_CMD_GUIDED_CHANGE_HEADING = 43002
+MAV_CMD_GUIDED_CHANGE_ALTITUDE = 43000
 MAV_CMD_CONDITION_YAW = 115
 MAV_CMD_DO_SET_MODE = 176
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
@@ -46,18 +50,25 @@ def default_mode(heartbeat: Heartbeat) -> SetpointMode:
 
 @dataclass(frozen=True)
 class Setpoint:
-    """A commanded heading (rad, clockwise from north) at a ground speed (m/s)."""
+    """A commanded heading (rad, clockwise from north) at a ground speed (m/s); optionally a vertical
+    speed (m/s, up positive) and, for a plane, the altitude it leads to (m above mean sea level)."""
 
     mode: SetpointMode
     heading_rad: float
     speed_mps: float
+    vertical_speed_mps: float = 0.0
+    altitude_m: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
-        return {
+        out = {
             "mode": str(self.mode),
             "heading_deg": round(math.degrees(self.heading_rad), 3),
             "speed_mps": round(self.speed_mps, 3),
+            "vertical_speed_mps": round(self.vertical_speed_mps, 3),
         }
+        if self.altitude_m is not None:
+            out["altitude_m"] = round(self.altitude_m, 2)
+        return out
 
 
 class Actuator:
@@ -87,7 +98,7 @@ class Actuator:
                 MAV_FRAME_LOCAL_NED,
                 VELOCITY_YAW_TYPE_MASK,
                 0.0, 0.0, 0.0,
-                north, east, 0.0,
+                north, east, -setpoint.vertical_speed_mps,
                 0.0, 0.0, 0.0,
                 heading, 0.0,
             )  # fmt: skip
@@ -97,6 +108,15 @@ class Actuator:
         return mavlink2.MAVLink_command_long_message(
             self.target_system, AUTOPILOT_COMPONENT, MAV_CMD_CONDITION_YAW, 0,
             heading_deg, self.yaw_rate_deg_s, 0.0, 0.0, 0.0, 0.0, 0.0,
+        )  # fmt: skip
+
+    def altitude(self, setpoint: Setpoint, rate_mps: float) -> Any | None:
+        """A plane's altitude command for ``setpoint`` (None for other modes or without an altitude)."""
+        if self.mode is not SetpointMode.PLANE or setpoint.altitude_m is None:
+            return None
+        return mavlink2.MAVLink_command_int_message(
+            self.target_system, AUTOPILOT_COMPONENT, MAV_FRAME_GLOBAL, MAV_CMD_GUIDED_CHANGE_ALTITUDE, 0, 0,
+            0.0, 0.0, abs(rate_mps), 0.0, 0, 0, setpoint.altitude_m,
         )  # fmt: skip
 
     def cancel(self) -> Any | None:

@@ -16,10 +16,13 @@ from pathlib import Path
 
 import structlog
 
+from daa_service.core.protection import smaller_volume_problem
 from daa_service.settings import ServiceSettings, SettingsError, load_settings
 
 POLICY_PREFERENCE = ("general", "head-on")
-"""Shipped policies, best first: the default when no ``--policy`` is given."""
+"""Shipped policies, best first: the default when no ``--policy`` is given (for the paper volume)."""
+POLICY_FOR_PROTECTION = {"nmac": ("general-nmac",), "f3442": ("general-f3442",)}
+"""Shipped policies made for the other preset volumes, best first."""
 POLICIES_ENV = "DAA_POLICIES_DIR"
 
 
@@ -27,23 +30,32 @@ class StartupError(Exception):
     """The service cannot start; the message is meant for the user."""
 
 
-def shipped_policies_dirs(settings: ServiceSettings) -> list[Path]:
+def shipped_policies_dirs(policies_dir: Path | None = None) -> list[Path]:
     """Where shipped policies may be: the setting, the repository checkout, the installed share dir."""
-    candidates = [settings.policies_dir] if settings.policies_dir else []
+    candidates = [policies_dir] if policies_dir else []
     candidates.append(Path(__file__).resolve().parent.parent / "policies")
     candidates.append(Path(sys.prefix) / "share" / "daa-service" / "policies")
     return candidates
 
 
 def default_policy(settings: ServiceSettings) -> Path:
-    """The best shipped policy found."""
-    searched = shipped_policies_dirs(settings)
+    """The best shipped policy found for the chosen protected volume."""
+    return shipped_policy(settings.protection, settings.policies_dir)
+
+
+def shipped_policy(protection: str, policies_dir: Path | None = None) -> Path:
+    """The best shipped policy for the protected volume ``protection`` (daa-service's and daa-eval's)."""
+    searched = shipped_policies_dirs(policies_dir)
+    names = POLICY_FOR_PROTECTION.get(protection, POLICY_PREFERENCE)
     for directory in searched:
-        for name in POLICY_PREFERENCE:
+        for name in names:
             if (directory / name / "policy.json").is_file():
                 return directory / name
     where = ", ".join(str(d) for d in searched)
-    raise StartupError(f"no shipped policy found in {where}; give --policy PATH or set {POLICIES_ENV}")
+    raise StartupError(
+        f"no shipped policy for protection {protection} found in {where}; "
+        f"give --policy PATH or set {POLICIES_ENV}"
+    )
 
 
 class _StderrLogger:
@@ -112,6 +124,9 @@ def _serve(settings: ServiceSettings) -> int:
         policy = load_policy(path)
     except PolicyError as error:
         raise StartupError(str(error)) from None
+    problem = smaller_volume_problem(policy.metadata.protection, settings.volume)
+    if problem is not None and not settings.allow_smaller_policy:
+        raise StartupError(f"policy {path}: {problem} (--allow-smaller-policy)")
     try:
         link = MavlinkLink(
             settings.mavlink,

@@ -25,6 +25,7 @@ class Decision:
     q_values: np.ndarray  # (actions,)
     action: int
     heading_change_rad: float
+    climb_mps: float = 0.0  # commanded vertical speed, up positive (0 for a heading-only policy)
 
 
 def traffic_picture(
@@ -98,7 +99,8 @@ class Decider:
         q_values = self._q_values(observation)
         action = int(np.argmax(q_values))
         change = float(self.policy.actions.heading_change_rad(action))
-        return Decision(observation[0], q_values, action, change)
+        climb = float(np.nan_to_num(self.policy.actions.climb_mps(action)))
+        return Decision(observation[0], q_values, action, change, climb)
 
     def _q_values(self, observation: np.ndarray) -> np.ndarray:
         if self.forward is not None:

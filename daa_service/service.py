@@ -113,6 +113,8 @@ class Service:
         self._last_fix_wall: float | None = None
         self._intended_course = 0.0
         self._commanded_heading = 0.0
+        self._commanded_climb_mps = 0.0
+        self._commanded_altitude_m: float | None = None
         self._decision_step: int | None = None
         self._last_setpoint: Setpoint | None = None
         self._last_setpoint_time = -math.inf
@@ -213,6 +215,7 @@ class Service:
 
     def _engage(self, own: OwnshipState) -> None:
         self._intended_course = self._commanded_heading = own.course_rad
+        self._commanded_climb_mps, self._commanded_altitude_m = 0.0, None
         self._decision_step = None
         alerts = self.alerts
         high = np.flatnonzero(alerts.level == ThreatLevel.HIGH)
@@ -277,11 +280,25 @@ class Service:
             )
             decision = self.decider.decide(picture)
             self._commanded_heading = turned(self._commanded_heading, decision.heading_change_rad)
+            self._climb(own, decision.climb_mps)
             self.counters["decisions"] += 1
-        setpoint = Setpoint(self._actuator().mode, self._commanded_heading, own.ground_speed_mps)
+        setpoint = Setpoint(
+            self._actuator().mode,
+            self._commanded_heading,
+            own.ground_speed_mps,
+            self._commanded_climb_mps,
+            self._commanded_altitude_m,
+        )
         self._send_setpoint(setpoint, own.time_s)
         if self.decision_log.enabled:
             self.decision_log.write(self._record(own, projection, alerts, decision, setpoint))
+
+    def _climb(self, own: OwnshipState, climb_mps: float) -> None:
+        """A vertical resolution: the vertical speed, and the altitude it leads to over one decision."""
+        self._commanded_climb_mps = climb_mps
+        if climb_mps or self._commanded_altitude_m is not None:
+            start = own.alt_m if self._commanded_altitude_m is None else self._commanded_altitude_m
+            self._commanded_altitude_m = start + climb_mps * self.decider.dt_s
 
     # ---- output -------------------------------------------------------------------------
 
@@ -300,7 +317,12 @@ class Service:
 
     def _send_setpoint(self, setpoint: Setpoint, vehicle_time_s: float) -> None:
         boot_ms = int((self.clock() - self._start_wall) * 1000.0)
-        self._send(self._actuator().command(setpoint, boot_ms), "setpoints")
+        actuator = self._actuator()
+        self._send(actuator.command(setpoint, boot_ms), "setpoints")
+        previous = self._last_setpoint
+        altitude = actuator.altitude(setpoint, setpoint.vertical_speed_mps or 1.0)
+        if altitude is not None and (previous is None or previous.altitude_m != setpoint.altitude_m):
+            self._send(altitude, "altitude_setpoints")
         self._last_setpoint = setpoint
         self._last_setpoint_time = vehicle_time_s
 

@@ -17,6 +17,7 @@ from typing import Annotated, Any, Literal, get_args, get_origin
 from pydantic import BeforeValidator, Field, ValidationError, model_validator
 from pydantic_settings import BaseSettings, InitSettingsSource, SettingsConfigDict
 
+from daa_service.core.protection import ProtectedVolume, alert_thresholds_m, resolve_protection
 from daa_service.core.validation import describe_validation_error
 
 _TOML_VALUES: ContextVar[dict[str, Any] | None] = ContextVar("toml_values", default=None)
@@ -93,13 +94,27 @@ class ServiceSettings(BaseSettings):
     track_stale_s: Positive = Field(default=5.0, description="Vehicle time after which a track is dropped.")
     max_tracks: int = Field(default=50, ge=1, le=10_000, description="Size of the track table.")
     horizon_s: Positive = Field(default=60.0, description="Look-ahead of the closest-approach test.")
-    vertical_threshold_m: Positive = Field(
-        default=300.0, description="Intruders farther apart vertically are not threats."
+    protection: str = Field(
+        default="paper",
+        min_length=1,
+        description="Protected volume: paper, nmac, f3442, do365 or a JSON/TOML file; picks the shipped "
+        "policy and the alert distances left unset.",
+    )
+    allow_smaller_policy: bool = Field(
+        default=False, description="Fly a policy trained for a smaller protected volume than the one chosen."
+    )
+    vertical_threshold_m: Positive | None = Field(
+        default=None,
+        description="Intruders farther apart vertically are not threats; default from the volume.",
     )
     high_time_s: Positive = Field(default=30.0, description="HIGH: closest approach within this time …")
-    high_distance_m: Positive = Field(default=150.0, description="… and within this distance.")
+    high_distance_m: Positive | None = Field(
+        default=None, description="… and within this distance (default 3 volume radii)."
+    )
     low_time_s: Positive = Field(default=60.0, description="LOW: closest approach within this time …")
-    low_distance_m: Positive = Field(default=300.0, description="… and within this distance.")
+    low_distance_m: Positive | None = Field(
+        default=None, description="… and within this distance (default 6 volume radii)."
+    )
     hold_s: Positive = Field(
         default=2.0, description="A threat level falls, and the service releases, only after this long."
     )
@@ -123,9 +138,18 @@ class ServiceSettings(BaseSettings):
 
     @model_validator(mode="after")
     def _thresholds_nest(self) -> ServiceSettings:
+        high, low, vertical = alert_thresholds_m(self.volume)
+        self.high_distance_m = self.high_distance_m or high
+        self.low_distance_m = self.low_distance_m or low
+        self.vertical_threshold_m = self.vertical_threshold_m or vertical
         if self.high_time_s > self.low_time_s or self.high_distance_m > self.low_distance_m:
             raise ValueError("HIGH thresholds must lie within the LOW ones (high_* <= low_*)")
         return self
+
+    @property
+    def volume(self) -> ProtectedVolume:
+        """The protected volume named (or read from the file) by ``protection``."""
+        return resolve_protection(self.protection)
 
     @classmethod
     def settings_customise_sources(cls, settings_cls, init_settings, env_settings, **_unused):

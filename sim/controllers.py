@@ -58,6 +58,7 @@ import numpy as np
 from daa_service.core.actions import ActionSet
 from daa_service.core.geometry import closest_approach, rotate_clockwise, velocity_heading_rad, wrap_angle_rad
 from daa_service.core.observation import TrafficPicture
+from daa_service.core.protection import PAPER, ProtectedVolume
 from daa_service.policy import Policy, load_policy
 from sim.simulator import EncounterSimulator
 
@@ -81,9 +82,28 @@ class Controller(Protocol):
 
 
 def _preference_order(actions: ActionSet) -> np.ndarray:
-    """Action indices from most to least preferred on a tie: smallest turn, then right turn first."""
-    changes = actions.heading_changes_deg
-    return np.array(sorted(range(actions.size), key=lambda i: (abs(changes[i]), -changes[i])))
+    """Action indices from most to least preferred on a tie: smallest turn, then right turn first,
+    then the smallest vertical speed, descending before climbing (a small drone below manned traffic)."""
+    turns, climbs = actions.turns_deg, np.nan_to_num(actions.climbs_mps)
+    return np.array(
+        sorted(range(actions.size), key=lambda i: (abs(turns[i]), -turns[i], abs(climbs[i]), climbs[i]))
+    )
+
+
+def _clamped_height(
+    z: np.ndarray, climb: np.ndarray, t: np.ndarray, limits: tuple[float, float]
+) -> np.ndarray:
+    """Height after climbing at ``climb`` for ``t`` from ``z``, stopped at the floor and ceiling."""
+    floor, ceiling = limits
+    moved = z + climb * t
+    low = np.minimum(z, floor)
+    high = np.maximum(z, ceiling)
+    return np.clip(moved, low, high)
+
+
+def _normalised(horizontal_m: np.ndarray, vertical_m: np.ndarray, volume: ProtectedVolume) -> np.ndarray:
+    """``max(horizontal / R, |vertical| / H)``: the separation in units of the protected volume."""
+    return np.maximum(horizontal_m / volume.horizontal_m, np.abs(vertical_m) / volume.half_height_m)
 
 
 def _first_preferred(candidates: np.ndarray, order: np.ndarray) -> np.ndarray:
@@ -118,29 +138,43 @@ class GeometricController:
 
     name = "geometric"
 
-    def __init__(self, horizon_s: float = 30.0, separation_m: float | None = None) -> None:
-        """``separation_m`` defaults to twice the scenario's collision distance."""
+    def __init__(self, horizon_s: float = 30.0, separation: float = 2.0) -> None:
+        """``separation``: the predicted miss a safe action keeps, in units of the protected volume."""
         self.horizon_s = horizon_s
-        self.separation_m = separation_m
+        self.separation = separation
 
     def reset(self, sim: EncounterSimulator) -> None:
         pass
 
     def act(self, sim: EncounterSimulator) -> np.ndarray:
         own_pos, own_vel, intr_pos, intr_vel = _own_state(sim)
-        turn = np.deg2rad(np.asarray(sim.actions.heading_changes_deg))  # (A,)
+        turn = np.deg2rad(sim.actions.turns_deg)  # (A,)
         velocity = rotate_clockwise(own_vel[:, None, :], turn[None, :])  # (N, A, 2)
         rel_pos = (intr_pos - own_pos[:, None, :])[:, None]  # (N, 1, K, 2)
         rel_vel = intr_vel[:, None] - velocity[:, :, None]  # (N, A, K, 2)
-        _, miss = closest_approach(rel_pos, rel_vel, self.horizon_s)
+        t, miss = closest_approach(rel_pos, rel_vel, self.horizon_s)  # (N, A, K)
+        # The vertical separation at the horizontal closest approach (and now, if less), the
+        # ownship climbing at each action's speed and stopping at the altitude limits.
+        own_z, own_vz = sim.own_vertical[:, 0], sim.own_vertical[:, 1]
+        climb = np.where(
+            np.isnan(sim.actions.climbs_mps)[None, :], own_vz[:, None], sim.actions.climbs_mps[None, :]
+        )
+        own_z_cpa = _clamped_height(own_z[:, None, None], climb[:, :, None], t, sim.actions.altitude_limits_m)
+        intr_z = sim.intruder_vertical[:, None, :, 0]
+        intr_z_cpa = intr_z + sim.intruder_vertical[:, None, :, 1] * t
+        vertical = np.minimum(np.abs(intr_z_cpa - own_z_cpa), np.abs(intr_z - own_z[:, None, None]))
+        miss = _normalised(miss, vertical, sim.protection)
         miss = np.sort(np.where(sim.present[:, None, :], miss, np.inf), axis=2)  # (N, A, K) nearest first
 
-        separation = self.separation_m or 2.0 * sim.scenario.collision_distance_m
-        safe = miss[:, :, 0] >= separation
+        safe = miss[:, :, 0] >= self.separation
         heading = velocity_heading_rad(own_vel)
         offset = np.abs(wrap_angle_rad(heading[:, None] + turn[None, :] - sim.intended_course_rad[:, None]))
         offset = np.where(safe, offset, np.inf)
         on_course = safe & (offset <= offset.min(axis=1, keepdims=True) + _ANGLE_TIE_RAD)
+        # Among the actions nearest the course, those that bring the height nearest the intended one.
+        height = _clamped_height(own_z[:, None], climb, sim.scenario.dt_s, sim.actions.altitude_limits_m)
+        height_off = np.where(on_course, np.abs(height - sim.intended_z[:, None]), np.inf)
+        on_course &= height_off <= height_off.min(axis=1, keepdims=True) + _DISTANCE_TIE_M
         widest = np.ones_like(safe)
         for k in range(miss.shape[2]):  # leximin: largest smallest miss, then second smallest, ...
             best = np.where(widest, miss[:, :, k], -np.inf).max(axis=1, keepdims=True)
@@ -149,87 +183,152 @@ class GeometricController:
         return _first_preferred(candidates, _preference_order(sim.actions))
 
 
-def _straight_min_range(rel_pos: np.ndarray, rel_vel: np.ndarray, dt_s: float) -> np.ndarray:
-    """Exact minimum over steps k = 1, 2, ... of ``|rel_pos + k dt rel_vel|`` (arrays (..., 2)).
-
-    The squared range is a convex quadratic in k, so its minimum over the integers k >= 1 lies at
-    the floor or the ceiling of the continuous minimiser (clipped to 1).
-    """
-    step = rel_vel * dt_s
-    speed_sq = np.sum(step * step, axis=-1)
+def _tail_candidates(p: np.ndarray, v: np.ndarray) -> list[np.ndarray]:
+    """Integer steps k >= 1 around the continuous minimiser of ``|p + k v|`` (floor and ceiling)."""
+    speed_sq = np.sum(v * v, axis=-1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        k_star = np.where(speed_sq > 1e-18, -np.sum(rel_pos * step, axis=-1) / speed_sq, 0.0)
-    best = np.full(k_star.shape, np.inf)
-    for k in (np.floor(k_star), np.ceil(k_star)):
-        k = np.maximum(k, 1.0)[..., None]
-        miss = rel_pos + k * step
-        best = np.minimum(best, np.hypot(miss[..., 0], miss[..., 1]))
-    return best
+        k_star = np.where(speed_sq > 1e-18, -np.sum(p * v, axis=-1) / speed_sq, 0.0)
+    return [np.maximum(np.floor(k_star), 1.0), np.maximum(np.ceil(k_star), 1.0)]
 
 
 class _Flight:
-    """Ownship and intruder states of a set of candidate plans, stepped like the simulator."""
+    """Ownship and intruder states of a set of candidate plans, stepped like the simulator.
 
-    def __init__(self, own_pos, own_vel, intr_pos, intr_vel, present, dt_s: float) -> None:
-        self.own_pos, self.own_vel = own_pos, own_vel  # (..., 2)
-        self.intr_pos, self.intr_vel = intr_pos, intr_vel  # (..., K, 2)
-        self.present = present  # (..., K)
-        self.dt_s = dt_s
+    Separations are normalised by the protected volume (``max(horizontal / R, |vertical| / H)``).
+    """
+
+    def __init__(self, arrays: dict[str, np.ndarray], dt_s: float, volume: ProtectedVolume, limits) -> None:
+        self.a = arrays  # own_pos, own_vel (..., 2); own_z, own_vz (...); intr_* (..., K, ·); present
+        self.dt_s, self.volume, self.limits = dt_s, volume, limits
+
+    @classmethod
+    def of(
+        cls, picture: TrafficPicture, level_off_z: np.ndarray | None, dt_s: float, volume, limits
+    ) -> _Flight:
+        level = np.full(picture.present.shape, np.nan) if level_off_z is None else level_off_z
+        arrays = {
+            "own_pos": picture.own_position, "own_vel": picture.own_velocity,
+            "own_z": picture.own_vertical[:, 0], "own_vz": picture.own_vertical[:, 1],
+            "intr_pos": picture.intruder_position, "intr_vel": picture.intruder_velocity,
+            "intr_z": picture.intruder_vertical[..., 0], "intr_vz": picture.intruder_vertical[..., 1],
+            "level_z": level, "present": picture.present,
+        }  # fmt: skip
+        return cls(arrays, dt_s, volume, limits)
 
     def map(self, transform) -> _Flight:
         """The same flight with ``transform`` applied to every array (to select, repeat, reshape)."""
-        arrays = (self.own_pos, self.own_vel, self.intr_pos, self.intr_vel, self.present)
-        return _Flight(*(transform(x) for x in arrays), self.dt_s)
+        return _Flight({k: transform(x) for k, x in self.a.items()}, self.dt_s, self.volume, self.limits)
 
-    def step(self, turn_rad: np.ndarray) -> np.ndarray:
-        """Turn by ``turn_rad`` (...), move one step; return the nearest range (...) after the move."""
-        self.own_vel = rotate_clockwise(self.own_vel, turn_rad)
-        self.own_pos = self.own_pos + self.dt_s * self.own_vel
-        self.intr_pos = self.intr_pos + self.dt_s * self.intr_vel
-        delta = self.intr_pos - self.own_pos[..., None, :]
-        return np.where(self.present, np.hypot(delta[..., 0], delta[..., 1]), np.inf).min(axis=-1)
+    def copy(self) -> _Flight:
+        return _Flight(dict(self.a), self.dt_s, self.volume, self.limits)
 
-    def straight_tail(self) -> np.ndarray:
-        """The nearest range (...) over the whole future if the ownship now flies straight for ever."""
-        rel_pos = self.intr_pos - self.own_pos[..., None, :]
-        rel_vel = self.intr_vel - self.own_vel[..., None, :]
-        tail = _straight_min_range(rel_pos, rel_vel, self.dt_s)
-        return np.where(self.present, tail, np.inf).min(axis=-1)
+    def _separation(self, rel_pos: np.ndarray, rel_z: np.ndarray) -> np.ndarray:
+        horizontal = np.hypot(rel_pos[..., 0], rel_pos[..., 1])
+        sep = _normalised(horizontal, rel_z, self.volume)
+        return np.where(self.a["present"], sep, np.inf).min(axis=-1)
+
+    def step(self, turn_rad: np.ndarray, climb_mps: np.ndarray) -> np.ndarray:
+        """Turn by ``turn_rad``, climb at ``climb_mps`` (NaN: keep), move one step; nearest separation."""
+        a, dt = self.a, self.dt_s
+        a["own_vel"] = rotate_clockwise(a["own_vel"], turn_rad)
+        a["own_pos"] = a["own_pos"] + dt * a["own_vel"]
+        vz = np.where(np.isnan(climb_mps), a["own_vz"], climb_mps)
+        z = _clamped_height(a["own_z"], vz, dt, self.limits)
+        a["own_vz"], a["own_z"] = (z - a["own_z"]) / dt, z
+        a["intr_pos"] = a["intr_pos"] + dt * a["intr_vel"]
+        iz = a["intr_z"] + dt * a["intr_vz"]
+        levelled = (iz - a["level_z"]) * a["intr_vz"] >= 0.0  # False for NaN
+        a["intr_z"] = np.where(levelled, a["level_z"], iz)
+        a["intr_vz"] = np.where(levelled, 0.0, a["intr_vz"])
+        rel = a["intr_pos"] - a["own_pos"][..., None, :]
+        return self._separation(rel, a["intr_z"] - a["own_z"][..., None])
+
+    def straight_tail(self, climb_mps: float) -> np.ndarray:
+        """Nearest separation (...) over the future if the ownship now flies straight at ``climb_mps``.
+
+        The normalised separation of two constant velocities, ``max(|p + k v| / R, |z + k w| / H)``,
+        is convex in the step count k, so its minimum over the integers k >= 1 is at the floor or
+        ceiling of the continuous minimiser: the minimiser of one term where it dominates, or where
+        the terms are equal (a quadratic). An intruder that levels off moves in two such pieces,
+        before and after its level-off step; the candidates of both and that step are evaluated
+        with the true motion, so the result is the exact minimum over all future steps.
+        """
+        a, dt = self.a, self.dt_s
+        rel_pos = a["intr_pos"] - a["own_pos"][..., None, :]
+        rel_vel = (a["intr_vel"] - a["own_vel"][..., None, :]) * dt
+        own_vz = a["own_vz"] if np.isnan(climb_mps) else np.full(a["own_z"].shape, climb_mps)
+        candidates = _tail_candidates(rel_pos, rel_vel)
+        if self.volume.vertical_m is not None:
+            own_step = own_vz[..., None] * dt
+            dz = a["intr_z"] - a["own_z"][..., None]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                level_k = (a["level_z"] - a["intr_z"]) / (a["intr_vz"] * dt)
+            levels = np.isfinite(level_k) & (level_k > 0)
+            after_dz = np.where(levels, a["level_z"] - a["own_z"][..., None], dz)
+            for z0, w in ((dz, a["intr_vz"] * dt - own_step), (after_dz, -own_step)):
+                candidates += _tail_candidates(z0[..., None], w[..., None])
+                candidates += self._crossings(rel_pos, rel_vel, z0, w)
+            level_k = np.where(levels, level_k, 1.0)
+            candidates += [np.maximum(np.floor(level_k), 1.0), np.ceil(level_k)]
+        best = np.full(a["present"].shape, np.inf)
+        for k in candidates:
+            miss = rel_pos + k[..., None] * rel_vel
+            intr_z = a["intr_z"] + a["intr_vz"] * k * dt
+            passed = (intr_z - a["level_z"]) * a["intr_vz"] >= 0.0
+            intr_z = np.where(passed, a["level_z"], intr_z)
+            own_z = _clamped_height(a["own_z"][..., None], own_vz[..., None], k * dt, self.limits)
+            sep = _normalised(np.hypot(miss[..., 0], miss[..., 1]), intr_z - own_z, self.volume)
+            best = np.minimum(best, sep)
+        return np.where(a["present"], best, np.inf).min(axis=-1)
+
+    def _crossings(self, p: np.ndarray, v: np.ndarray, z0: np.ndarray, w: np.ndarray) -> list[np.ndarray]:
+        """Floor and ceiling (>= 1) of the steps k where ``|p + k v| / R = |z0 + k w| / H``."""
+        r2, h2 = self.volume.horizontal_m**2, self.volume.half_height_m**2
+        qa = np.sum(v * v, axis=-1) / r2 - w * w / h2
+        qb = 2.0 * (np.sum(p * v, axis=-1) / r2 - z0 * w / h2)
+        qc = np.sum(p * p, axis=-1) / r2 - z0 * z0 / h2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            root = np.sqrt(np.maximum(qb * qb - 4.0 * qa * qc, 0.0))
+            roots = [(-qb + root) / (2.0 * qa), (-qb - root) / (2.0 * qa), -qc / qb]
+        out = []
+        for k in roots:
+            k = np.where(np.isfinite(k) & (k > 0) & (k < 1e7), k, 1.0)
+            out += [np.maximum(np.floor(k), 1.0), np.maximum(np.ceil(k), 1.0)]
+        return out
 
 
 class OracleController:
-    """Plans with perfect knowledge of the intruders' straight-line futures (see the module docstring)."""
+    """Plans with perfect knowledge of the intruders' futures (see the module docstring)."""
 
     name = "oracle"
+    CLIMB_COST_DEG_PER_M = 1.0
+    """Plan cost of a metre of height change, in degrees of heading change."""
 
-    def __init__(
-        self, horizon_s: float = 60.0, beam_width: int = 16, clearance_m: float | None = None
-    ) -> None:
-        """``clearance_m``: the range a plan must keep to count as clear (default: the collision distance)."""
+    def __init__(self, horizon_s: float = 60.0, beam_width: int = 16, clearance: float = 1.0) -> None:
+        """``clearance``: the separation a clear plan keeps, in units of the protected volume."""
         self.horizon_s = horizon_s
         self.beam_width = beam_width
-        self.clearance_m = clearance_m
+        self.clearance = clearance
         self.plan = np.zeros((0, 0), dtype=np.int64)
-        self.predicted_min_separation_m = np.zeros(0)
+        self.predicted_min_separation = np.zeros(0)
         self._straight = 0
 
     def reset(self, sim: EncounterSimulator) -> None:
-        self.plan_from(sim.picture(), sim.actions, sim.scenario.dt_s, sim.scenario.collision_distance_m)
+        self.plan_from(sim.picture(), sim.actions, sim.scenario.dt_s, sim.protection, sim.level_off_z)
 
-    def plan_from(self, picture: TrafficPicture, actions: ActionSet, dt_s: float, collision_m: float) -> None:
+    def plan_from(
+        self,
+        picture: TrafficPicture,
+        actions: ActionSet,
+        dt_s: float,
+        protection: ProtectedVolume = PAPER,
+        level_off_z: np.ndarray | None = None,
+    ) -> None:
         """Plan every encounter of ``picture`` from its current state (``self.plan``, row per encounter)."""
-        flight = _Flight(
-            picture.own_position,
-            picture.own_velocity,
-            picture.intruder_position,
-            picture.intruder_velocity,
-            picture.present,
-            dt_s,
-        )
-        clear_m = collision_m if self.clearance_m is None else self.clearance_m
+        flight = _Flight.of(picture, level_off_z, dt_s, protection, actions.altitude_limits_m)
         self._straight = actions.no_turn_index
-        plan, value = self._family(flight, actions, clear_m)
-        stuck = np.nonzero(value < clear_m)[0]
+        plan, value = self._family(flight, actions)
+        stuck = np.nonzero(value < self.clearance)[0]
         if len(stuck):
             depth = max(1, math.ceil(self.horizon_s / flight.dt_s))
             beam_plan, beam_value = self._beam(flight.map(lambda x: x[stuck]), actions, depth)
@@ -238,8 +337,8 @@ class OracleController:
             plan[stuck[better]] = self._straight
             plan[stuck[better], :depth] = beam_plan[better]
             value[stuck[better]] = beam_value[better]
-        self.plan, self.predicted_min_separation_m = self._with_return(
-            flight, plan, value, picture.intended_course_rad, actions, clear_m
+        self.plan, self.predicted_min_separation = self._with_return(
+            flight, plan, value, picture.intended_course_rad, picture.intended_z, actions
         )
 
     def act(self, sim: EncounterSimulator) -> np.ndarray:
@@ -251,26 +350,39 @@ class OracleController:
         """``plan`` padded with straight flight to at least ``width`` steps."""
         return np.pad(plan, ((0, 0), (0, max(0, width - plan.shape[1]))), constant_values=self._straight)
 
+    def _tail_climb(self, actions: ActionSet) -> float:
+        return float(actions.climbs_mps[self._straight])
+
     def _with_return(
         self,
         flight: _Flight,
         plan: np.ndarray,
         value: np.ndarray,
         course_rad: np.ndarray,
+        intended_z: np.ndarray,
         actions: ActionSet,
-        clear_m: float,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Append to each clear plan the earliest turn back to the intended course that stays clear.
+        """Append to each clear plan the earliest return to the intended course and height that stays clear.
 
-        After a plan's last turn the ownship holds its heading for h = 0, 1, ... steps (up to the
-        look-ahead), then turns back at the largest rate that does not overshoot the intended
-        course, then flies straight; the first h whose whole flight stays clear is kept. Plans
-        with no such h are left as they are. Returns the new plans and their values.
+        After a plan's last manoeuvre the ownship holds its heading for h = 0, 1, ... steps (up to
+        the look-ahead), then turns back at the largest rate that does not overshoot the intended
+        course (and climbs or descends back to the intended height the same way), then flies
+        straight; the first h whose whole flight stays clear is kept. Plans with no such h are
+        left as they are. Returns the new plans and their values.
         """
-        rows = np.nonzero(value >= clear_m)[0]
-        flight, course_rad = flight.map(lambda x: x[rows]), course_rad[rows]
-        turn = np.deg2rad(np.asarray(actions.heading_changes_deg))
-        back_steps = math.ceil(math.pi / np.abs(turn).max()) + 1
+        rows = np.nonzero(value >= self.clearance)[0]
+        flight, course_rad, intended_z = flight.map(lambda x: x[rows]), course_rad[rows], intended_z[rows]
+        turns = np.deg2rad(np.asarray(actions.heading_changes_deg))
+        climbs = np.nan_to_num(np.asarray(actions.vertical.speeds_mps if actions.vertical else (0.0,)))
+        v_count = actions.vertical_count
+        max_turn, max_climb = np.abs(turns).max(), np.abs(climbs).max()
+        back_steps = math.ceil(math.pi / max_turn) + 1 if max_turn > 0 else 1
+        if max_climb > 0:
+            offset_z = np.abs(flight.a["own_z"] - intended_z).max(initial=0.0)
+            back_steps = max(back_steps, math.ceil(offset_z / (max_climb * flight.dt_s)) + 2)
+            back_steps = max(back_steps, math.ceil(self.horizon_s / flight.dt_s))
+        turn_of, climb_of = np.deg2rad(actions.turns_deg), actions.climbs_mps
+        tail_climb = self._tail_climb(actions)
         own = plan[rows]
         turning = own != self._straight
         last_turn = np.where(turning.any(axis=1), own.shape[1] - np.argmax(turning[:, ::-1], axis=1), 0)
@@ -284,17 +396,22 @@ class OracleController:
                 trial = flight.map(lambda x, trying=trying: x[trying])
                 low = prefix[trying]
                 for r in range(back_steps):
-                    offset = wrap_angle_rad(velocity_heading_rad(trial.own_vel) - course_rad[trying])
-                    miss = np.abs(offset[:, None] + turn[None, :]) + 1e-9 * np.abs(turn)[None, :]
-                    back[trying, r] = np.argmin(miss, axis=1)
-                    low = np.minimum(low, trial.step(turn[back[trying, r]]))
-                low = np.minimum(low, trial.straight_tail())
-                found = trying[low >= clear_m]
-                start[found], returned[found] = t, low[low >= clear_m]
+                    offset = wrap_angle_rad(velocity_heading_rad(trial.a["own_vel"]) - course_rad[trying])
+                    miss = np.abs(offset[:, None] + turns[None, :]) + 1e-9 * np.abs(turns)[None, :]
+                    height = trial.a["own_z"] - intended_z[trying]
+                    high = (
+                        np.abs(height[:, None] + climbs[None, :] * flight.dt_s)
+                        + 1e-9 * np.abs(climbs)[None, :]
+                    )
+                    back[trying, r] = np.argmin(miss, axis=1) * v_count + np.argmin(high, axis=1)
+                    low = np.minimum(low, trial.step(turn_of[back[trying, r]], climb_of[back[trying, r]]))
+                low = np.minimum(low, trial.straight_tail(tail_climb))
+                found = trying[low >= self.clearance]
+                start[found], returned[found] = t, low[low >= self.clearance]
             if (start >= 0).all():
                 break
             action = own[:, t] if t < own.shape[1] else np.full(len(rows), self._straight)
-            prefix = np.minimum(prefix, flight.step(turn[action]))
+            prefix = np.minimum(prefix, flight.step(turn_of[action], climb_of[action]))
         found = np.nonzero(start >= 0)[0]
         plan = self._widen(plan, int(start.max(initial=0)) + back_steps)
         columns = start[found, None] + np.arange(back_steps)[None, :]
@@ -303,25 +420,31 @@ class OracleController:
         value[rows[found]] = returned[found]
         return plan, value
 
-    def _family(self, flight: _Flight, actions: ActionSet, clear_m: float) -> tuple[np.ndarray, np.ndarray]:
-        """Best plan (N, L) of "hold action a for m steps, then straight" and its minimum range (N,)."""
-        n = len(flight.own_pos)
-        candidates: list[tuple[float, int, bool, int, int]] = [(0.0, 0, False, self._straight, 0)]
-        values = [flight.straight_tail()]
-        for a, change in enumerate(actions.heading_changes_deg):
+    def _family(self, flight: _Flight, actions: ActionSet) -> tuple[np.ndarray, np.ndarray]:
+        """Best plan (N, L) of "hold action a for m steps, then straight" and its minimum separation (N,)."""
+        n = len(flight.a["own_pos"])
+        tail_climb = self._tail_climb(actions)
+        candidates: list[tuple[float, int, bool, float, int, int]] = [(0.0, 0, False, 0.0, self._straight, 0)]
+        values = [flight.straight_tail(tail_climb)]
+        climbs = np.nan_to_num(actions.climbs_mps)
+        for a, change in enumerate(actions.turns_deg):
             if a == self._straight:
                 continue
-            turning = _Flight(
-                flight.own_pos, flight.own_vel, flight.intr_pos, flight.intr_vel, flight.present, flight.dt_s
-            )
+            climb = climbs[a]
+            turns_for = math.ceil(360.0 / abs(change)) if change else 0
+            holds = max(turns_for, math.ceil(self.horizon_s / flight.dt_s) if climb else 0)
+            turning = flight.copy()
             prefix = np.full(n, np.inf)
-            for m in range(1, math.ceil(360.0 / abs(change)) + 1):
-                prefix = np.minimum(prefix, turning.step(np.full(n, math.radians(change))))
-                values.append(np.minimum(prefix, turning.straight_tail()))
-                candidates.append((abs(change) * m, m, change < 0, a, m))
+            for m in range(1, holds + 1):
+                prefix = np.minimum(
+                    prefix, turning.step(np.full(n, math.radians(change)), np.full(n, actions.climbs_mps[a]))
+                )
+                values.append(np.minimum(prefix, turning.straight_tail(tail_climb)))
+                cost = abs(change) * m + self.CLIMB_COST_DEG_PER_M * abs(climb) * flight.dt_s * m
+                candidates.append((cost, m, change < 0, climb, a, m))
         value = np.stack(values, axis=1)  # (N, C)
-        order = sorted(range(len(candidates)), key=lambda c: candidates[c][:3])
-        clear = value[:, order] >= clear_m
+        order = sorted(range(len(candidates)), key=lambda c: candidates[c][:4])
+        clear = value[:, order] >= self.clearance
         pick = np.where(
             clear.any(axis=1), np.array(order)[np.argmax(clear, axis=1)], np.argmax(value, axis=1)
         )
@@ -333,8 +456,9 @@ class OracleController:
 
     def _beam(self, flight: _Flight, actions: ActionSet, depth: int) -> tuple[np.ndarray, np.ndarray]:
         """Beam search over action sequences of length ``depth``; best plan (n, depth) and its value."""
-        n, b, na = len(flight.own_pos), self.beam_width, actions.size
-        turn = np.deg2rad(np.asarray(actions.heading_changes_deg))
+        n, b, na = len(flight.a["own_pos"]), self.beam_width, actions.size
+        turn, climb = np.deg2rad(actions.turns_deg), actions.climbs_mps
+        tail_climb = self._tail_climb(actions)
 
         def expand(x: np.ndarray) -> np.ndarray:  # (n, B, ...) -> (n, B, A, ...)
             return np.repeat(x[:, :, None], na, axis=2)
@@ -348,8 +472,9 @@ class OracleController:
         rows = np.arange(n)[:, None]
         for d in range(depth):
             children = nodes.map(expand)
-            child_prefix = np.minimum(expand(prefix), children.step(np.broadcast_to(turn, (n, b, na))))
-            child_value = np.minimum(child_prefix, children.straight_tail()).reshape(n, b * na)
+            moved = children.step(np.broadcast_to(turn, (n, b, na)), np.broadcast_to(climb, (n, b, na)))
+            child_prefix = np.minimum(expand(prefix), moved)
+            child_value = np.minimum(child_prefix, children.straight_tail(tail_climb)).reshape(n, b * na)
             top = np.argsort(-child_value, axis=1, kind="stable")[:, :b]
             parent, action = top // na, top % na
             history = history[rows, parent]
@@ -368,29 +493,39 @@ class ReplanningOracle:
 
     Its first planned action is what it flies, so it can label any state, including the ones a
     learner reaches by its own mistakes (the teacher of ``sim.train.imitation``). Planning for a
-    ``clearance_m`` above the collision distance leaves a margin for a learner's errors; where no
-    plan keeps it, the oracle's fall-back (the plan of largest minimum range) applies.
+    clearance above the protected volume (``clearance``, in its units; 1.6 is 80 m for the paper's
+    50 m) leaves a margin for a learner's errors; where no plan keeps it, the oracle's fall-back
+    (the plan of largest minimum separation) applies.
     """
 
     name = "oracle-replanning"
 
-    def __init__(self, clearance_m: float = 80.0, horizon_s: float = 60.0, beam_width: int = 16) -> None:
-        self.planner = OracleController(horizon_s, beam_width, clearance_m)
+    def __init__(self, clearance: float = 1.6, horizon_s: float = 60.0, beam_width: int = 16) -> None:
+        self.planner = OracleController(horizon_s, beam_width, clearance)
 
     def reset(self, sim: EncounterSimulator) -> None:
         pass
 
-    def actions_for(self, picture: TrafficPicture, actions: ActionSet, dt_s: float) -> np.ndarray:
+    def actions_for(
+        self,
+        picture: TrafficPicture,
+        actions: ActionSet,
+        dt_s: float,
+        protection: ProtectedVolume = PAPER,
+        level_off_z: np.ndarray | None = None,
+    ) -> np.ndarray:
         """The first planned action (N,) of every encounter of ``picture``."""
         if len(picture.own_position) == 0:
             return np.zeros(0, dtype=np.int64)
-        self.planner.plan_from(picture, actions, dt_s, self.planner.clearance_m)
+        self.planner.plan_from(picture, actions, dt_s, protection, level_off_z)
         return self.planner.plan[:, 0].copy()
 
     def act(self, sim: EncounterSimulator) -> np.ndarray:
         action = np.full(sim.num_encounters, sim.actions.no_turn_index, dtype=np.int64)
         live = np.nonzero(~sim.done)[0]
-        action[live] = self.actions_for(sim.picture().take(live), sim.actions, sim.scenario.dt_s)
+        action[live] = self.actions_for(
+            sim.picture().take(live), sim.actions, sim.scenario.dt_s, sim.protection, sim.level_off_z[live]
+        )
         return action
 
 
@@ -415,10 +550,15 @@ class PolicyController:
                 f"{self.label} decides every {meta.dt_s:g} s but the scenario steps every "
                 f"{sim.scenario.dt_s:g} s"
             )
-        if tuple(meta.actions.heading_changes_deg) != tuple(sim.actions.heading_changes_deg):
+        if meta.actions.heading_changes_deg != sim.actions.heading_changes_deg:
             raise ControllerError(
                 f"{self.label} was trained with heading changes {list(meta.actions.heading_changes_deg)} deg "
                 f"but the evaluation flies {list(sim.actions.heading_changes_deg)} deg"
+            )
+        if meta.actions.vertical != sim.actions.vertical:
+            raise ControllerError(
+                f"{self.label} was trained with vertical actions {meta.actions.vertical} "
+                f"but the evaluation flies {sim.actions.vertical}"
             )
 
     def act(self, sim: EncounterSimulator) -> np.ndarray:

@@ -3,10 +3,15 @@
     daa-eval --policy policies/head-on --scenario head-on --encounters 10000 --seed 0 --json
     daa-eval --controller geometric --encounters-file encounters.json
     daa-eval --policy policies/head-on --compare straight,geometric,oracle,policy --plot compare.png
+    daa-eval --scenario random-3d --protection f3442 --compare straight,geometric,oracle,policy
 
 Encounters are ``--encounters`` draws of ``--scenario`` with ``numpy.random.default_rng(--seed)``,
-or every encounter of ``--encounters-file``. When a policy is given, every controller flies the
-policy's action set (otherwise the paper's). User errors print one line and exit with status 2.
+or every encounter of ``--encounters-file``; a random scenario draws its conflicts inside the
+``--protection`` volume, which every flight is judged on (NMAC reported beside it). When a policy
+is given, every controller flies the policy's action set (otherwise the paper's, or
+``--vertical`` adds climb and descend). The policy controller without ``--policy`` flies the
+shipped policy for the volume, as ``daa-service`` does; a policy trained for a smaller volume than
+asked is refused unless ``--allow-smaller-policy``. User errors print one line and exit with status 2.
 """
 
 from __future__ import annotations
@@ -19,7 +24,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from daa_service.core.actions import ActionSet
+from daa_service.core.actions import ActionSet, VerticalActions
+from daa_service.core.protection import (
+    ProtectedVolume,
+    ProtectionError,
+    resolve_protection,
+    smaller_volume_problem,
+)
 from daa_service.policy import Policy, PolicyError, load_policy
 from sim.controllers import CONTROLLER_NAMES, ControllerError, make_controller
 from sim.evaluate import EvaluationReport, Outcomes, encounter_tracks, evaluate_outcomes, sample_encounters
@@ -29,6 +40,7 @@ from sim.scenarios import (
     Encounters,
     Scenario,
     ScenarioError,
+    for_protection,
     load_encounter_file,
     make_scenario,
 )
@@ -76,7 +88,23 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument("--controller", choices=CONTROLLER_NAMES, default="policy", help="What flies.")
-    parser.add_argument("--policy", type=Path, help="Policy directory (needed by the policy controller).")
+    parser.add_argument(
+        "--policy", type=Path, help="Policy directory (default: the shipped policy for --protection)."
+    )
+    parser.add_argument(
+        "--protection",
+        help="Protected volume: paper, nmac, f3442, do365 or a JSON/TOML file "
+        "(default: nmac for random-3d, else paper).",
+    )
+    parser.add_argument(
+        "--allow-smaller-policy", action="store_true", help="Fly a policy trained for a smaller volume."
+    )
+    parser.add_argument(
+        "--vertical",
+        type=_non_negative,
+        metavar="RATE_MPS",
+        help="Without a policy: add climb and descend at this rate (floor 10 m, ceiling 120 m).",
+    )
     source = parser.add_mutually_exclusive_group()
     source.add_argument(
         "--scenario", choices=SCENARIO_NAMES[:-1], help="Scenario to sample (default head-on)."
@@ -106,7 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _encounters(args: argparse.Namespace, parser: argparse.ArgumentParser) -> tuple[Scenario, Encounters]:
+def _encounters(
+    args: argparse.Namespace, parser: argparse.ArgumentParser, volume: ProtectedVolume
+) -> tuple[Scenario, Encounters]:
     if args.encounters_file is not None:
         if args.encounters is not None or args.seed is not None:
             parser.error(
@@ -114,13 +144,20 @@ def _encounters(args: argparse.Namespace, parser: argparse.ArgumentParser) -> tu
             )
         scenario = load_encounter_file(args.encounters_file)
         return scenario, scenario.all_encounters()
-    scenario = make_scenario(args.scenario or "head-on")
+    scenario = for_protection(make_scenario(args.scenario or "head-on"), volume)
     return scenario, sample_encounters(scenario, args.encounters or 10_000, args.seed or 0)
+
+
+def _protection(args: argparse.Namespace) -> ProtectedVolume:
+    default = "nmac" if args.scenario == "random-3d" else "paper"
+    return resolve_protection(args.protection or default)
 
 
 _COLUMNS = (
     ("collisions", lambda r: f"{r.collisions}"),
     ("collision rate (95% CI)", lambda r: _rate(r)),
+    ("NMAC", lambda r: f"{100 * r.nmac_rate:.2f}%"),
+    ("violation", lambda r: f"{100 * r.violation_rate:.2f}%"),
     ("min sep p1 / p50 (m)", lambda r: f"{r.min_separation_m.p1:.1f} / {r.min_separation_m.p50:.1f}"),
     ("path stretch", lambda r: f"{r.mean_path_stretch:.4f}"),
     ("heading dev (deg)", lambda r: f"{r.mean_heading_deviation_deg:.2f}"),
@@ -150,6 +187,7 @@ def readable_table(report: EvaluationReport) -> str:
     lines = [
         ("controller", report.controller),
         ("scenario", report.scenario),
+        ("protection", report.protection),
         ("encounters", f"{report.encounters}" + ("" if report.seed is None else f" (seed {report.seed})")),
         *((name, cell(report)) for name, cell in _COLUMNS),
         (
@@ -197,25 +235,36 @@ def save_comparison_plot(
 
 def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     names = args.compare or [args.controller]
+    volume = _protection(args)
     if "policy" in names and args.policy is None:
-        parser.error(
-            "the policy controller needs --policy DIR (or choose --controller straight|geometric|oracle)"
-        )
+        from daa_service.cli import StartupError, shipped_policy
+
+        try:
+            args.policy = shipped_policy(args.protection or volume.name)
+        except StartupError as error:
+            raise PolicyError(f"{error} (or choose --controller straight|geometric|oracle)") from None
+    if args.policy is not None and args.vertical is not None:
+        parser.error("--vertical sets the action set of a run without a policy; a policy brings its own")
     if args.plot is not None and args.compare is None:
         parser.error("--plot draws a --compare run")
     plot = args.plot or Path(DEFAULT_PLOT)
     for flag, path in (("--plot", plot if args.compare else None), ("--tracks", args.tracks)):
         if path is not None and not path.parent.is_dir():
             parser.error(f"{flag} {path}: the directory {path.parent} does not exist")
-    scenario, encounters = _encounters(args, parser)
+    scenario, encounters = _encounters(args, parser, volume)
     if args.tracks is not None and not 0 <= args.track_encounter < len(encounters):
         parser.error(f"--track-encounter {args.track_encounter}: there are {len(encounters)} encounters")
     policy: Policy | None = None
     actions = ActionSet()
+    if args.vertical:
+        actions = ActionSet(vertical=VerticalActions(speeds_mps=(-args.vertical, 0.0, args.vertical)))
     if args.policy is not None:
         torch.set_num_threads(args.threads)
         policy = load_policy(args.policy)
         actions = policy.actions
+        problem = smaller_volume_problem(policy.metadata.protection, volume)
+        if problem is not None and not args.allow_smaller_policy:
+            raise PolicyError(f"policy {args.policy}: {problem} (--allow-smaller-policy)")
     results = []
     for name in names:
         controller = make_controller(name, policy)
@@ -229,6 +278,7 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 recovery_s=args.recovery_s,
                 course_tolerance_deg=args.course_tolerance_deg,
                 progress=True,
+                protection=volume,
             )
         )
     if args.tracks is not None:
@@ -237,7 +287,9 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             (
                 f"{name}: encounter {args.track_encounter}",
                 scenario,
-                *encounter_tracks(make_controller(name, policy), scenario, chosen, actions, args.recovery_s),
+                *encounter_tracks(
+                    make_controller(name, policy), scenario, chosen, actions, args.recovery_s, volume
+                ),
             )
             for name in names
         ]
@@ -246,14 +298,19 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     seed = None if args.encounters_file else (args.seed or 0)
     reports = [report.model_copy(update={"seed": seed}) for report, _ in results]
     if args.compare is not None:
-        save_comparison_plot(plot, results, scenario.collision_distance_m)
+        save_comparison_plot(plot, results, volume.horizontal_m)
         print(f"daa-eval: plot written to {plot}", file=sys.stderr)
     if args.json:
         if args.compare is None:
             print(reports[0].model_dump_json())
         else:
             by_name = {r.controller: json.loads(r.model_dump_json()) for r in reports}
-            shared = {"scenario": scenario.name, "encounters": len(encounters), "seed": seed}
+            shared = {
+                "scenario": scenario.name,
+                "protection": volume.name,
+                "encounters": len(encounters),
+                "seed": seed,
+            }
             print(json.dumps({**shared, "controllers": by_name}))
     else:
         print(markdown_table(reports) if args.compare is not None else readable_table(reports[0]))
@@ -265,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return run(args, parser)
-    except (ScenarioError, PolicyError, ControllerError) as error:
+    except (ScenarioError, PolicyError, ControllerError, ProtectionError) as error:
         print(f"daa-eval: error: {error}", file=sys.stderr)
     except OSError as error:
         print(f"daa-eval: error: {error.filename or ''}: {error.strerror or error}", file=sys.stderr)

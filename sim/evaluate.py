@@ -12,8 +12,13 @@ One evaluation flight per encounter:
 "Last threat" is the moment of resolution: after it, no intruder is closing while the ownship
 holds its heading. The figures (:class:`EvaluationReport`):
 
-* ``collision_rate`` and its 95 % Wilson score interval;
-* ``min_separation_m``: percentiles over encounters of the smallest range flown;
+* ``collision_rate`` and its 95 % Wilson score interval: the flights the simulator ended badly
+  (entering the protected volume, or an NMAC for a well-clear volume);
+* ``nmac_rate`` (inside 152.4 m / ±30.5 m at any step) and ``violation_rate`` (inside the chosen
+  protected volume at any step), each with its Wilson interval;
+* ``min_separation_m``: percentiles over encounters of the smallest horizontal range flown;
+  ``cpa_horizontal_m`` / ``cpa_vertical_m``: percentiles of both separations at the closest
+  approach (the step of smallest normalised separation, ``max(horizontal / R, vertical / H)``);
 * ``mean_path_stretch``: extra distance flown per metre of progress along the intended course,
   ``Σ distance flown / Σ max(progress along course, 0) - 1`` over all encounters: a ratio of
   sums, so one encounter with little progress cannot dominate; an encounter that ends behind its
@@ -22,8 +27,12 @@ holds its heading. The figures (:class:`EvaluationReport`):
   averaged over encounters; ``mean_manoeuvres``: turning steps per encounter;
 * ``success_rate``: resolved and no collision in the whole flight;
 * ``back_on_course_rate``: resolved, no collision, and the heading within
-  ``course_tolerance_deg`` of the intended course at some step within ``recovery_s`` of resolution
-  (a step counts from the moment of resolution itself);
+  ``course_tolerance_deg`` of the intended course and the height within ``altitude_tolerance_m``
+  of the intended one at some step within ``recovery_s`` of resolution (a step counts from the
+  moment of resolution itself);
+* ``altitude_limit_crossings``: flights that went below the action set's floor or above its
+  ceiling (from inside the band); ``mean_altitude_deviation_m``: per encounter the mean over its
+  steps of ``|height - intended height|``, averaged over encounters;
 * ``mean_final_cross_track_m``: distance from the intended course line at the end of the flight.
 """
 
@@ -41,9 +50,10 @@ from tqdm import tqdm
 
 from daa_service.core.actions import ActionSet
 from daa_service.core.geometry import heading_to_unit, velocity_heading_rad, wrap_angle_rad
+from daa_service.core.protection import ProtectedVolume
 from sim.controllers import Controller
 from sim.scenarios import Encounters, Scenario
-from sim.simulator import EncounterSimulator, RewardConfig
+from sim.simulator import EncounterSimulator, RewardConfig, default_protection
 
 WILSON_Z95 = 1.959963984540054
 """Standard normal quantile of 0.975."""
@@ -69,6 +79,12 @@ class Outcomes:
 
     collision: np.ndarray
     collision_after_resolution: np.ndarray
+    nmac: np.ndarray
+    violation: np.ndarray
+    cpa_horizontal_m: np.ndarray
+    cpa_vertical_m: np.ndarray
+    altitude_limit_crossed: np.ndarray
+    mean_altitude_deviation_m: np.ndarray
     resolved: np.ndarray
     steps: np.ndarray  # steps flown, recovery included
     min_separation_m: np.ndarray
@@ -100,13 +116,22 @@ class EvaluationReport(BaseModel):
 
     controller: str
     scenario: str
+    protection: str = Field(description="The protected volume the flights were judged on.")
     seed: int | None = Field(description="Seed the encounters were sampled with; None for given ones.")
     encounters: int
     collisions: int
     collisions_after_resolution: int = Field(description="Of the collisions, those in the recovery flight.")
     collision_rate: float
     collision_rate_ci95: tuple[float, float] = Field(description="Wilson score interval.")
+    nmac_rate: float = Field(description="Flights inside 152.4 m / ±30.5 m at some step.")
+    nmac_rate_ci95: tuple[float, float]
+    violation_rate: float = Field(description="Flights inside the protected volume at some step.")
+    violation_rate_ci95: tuple[float, float]
     min_separation_m: Percentiles
+    cpa_horizontal_m: Percentiles
+    cpa_vertical_m: Percentiles
+    altitude_limit_crossings: int
+    mean_altitude_deviation_m: float
     mean_path_stretch: float
     mean_heading_deviation_deg: float
     mean_manoeuvres: float
@@ -115,6 +140,7 @@ class EvaluationReport(BaseModel):
     mean_final_cross_track_m: float
     recovery_s: float
     course_tolerance_deg: float
+    altitude_tolerance_m: float
     seconds: float
 
 
@@ -128,15 +154,18 @@ def rollout(
     bar: tqdm | None = None,
     on_step: Callable[[EncounterSimulator], None] | None = None,
     reward: RewardConfig | None = None,
+    protection: ProtectedVolume | None = None,
+    altitude_tolerance_m: float = 5.0,
 ) -> Outcomes:
     """Fly ``controller`` through ``encounters`` in one simulator; per-encounter outcomes.
 
     ``bar`` (a tqdm progress bar) advances by each encounter whose flight ends; ``on_step`` sees
     the simulator after loading and after every step; ``reward`` is the simulator's (default the
-    paper's), which only ``Outcomes.returns`` reads.
+    paper's), which only ``Outcomes.returns`` reads; ``protection`` the volume it judges (default
+    the scenario's collision distance).
     """
     n = len(encounters)
-    sim = EncounterSimulator(scenario, n, actions, reward)
+    sim = EncounterSimulator(scenario, n, actions, reward, protection)
     sim.load(encounters)
     controller.reset(sim)
     if on_step is not None:
@@ -163,6 +192,7 @@ def rollout(
 
         heading = velocity_heading_rad(sim.picture().own_velocity)
         on_course = np.degrees(np.abs(wrap_angle_rad(heading - course))) <= tolerance
+        on_course &= np.abs(sim.own_vertical[:, 0] - sim.intended_z) <= altitude_tolerance_m + 1e-9
         since = sim.steps - resolved_at
         first = resolved & ~finished & ~collision & on_course & np.isnan(time_to_course)
         time_to_course[first] = since[first] * scenario.dt_s
@@ -177,9 +207,19 @@ def rollout(
 
     flown_to = sim.picture().own_position - start
     normal = heading_to_unit(course + math.pi / 2)
+    floor, ceiling = sim.actions.altitude_limits_m
+    start_z = sim.intended_z
+    below = (sim.own_z_range[:, 0] < floor - 1e-6) & (start_z >= floor)
+    above = (sim.own_z_range[:, 1] > ceiling + 1e-6) & (start_z <= ceiling)
     return Outcomes(
         collision=collision,
         collision_after_resolution=late_collision,
+        nmac=sim.ever_nmac.copy(),
+        violation=sim.ever_violated.copy(),
+        cpa_horizontal_m=sim.cpa_horizontal_m.copy(),
+        cpa_vertical_m=sim.cpa_vertical_m.copy(),
+        altitude_limit_crossed=below | above,
+        mean_altitude_deviation_m=sim.altitude_deviation_sum_m / np.maximum(sim.steps, 1),
         resolved=resolved_at >= 0,
         steps=sim.steps.copy(),
         min_separation_m=sim.min_separation_m.copy(),
@@ -201,10 +241,13 @@ def summarise(
     seconds: float,
     recovery_s: float = 30.0,
     course_tolerance_deg: float = 5.0,
+    protection: str = "scenario",
+    altitude_tolerance_m: float = 5.0,
 ) -> EvaluationReport:
     """The report of per-encounter ``outcomes``."""
     n = len(outcomes)
     collisions = int(outcomes.collision.sum())
+    nmacs, violations = int(outcomes.nmac.sum()), int(outcomes.violation.sum())
     success = outcomes.resolved & ~outcomes.collision
     back = success & (np.nan_to_num(outcomes.time_to_course_s, nan=np.inf) <= recovery_s + 1e-9)
     p1, p50 = np.percentile(outcomes.min_separation_m, [1, 50])
@@ -215,13 +258,22 @@ def summarise(
     return EvaluationReport(
         controller=controller,
         scenario=scenario,
+        protection=protection,
         seed=seed,
         encounters=n,
         collisions=collisions,
         collisions_after_resolution=int(outcomes.collision_after_resolution.sum()),
         collision_rate=collisions / n,
         collision_rate_ci95=wilson_interval(collisions, n),
+        nmac_rate=nmacs / n,
+        nmac_rate_ci95=wilson_interval(nmacs, n),
+        violation_rate=violations / n,
+        violation_rate_ci95=wilson_interval(violations, n),
         min_separation_m=Percentiles(p1=float(p1), p50=float(p50)),
+        cpa_horizontal_m=_percentiles(outcomes.cpa_horizontal_m),
+        cpa_vertical_m=_percentiles(outcomes.cpa_vertical_m),
+        altitude_limit_crossings=int(outcomes.altitude_limit_crossed.sum()),
+        mean_altitude_deviation_m=float(outcomes.mean_altitude_deviation_m.mean()),
         mean_path_stretch=stretch,
         mean_heading_deviation_deg=float(np.degrees(outcomes.mean_heading_deviation_rad.mean())),
         mean_manoeuvres=float(outcomes.manoeuvres.mean()),
@@ -230,8 +282,15 @@ def summarise(
         mean_final_cross_track_m=float(outcomes.final_cross_track_m.mean()),
         recovery_s=recovery_s,
         course_tolerance_deg=course_tolerance_deg,
+        altitude_tolerance_m=altitude_tolerance_m,
         seconds=seconds,
     )
+
+
+def _percentiles(values: np.ndarray) -> Percentiles:
+    """p1 and p50 of ``values`` (infinite ones, e.g. an unlimited vertical, count as very large)."""
+    p1, p50 = np.percentile(np.nan_to_num(values, posinf=1e12), [1, 50])
+    return Percentiles(p1=float(p1), p50=float(p50))
 
 
 def sample_encounters(scenario: Scenario, num_encounters: int, seed: int) -> Encounters:
@@ -258,12 +317,16 @@ def evaluate_outcomes(
     recovery_s: float = 30.0,
     course_tolerance_deg: float = 5.0,
     progress: bool = False,
+    protection: ProtectedVolume | None = None,
+    altitude_tolerance_m: float = 5.0,
 ) -> tuple[EvaluationReport, Outcomes]:
     """Evaluate ``controller`` on ``encounters``, or on ``num_encounters`` sampled with ``seed``.
 
     Encounters are flown in simulators of ``batch_size`` slots; ``progress`` shows a tqdm bar.
-    ``actions`` defaults to the policy's action set for a policy controller, else the paper's.
+    ``actions`` defaults to the policy's action set for a policy controller, else the paper's;
+    ``protection`` to the scenario's collision distance without vertical limit.
     """
+    protection = protection or default_protection(scenario)
     actions = actions or getattr(controller, "actions", None)
     sampled_with = seed if encounters is None else None
     if encounters is None:
@@ -282,12 +345,18 @@ def evaluate_outcomes(
     with bar:
         for first in range(0, len(encounters), batch_size):
             batch = encounters.take(slice(first, first + batch_size))
-            parts.append(rollout(controller, scenario, batch, actions, recovery_s, course_tolerance_deg, bar))
+            parts.append(
+                rollout(
+                    controller, scenario, batch, actions, recovery_s, course_tolerance_deg, bar,
+                    protection=protection, altitude_tolerance_m=altitude_tolerance_m,
+                )
+            )  # fmt: skip
     outcomes = Outcomes.concatenate(parts)
     seconds = time.perf_counter() - began
     report = summarise(
-        outcomes, controller.name, scenario.name, sampled_with, seconds, recovery_s, course_tolerance_deg
-    )
+        outcomes, controller.name, scenario.name, sampled_with, seconds, recovery_s, course_tolerance_deg,
+        protection.name, altitude_tolerance_m,
+    )  # fmt: skip
     return report, outcomes
 
 
@@ -297,6 +366,7 @@ def encounter_tracks(
     encounter: Encounters,
     actions: ActionSet | None = None,
     recovery_s: float = 30.0,
+    protection: ProtectedVolume | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The evaluation flight of one encounter: ownship track (T, 2) and present intruders' (T, K, 2)."""
     own: list[np.ndarray] = []
@@ -308,5 +378,8 @@ def encounter_tracks(
         intruders.append(picture.intruder_position[0][picture.present[0]].copy())
 
     actions = actions or getattr(controller, "actions", None)
-    rollout(controller, scenario, encounter.take(slice(0, 1)), actions, recovery_s, on_step=record)
+    rollout(
+        controller, scenario, encounter.take(slice(0, 1)), actions, recovery_s, on_step=record,
+        protection=protection,
+    )  # fmt: skip
     return np.stack(own), np.stack(intruders)

@@ -1,8 +1,11 @@
 """Encounter scenarios: validated pydantic models that sample batches of initial states.
 
 Every scenario samples :class:`Encounters`: ownship and intruder states in the paper's layout
-``[x, ẋ, y, ẏ]`` (metres, m/s, x east, y north). ``make_scenario`` builds one by name, and
-``load_encounter_file`` reads the fixed evaluation sets of the ``file`` scenario.
+``[x, ẋ, y, ẏ]`` (metres, m/s, x east, y north) with the vertical state ``[z, ż]`` beside it
+(height above ground, up positive; level flight at 0 unless the scenario says otherwise).
+``make_scenario`` builds one by name, ``for_protection`` fits a random scenario's conflicts to a
+protected volume, and ``load_encounter_file`` reads the fixed evaluation sets of the ``file``
+scenario (``z``, ``vz`` and ``level_off_z`` are optional there: an old file is level flight at 0).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from pydantic import (
     ValidationError,
 )
 
+from daa_service.core.protection import ProtectedVolume
 from daa_service.core.validation import describe_validation_error, read_json_object
 
 X, VX, Y, VY = range(4)
@@ -48,17 +52,39 @@ Point = tuple[Finite, Finite]
 
 @dataclass(frozen=True)
 class Encounters:
-    """Initial states of ``n`` encounters with up to ``K`` intruders."""
+    """Initial states of ``n`` encounters with up to ``K`` intruders.
+
+    The vertical arrays may be left out: level flight at height 0, no level-off.
+    """
 
     ownship: np.ndarray  # (n, 4)
     intruders: np.ndarray  # (n, K, 4)
     present: np.ndarray  # (n, K) bool
+    own_vertical: np.ndarray | None = None  # (n, 2) [z, ż]
+    intruder_vertical: np.ndarray | None = None  # (n, K, 2) [z, ż]
+    level_off_z: np.ndarray | None = None  # (n, K) where a climbing intruder levels off; NaN never
+
+    def __post_init__(self) -> None:
+        n, k = self.present.shape
+        if self.own_vertical is None:
+            object.__setattr__(self, "own_vertical", np.zeros((n, 2)))
+        if self.intruder_vertical is None:
+            object.__setattr__(self, "intruder_vertical", np.zeros((n, k, 2)))
+        if self.level_off_z is None:
+            object.__setattr__(self, "level_off_z", np.full((n, k), np.nan))
 
     def __len__(self) -> int:
         return len(self.ownship)
 
     def take(self, index: np.ndarray | slice) -> Encounters:
-        return Encounters(self.ownship[index], self.intruders[index], self.present[index])
+        return Encounters(
+            self.ownship[index],
+            self.intruders[index],
+            self.present[index],
+            self.own_vertical[index],
+            self.intruder_vertical[index],
+            self.level_off_z[index],
+        )
 
 
 def _states(x: np.ndarray, y: np.ndarray, vx: np.ndarray, vy: np.ndarray) -> np.ndarray:
@@ -142,6 +168,13 @@ class RandomScenario(_Scenario):
     conflict time ``t`` and a miss vector drawn uniformly inside the collision disc; it is placed so
     that, if nobody manoeuvres, it is at that miss vector from the ownship at time ``t``. Draws that
     would start closer than ``min_start_range_m`` are drawn again.
+
+    Vertically (drawn after everything horizontal, so a seed gives the same horizontal encounters
+    whatever the vertical settings): the ownship flies level at a height drawn from
+    ``ownship_altitude_m``; each intruder's vertical miss at ``t`` is uniform in
+    ``±vertical_miss_m``; a fraction ``climbing_fraction`` of the intruders climb or descend (half
+    each) at a speed from ``intruder_vertical_speed_mps`` and level off ``level_off_s`` after ``t``
+    (a negative value: before it, so the intruder meets the ownship level).
     """
 
     name: Literal["random"] = "random"
@@ -152,6 +185,22 @@ class RandomScenario(_Scenario):
     intruder_speed_mps: SpeedRange = (5.0, 40.0)
     conflict_time_s: TimeRange = Field(default=(10.0, 60.0), description="Time of the unmitigated CPA.")
     min_start_range_m: Positive = Field(default=200.0, description="Closest allowed starting range.")
+    ownship_altitude_m: tuple[Finite, Finite] = Field(
+        default=(0.0, 0.0), description="Height of the ownship above ground, uniform."
+    )
+    vertical_miss_m: float = Field(
+        default=0.0, ge=0, allow_inf_nan=False, description="Largest |vertical miss|."
+    )
+    climbing_fraction: float = Field(
+        default=0.0, ge=0, le=1, description="Share of climbing/descending intruders."
+    )
+    intruder_vertical_speed_mps: SpeedRange = Field(
+        default=(2.5, 10.0), description="|Vertical speed|, uniform."
+    )
+    level_off_s: tuple[Finite, Finite] = Field(
+        default=(-10.0, 30.0),
+        description="When a climbing intruder levels off, relative to the conflict time.",
+    )
 
     @property
     def max_intruders(self) -> int:
@@ -168,6 +217,7 @@ class RandomScenario(_Scenario):
 
         intr_pos = np.empty((n, k, 2))
         intr_vel = np.empty((n, k, 2))
+        conflict_time = np.empty((n, k))
         redraw = np.ones((n, k), dtype=bool)
         while redraw.any():
             m = int(redraw.sum())
@@ -182,15 +232,58 @@ class RandomScenario(_Scenario):
             meet += miss[:, None] * np.stack([np.sin(miss_angle), np.cos(miss_angle)], axis=-1)
             intr_vel[redraw] = vel
             intr_pos[redraw] = meet - vel * t[:, None]
+            conflict_time[redraw] = t
             start_range = np.linalg.norm(intr_pos - own_pos[:, None, :], axis=-1)
             redraw = start_range < self.min_start_range_m
         ownship = _states(own_pos[:, 0], own_pos[:, 1], own_vel[:, 0], own_vel[:, 1])
         intruders = _states(intr_pos[..., 0], intr_pos[..., 1], intr_vel[..., 0], intr_vel[..., 1])
-        return Encounters(ownship, intruders, present)
+        return Encounters(ownship, intruders, present, *self._vertical(rng, conflict_time))
+
+    def _vertical(self, rng: np.random.Generator, conflict_time: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Ownship [z, ż], intruders' [z, ż] and level-off heights for conflicts at ``conflict_time``."""
+        n, k = conflict_time.shape
+        own_z = np.full(n, self.ownship_altitude_m[0])
+        if self.ownship_altitude_m[1] > self.ownship_altitude_m[0]:
+            own_z = rng.uniform(*self.ownship_altitude_m, size=n)
+        meet_z = own_z[:, None] + np.zeros((n, k))
+        if self.vertical_miss_m > 0:
+            meet_z += rng.uniform(-self.vertical_miss_m, self.vertical_miss_m, size=(n, k))
+        vz = np.zeros((n, k))
+        level_z = np.full((n, k), np.nan)
+        if self.climbing_fraction > 0:
+            climbing = rng.uniform(size=(n, k)) < self.climbing_fraction
+            sign = np.where(rng.uniform(size=(n, k)) < 0.5, -1.0, 1.0)
+            speed = rng.uniform(*self.intruder_vertical_speed_mps, size=(n, k))
+            level_t = np.maximum(conflict_time + rng.uniform(*self.level_off_s, size=(n, k)), 1.0)
+            vz = np.where(climbing, sign * speed, 0.0)
+            start_z = meet_z - vz * np.minimum(conflict_time, level_t)
+            level_z = np.where(climbing, start_z + vz * level_t, np.nan)
+            meet_z = start_z
+        own = np.stack([own_z, np.zeros(n)], axis=-1)
+        return own, np.stack([meet_z, vz], axis=-1), level_z
+
+
+class Random3DScenario(RandomScenario):
+    """The random scenario in three dimensions, sized for manned traffic and a small UAS.
+
+    Ownship 5-30 m/s at 30-100 m above ground, intruders 5-90 m/s, a third of them climbing or
+    descending, conflicts inside the NMAC cylinder (152.4 m / ±30.5 m) unless ``for_protection``
+    fits them to another volume.
+    """
+
+    name: Literal["random-3d"] = "random-3d"  # type: ignore[assignment]
+    collision_distance_m: Positive = 152.4
+    area_m: tuple[Positive, Positive] = (20000.0, 20000.0)
+    ownship_speed_mps: SpeedRange = (5.0, 30.0)
+    intruder_speed_mps: SpeedRange = (5.0, 90.0)
+    min_start_range_m: Positive = 400.0
+    ownship_altitude_m: tuple[Finite, Finite] = (30.0, 100.0)
+    vertical_miss_m: float = Field(default=30.5, ge=0, allow_inf_nan=False)
+    climbing_fraction: float = Field(default=1.0 / 3.0, ge=0, le=1)
 
 
 class AircraftState(BaseModel):
-    """Position (m) and velocity (m/s) of one aircraft, x east, y north."""
+    """Position (m) and velocity (m/s) of one aircraft, x east, y north, z up (height above ground)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -198,6 +291,11 @@ class AircraftState(BaseModel):
     y: Finite
     vx: Finite
     vy: Finite
+    z: Finite = 0.0
+    vz: Finite = 0.0
+    level_off_z: Finite | None = Field(
+        default=None, description="An intruder climbing or descending levels off at this height."
+    )
 
     def as_state(self) -> list[float]:
         return [self.x, self.vx, self.y, self.vy]
@@ -230,21 +328,27 @@ class FileScenario(_Scenario):
         ownship = np.array([e.ownship.as_state() for e in self.encounters], dtype=np.float64)
         intruders = np.zeros((n, k, 4))
         present = np.zeros((n, k), dtype=bool)
+        own_vertical = np.array([[e.ownship.z, e.ownship.vz] for e in self.encounters], dtype=np.float64)
+        intruder_vertical = np.zeros((n, k, 2))
+        level_off_z = np.full((n, k), np.nan)
         for i, encounter in enumerate(self.encounters):
             for j, intruder in enumerate(encounter.intruders):
                 intruders[i, j] = intruder.as_state()
+                intruder_vertical[i, j] = intruder.z, intruder.vz
+                if intruder.level_off_z is not None:
+                    level_off_z[i, j] = intruder.level_off_z
                 present[i, j] = True
-        return Encounters(ownship, intruders, present)
+        return Encounters(ownship, intruders, present, own_vertical, intruder_vertical, level_off_z)
 
     def sample(self, rng: np.random.Generator, n: int) -> Encounters:
         return self.all_encounters().take(rng.integers(0, len(self.encounters), size=n))
 
 
 Scenario = Annotated[
-    HeadOnScenario | HeadOnCrossingScenario | RandomScenario | FileScenario,
+    HeadOnScenario | HeadOnCrossingScenario | RandomScenario | Random3DScenario | FileScenario,
     Field(discriminator="name"),
 ]
-SCENARIO_NAMES = ("head-on", "head-on-crossing", "random", "file")
+SCENARIO_NAMES = ("head-on", "head-on-crossing", "random", "random-3d", "file")
 _ADAPTER: TypeAdapter[Any] = TypeAdapter(Scenario)
 
 
@@ -256,6 +360,23 @@ def make_scenario(name: str, **parameters: Any) -> Scenario:
         return _ADAPTER.validate_python({"name": name, **parameters})
     except ValidationError as error:
         raise ScenarioError(f"scenario {name}: {describe_validation_error(error)}") from None
+
+
+def for_protection(scenario: Scenario, volume: ProtectedVolume) -> Scenario:
+    """``scenario`` with a random scenario's conflicts drawn inside ``volume``; others unchanged.
+
+    The horizontal miss is drawn inside the volume's radius and the vertical one inside its
+    half-height (none for an unlimited one), and no intruder starts within the radius.
+    """
+    if not isinstance(scenario, RandomScenario):
+        return scenario
+    return scenario.model_copy(
+        update={
+            "collision_distance_m": volume.horizontal_m,
+            "vertical_miss_m": 0.0 if volume.vertical_m is None else volume.vertical_m,
+            "min_start_range_m": max(scenario.min_start_range_m, 1.25 * volume.horizontal_m),
+        }
+    )
 
 
 def load_encounter_file(path: str | Path) -> FileScenario:

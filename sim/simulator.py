@@ -1,14 +1,18 @@
-"""The batched encounter simulator: N encounters stepped together as numpy arrays.
+"""The batched encounter simulator: N encounters stepped together as numpy arrays, in 3-D.
 
 Both the Gymnasium environments (N = 1, or a native vector env) and the trainer and evaluator
-run on this class, so there is one implementation of the episode rules:
+run on this class, so there is one implementation of the episode rules, judged on the protected
+volume (:class:`~daa_service.core.protection.ProtectedVolume`; by default a cylinder of the
+scenario's collision distance with no vertical limit, the paper's rule):
 
-* collision: the range to any intruder falls below the collision distance → terminated,
-  reward ``collision`` (-200);
-* safe: every intruder's range is opening and above the collision distance → terminated,
-  reward ``safe`` (+1); with ``RewardConfig.safe_on_course_deg`` set, the heading must also be
-  back within that many degrees of the intended course (so a policy learns to return to it);
-* otherwise reward ``step`` (0) less the optional course and manoeuvre costs;
+* collision → terminated, reward ``collision`` (-200): for a volume no wider than NMAC
+  (``paper``, ``nmac``), entering the volume; for a well-clear volume (``f3442``, ``do365``), an
+  NMAC: a loss of well clear is not the end of the flight, it costs ``violation`` per step;
+* safe: every intruder is clear (horizontally opening and outside the radius, or vertically
+  outside the half-height and not closing) → terminated, reward ``safe`` (+1); with
+  ``RewardConfig.safe_on_course_deg`` (and ``safe_on_altitude_m``) set, the heading (and height)
+  must also be back on the intended course (and height);
+* otherwise reward ``step`` (0) less the optional course, altitude and manoeuvre costs;
 * truncated (not a success): the step limit, or the ownship leaving the area it started in.
 """
 
@@ -23,7 +27,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from daa_service.core.actions import ActionSet
 from daa_service.core.geometry import heading_to_unit, velocity_heading_rad
 from daa_service.core.observation import TrafficPicture
-from sim.dynamics import POS, VEL, step_encounters
+from daa_service.core.protection import NMAC, ProtectedVolume
+from sim.dynamics import POS, VEL, Z, step_encounters
 from sim.scenarios import Encounters, Scenario, X, Y
 
 
@@ -38,7 +43,19 @@ class RewardConfig(BaseModel):
     course_cost_per_rad: float = Field(
         default=0.0, ge=0, description="Cost per step per radian off the intended course."
     )
-    manoeuvre_cost: float = Field(default=0.0, ge=0, description="Cost of each non-zero turn.")
+    manoeuvre_cost: float = Field(default=0.0, ge=0, description="Cost of each non-zero turn or climb.")
+    altitude_cost_per_m: float = Field(
+        default=0.0, ge=0, description="Cost per step per metre off the intended height."
+    )
+    violation: float = Field(
+        default=-10.0,
+        description="Reward of each step inside a well-clear volume (one that does not end the episode).",
+    )
+    safe_on_altitude_m: float | None = Field(
+        default=None,
+        ge=0,
+        description="If set, a safe ending also needs the height within this of the intended one.",
+    )
     safe_on_course_deg: float | None = Field(
         default=None,
         ge=0,
@@ -54,6 +71,10 @@ class RewardConfig(BaseModel):
             return math.inf
         return math.radians(self.safe_on_course_deg) + 1e-9
 
+    @property
+    def safe_altitude_tolerance_m(self) -> float:
+        return math.inf if self.safe_on_altitude_m is None else self.safe_on_altitude_m + 1e-9
+
 
 @dataclass
 class StepResult:
@@ -66,11 +87,21 @@ class StepResult:
     success: np.ndarray
 
 
+def default_protection(scenario: Scenario) -> ProtectedVolume:
+    """The volume a scenario is judged on when none is given: its collision distance, and its
+    vertical miss limit if it draws one (none: no vertical limit, the paper's rule)."""
+    vertical = getattr(scenario, "vertical_miss_m", 0.0)
+    return ProtectedVolume(
+        name="scenario", horizontal_m=scenario.collision_distance_m, vertical_m=vertical or None
+    )
+
+
 class EncounterSimulator:
     """Holds N encounters; ``load`` fills slots, ``step`` advances every slot not yet done.
 
-    States use the paper's layout ``[x, ẋ, y, ẏ]``, so ``state[..., POS]`` is (x, y) and
-    ``state[..., VEL]`` is (ẋ, ẏ), both as views.
+    Horizontal states use the paper's layout ``[x, ẋ, y, ẏ]``, so ``state[..., POS]`` is (x, y)
+    and ``state[..., VEL]`` is (ẋ, ẏ), both as views; ``own_vertical`` and ``intruder_vertical``
+    hold ``[z, ż]``.
     """
 
     def __init__(
@@ -79,14 +110,20 @@ class EncounterSimulator:
         num_encounters: int,
         actions: ActionSet | None = None,
         reward: RewardConfig | None = None,
+        protection: ProtectedVolume | None = None,
     ) -> None:
         self.scenario = scenario
         self.actions = actions or ActionSet()
         self.reward = reward or RewardConfig()
+        self.protection = protection or default_protection(scenario)
+        self.ends_at_violation = self.protection.horizontal_m <= NMAC.horizontal_m + 1e-9
         self.num_encounters = n = num_encounters
         k = scenario.max_intruders
         self.ownship = np.zeros((n, 4))
+        self.own_vertical = np.zeros((n, 2))
         self.intruders = np.zeros((n, k, 4))
+        self.intruder_vertical = np.zeros((n, k, 2))
+        self.level_off_z = np.full((n, k), np.nan)
         self.present = np.zeros((n, k), dtype=bool)
         self.start_position = np.zeros((n, 2))
         self.speed_mps = np.zeros(n)
@@ -98,16 +135,30 @@ class EncounterSimulator:
         self.min_separation_m = np.full(n, np.inf)
         self.manoeuvres = np.zeros(n, dtype=np.int64)
         self.heading_deviation_sum_rad = np.zeros(n)
-        self._turn_rad = np.deg2rad(np.asarray(self.actions.heading_changes_deg, dtype=np.float64))
+        self.intended_z = np.zeros(n)
+        self.min_normalised = np.full(n, np.inf)
+        self.cpa_horizontal_m = np.full(n, np.inf)
+        self.cpa_vertical_m = np.full(n, np.inf)
+        self.ever_violated = np.zeros(n, dtype=bool)
+        self.ever_nmac = np.zeros(n, dtype=bool)
+        self.own_z_range = np.zeros((n, 2))
+        self.altitude_deviation_sum_m = np.zeros(n)
+        self._turn_rad = np.deg2rad(self.actions.turns_deg)
         self._turn_cos, self._turn_sin = np.cos(self._turn_rad), np.sin(self._turn_rad)
+        self._climb = self.actions.climbs_mps
         self._straight = self.actions.no_turn_index
 
     def load(self, encounters: Encounters, slots: np.ndarray | slice = slice(None)) -> None:
         """Start ``encounters`` in ``slots`` (all slots by default)."""
         k = encounters.intruders.shape[1]
         self.ownship[slots] = encounters.ownship
+        self.own_vertical[slots] = encounters.own_vertical
         self.intruders[slots] = 0.0
         self.intruders[slots, :k] = encounters.intruders
+        self.intruder_vertical[slots] = 0.0
+        self.intruder_vertical[slots, :k] = encounters.intruder_vertical
+        self.level_off_z[slots] = np.nan
+        self.level_off_z[slots, :k] = encounters.level_off_z
         self.present[slots] = False
         self.present[slots, :k] = encounters.present
         velocity = encounters.ownship[:, VEL]
@@ -121,6 +172,15 @@ class EncounterSimulator:
         self.min_separation_m[slots] = np.min(self._ranges()[slots], axis=1)
         self.manoeuvres[slots] = 0
         self.heading_deviation_sum_rad[slots] = 0.0
+        own_z = encounters.own_vertical[:, Z]
+        self.intended_z[slots] = own_z
+        self.own_z_range[slots] = own_z[:, None]
+        self.altitude_deviation_sum_m[slots] = 0.0
+        self.min_normalised[slots] = np.inf
+        self.cpa_horizontal_m[slots] = np.inf
+        self.cpa_vertical_m[slots] = np.inf
+        self.ever_violated[slots] = False
+        self.ever_nmac[slots] = False
 
     @property
     def distance_flown_m(self) -> np.ndarray:
@@ -142,24 +202,34 @@ class EncounterSimulator:
             intruder_position=self.intruders[..., POS],
             intruder_velocity=self.intruders[..., VEL],
             present=self.present,
+            own_vertical=self.own_vertical,
+            intruder_vertical=self.intruder_vertical,
+            intended_z=self.intended_z,
         )
 
     def step(self, action_index: np.ndarray) -> StepResult:
-        """Turn each ownship by its action, move everything one step, apply the episode rules.
+        """Turn (and climb) each ownship by its action, move everything one step, apply the episode rules.
 
         Slots already done stay where they are and report zero reward.
         """
         n = self.num_encounters
         result = StepResult(np.empty(n), *(np.empty(n, dtype=bool) for _ in range(4)))
-        scenario, cfg = self.scenario, self.reward
+        scenario, cfg, volume = self.scenario, self.reward, self.protection
         step_encounters(
-            self.ownship, self.intruders, self.present, self.done,
+            self.ownship, self.own_vertical, self.intruders, self.intruder_vertical, self.level_off_z,
+            self.present, self.done,
             np.asarray(action_index, dtype=np.int64), self._turn_rad, self._turn_cos, self._turn_sin,
-            self._straight,
-            scenario.dt_s, scenario.collision_distance_m, scenario.max_steps, *scenario.area_m,
-            self.inside_area, cfg.collision, cfg.safe, cfg.step, cfg.course_cost_per_rad,
-            cfg.manoeuvre_cost, cfg.safe_course_tolerance_rad, self.heading_offset_rad, self.steps,
-            self.min_separation_m, self.manoeuvres, self.heading_deviation_sum_rad,
+            self._climb, self._straight, scenario.dt_s,
+            volume.horizontal_m, volume.half_height_m, volume.tau_s, volume.miss_m, self.ends_at_violation,
+            NMAC.horizontal_m, NMAC.half_height_m, *self.actions.altitude_limits_m,
+            scenario.max_steps, *scenario.area_m, self.inside_area,
+            cfg.collision, cfg.safe, cfg.step, cfg.violation, cfg.course_cost_per_rad,
+            cfg.altitude_cost_per_m, cfg.manoeuvre_cost, cfg.safe_course_tolerance_rad,
+            cfg.safe_altitude_tolerance_m, self.intended_z,
+            self.heading_offset_rad, self.steps, self.min_separation_m, self.min_normalised,
+            self.cpa_horizontal_m, self.cpa_vertical_m, self.ever_violated, self.ever_nmac,
+            self.own_z_range, self.manoeuvres, self.heading_deviation_sum_rad,
+            self.altitude_deviation_sum_m,
             result.reward, result.collision, result.success, result.truncated,
         )  # fmt: skip
         result.terminated[:] = result.collision | result.success

@@ -73,7 +73,9 @@ def test_oracle_avoids_every_paper_encounter_and_its_prediction_holds():
         outcomes = rollout(oracle, scenario, sample_encounters(scenario, 500, seed=4))
         assert not outcomes.collision.any(), name
         assert (outcomes.time_to_course_s <= 30.0).all(), name  # it turns back to its course
-        np.testing.assert_allclose(outcomes.min_separation_m, oracle.predicted_min_separation_m, atol=1e-6)
+        np.testing.assert_allclose(
+            outcomes.min_separation_m, 50.0 * oracle.predicted_min_separation, atol=1e-6
+        )
 
 
 def test_oracle_fails_what_cannot_be_avoided():
@@ -88,7 +90,7 @@ def test_oracle_fails_what_cannot_be_avoided():
     oracle = OracleController()
     outcomes = rollout(oracle, HEAD_ON, encounters)
     assert outcomes.collision.tolist() == [True, True, False]
-    assert (oracle.predicted_min_separation_m[:2] < 50.0).all()
+    assert (oracle.predicted_min_separation[:2] < 1.0).all()
 
 
 def _short_encounters(n: int, rng: np.random.Generator) -> Encounters:

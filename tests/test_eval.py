@@ -257,7 +257,11 @@ def test_bad_input_gives_one_message_and_exit_2(tmp_path, capsys):
             ["--controller", "straight", "--encounters-file", str(tmp_path / "broken.json")],
             "not valid JSON",
         ),
-        "missing policy": (["--encounters", "5"], "needs --policy"),
+        "policy for a smaller volume": (
+            ["--protection", "nmac", "--policy", str(policy)],
+            "smaller than the volume asked",
+        ),
+        "unknown protection": (["--protection", "wide", "--encounters", "5"], "neither a preset"),
         "no policy directory": (["--policy", str(tmp_path / "none"), "--encounters", "5"], "not a directory"),
         "tampered policy": (["--policy", str(tampered), "--encounters", "5"], "SHA-256"),
         "time step": (

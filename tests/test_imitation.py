@@ -24,7 +24,9 @@ GENERAL_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "general.t
 
 
 def test_replanning_teacher_keeps_its_wider_clearance_when_it_can():
-    outcomes = rollout(ReplanningOracle(clearance_m=80.0), HEAD_ON, sample_encounters(HEAD_ON, 40, seed=4))
+    outcomes = rollout(
+        ReplanningOracle(clearance=80.0 / 50.0), HEAD_ON, sample_encounters(HEAD_ON, 40, seed=4)
+    )
     assert not outcomes.collision.any()
     assert outcomes.min_separation_m.min() >= 79.0
     assert np.nanmax(outcomes.time_to_course_s) <= 30.0  # and it turns back

@@ -1,15 +1,54 @@
-"""The discrete action set: heading changes applied once per policy time step."""
+"""The discrete action set: a heading change and, optionally, a commanded vertical speed per policy step.
+
+A 2-D set (the paper's) only turns. With ``vertical`` set, every action is a pair (heading
+change, vertical speed): the product of ``heading_changes_deg`` and ``vertical.speeds_mps``, heading
+major (action ``a`` is heading change ``a // V`` with vertical speed ``a % V``). A vehicle that may
+only change altitude flies ``heading_changes_deg = (0,)``; one that may only turn leaves
+``vertical`` unset. The vertical speed is commanded (absolute, up positive: climb, descend, 0 to
+level off); the ownship never goes below ``floor_m`` nor above ``ceiling_m`` (height above ground).
+"""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 PAPER_HEADING_CHANGES_DEG = (-10.0, -5.0, 0.0, 5.0, 10.0)
 
 
+class VerticalActions(BaseModel):
+    """Commanded vertical speeds and the altitude band a resolution keeps to."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    speeds_mps: tuple[float, ...] = Field(
+        default=(-2.5, 0.0, 2.5), description="Commanded vertical speeds, m/s, up positive (0: level)."
+    )
+    floor_m: float = Field(default=10.0, allow_inf_nan=False, description="Lowest height, m above ground.")
+    ceiling_m: float = Field(
+        default=120.0, allow_inf_nan=False, description="Highest height, m above ground."
+    )
+
+    @field_validator("speeds_mps")
+    @classmethod
+    def _valid_speeds(cls, value: tuple[float, ...]) -> tuple[float, ...]:
+        if not value or 0.0 not in value:
+            raise ValueError("needs a level (0 m/s) action")
+        if not all(math.isfinite(v) and abs(v) <= 50.0 for v in value) or len(set(value)) != len(value):
+            raise ValueError("vertical speeds must be distinct and within ±50 m/s")
+        return value
+
+    @model_validator(mode="after")
+    def _band(self) -> VerticalActions:
+        if self.floor_m >= self.ceiling_m:
+            raise ValueError(f"floor {self.floor_m} m must lie below ceiling {self.ceiling_m} m")
+        return self
+
+
 class ActionSet(BaseModel):
-    """Heading changes in degrees; positive turns clockwise (to the right, seen from above)."""
+    """Heading changes in degrees (positive clockwise, to the right seen from above) and vertical speeds."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -17,27 +56,64 @@ class ActionSet(BaseModel):
         default=PAPER_HEADING_CHANGES_DEG,
         description="Heading change of each action, degrees, positive clockwise.",
     )
+    vertical: VerticalActions | None = Field(
+        default=None, description="Commanded vertical speeds and altitude limits; unset: heading only."
+    )
 
     @field_validator("heading_changes_deg")
     @classmethod
     def _valid(cls, value: tuple[float, ...]) -> tuple[float, ...]:
-        if len(value) < 2:
-            raise ValueError("needs at least two actions")
+        if not value:
+            raise ValueError("needs at least one heading change")
         if not all(np.isfinite(v) and abs(v) <= 180.0 for v in value):
             raise ValueError("every heading change must be finite and within ±180°")
         if len(set(value)) != len(value):
             raise ValueError("heading changes must be distinct")
         return value
 
+    @model_validator(mode="after")
+    def _two_actions(self) -> ActionSet:
+        if self.size < 2:
+            raise ValueError("needs at least two actions")
+        return self
+
+    @property
+    def vertical_count(self) -> int:
+        return 1 if self.vertical is None else len(self.vertical.speeds_mps)
+
     @property
     def size(self) -> int:
-        return len(self.heading_changes_deg)
+        return len(self.heading_changes_deg) * self.vertical_count
+
+    @property
+    def turns_deg(self) -> np.ndarray:
+        """Heading change (deg) of every action index."""
+        return np.repeat(np.asarray(self.heading_changes_deg, dtype=np.float64), self.vertical_count)
+
+    @property
+    def climbs_mps(self) -> np.ndarray:
+        """Commanded vertical speed of every action index; NaN (keep the current one) for a 2-D set."""
+        if self.vertical is None:
+            return np.full(self.size, np.nan)
+        return np.tile(np.asarray(self.vertical.speeds_mps, dtype=np.float64), len(self.heading_changes_deg))
+
+    @property
+    def altitude_limits_m(self) -> tuple[float, float]:
+        """(floor, ceiling); unlimited for a 2-D set."""
+        if self.vertical is None:
+            return -math.inf, math.inf
+        return self.vertical.floor_m, self.vertical.ceiling_m
 
     @property
     def no_turn_index(self) -> int:
-        """Index of the action closest to flying straight."""
-        return int(np.argmin(np.abs(self.heading_changes_deg)))
+        """Index of the action closest to flying straight and level."""
+        climb = np.nan_to_num(self.climbs_mps)
+        return int(np.lexsort((np.abs(climb), np.abs(self.turns_deg)))[0])
 
     def heading_change_rad(self, action_index: np.ndarray | int) -> np.ndarray:
         """Heading change (rad) of action indices."""
-        return np.deg2rad(np.asarray(self.heading_changes_deg))[np.asarray(action_index)]
+        return np.deg2rad(self.turns_deg)[np.asarray(action_index)]
+
+    def climb_mps(self, action_index: np.ndarray | int) -> np.ndarray:
+        """Commanded vertical speed (m/s; NaN: keep) of action indices."""
+        return self.climbs_mps[np.asarray(action_index)]

@@ -50,7 +50,10 @@ OBSERVATION_CODE_VERSION = 1
 
 @dataclass(frozen=True)
 class TrafficPicture:
-    """A batch of ``N`` encounters with up to ``K`` intruders each, SI units, x east, y north."""
+    """A batch of ``N`` encounters with up to ``K`` intruders each, SI units, x east, y north, z up.
+
+    The vertical arrays may be left out: everyone level at one height.
+    """
 
     own_position: np.ndarray  # (N, 2) m
     own_velocity: np.ndarray  # (N, 2) m/s
@@ -58,6 +61,18 @@ class TrafficPicture:
     intruder_position: np.ndarray  # (N, K, 2) m
     intruder_velocity: np.ndarray  # (N, K, 2) m/s
     present: np.ndarray  # (N, K) bool
+    own_vertical: np.ndarray | None = None  # (N, 2) [z m, ż m/s]
+    intruder_vertical: np.ndarray | None = None  # (N, K, 2) [z m, ż m/s]
+    intended_z: np.ndarray | None = None  # (N,) the ownship's intended height, m
+
+    def __post_init__(self) -> None:
+        n, k = self.present.shape
+        if self.own_vertical is None:
+            object.__setattr__(self, "own_vertical", np.zeros((n, 2)))
+        if self.intruder_vertical is None:
+            object.__setattr__(self, "intruder_vertical", np.zeros((n, k, 2)))
+        if self.intended_z is None:
+            object.__setattr__(self, "intended_z", self.own_vertical[:, 0].copy())
 
     def take(self, rows: np.ndarray | slice) -> TrafficPicture:
         """The encounters ``rows`` of this picture."""
@@ -68,6 +83,9 @@ class TrafficPicture:
             self.intruder_position[rows],
             self.intruder_velocity[rows],
             self.present[rows],
+            self.own_vertical[rows],
+            self.intruder_vertical[rows],
+            self.intended_z[rows],
         )
 
     @classmethod

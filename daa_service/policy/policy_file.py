@@ -20,6 +20,7 @@ from safetensors.torch import load_file, save_file
 
 from daa_service.core.actions import ActionSet
 from daa_service.core.observation import OBSERVATION_CODE_VERSION, ObservationSpec
+from daa_service.core.protection import PAPER, ProtectedVolume
 from daa_service.core.validation import describe_validation_error, read_json_object
 from daa_service.policy.network import NetworkSpec, QNetwork
 
@@ -41,6 +42,9 @@ class PolicyMetadata(BaseModel):
     observation: ObservationSpec
     actions: ActionSet = ActionSet()
     dt_s: float = Field(gt=0, description="Policy time step: one decision per dt_s seconds.")
+    protection: ProtectedVolume = Field(
+        default=PAPER, description="The protected volume the policy was trained to keep clear of."
+    )
     network: NetworkSpec
     scenario: dict[str, Any] = Field(default_factory=dict, description="Training scenario.")
     training: dict[str, Any] = Field(default_factory=dict, description="Training configuration.")

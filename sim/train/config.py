@@ -14,9 +14,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from daa_service.core.actions import ActionSet
 from daa_service.core.observation import ObservationSpec
+from daa_service.core.protection import ProtectedVolume, resolve_protection
 from daa_service.core.validation import describe_validation_error
 from daa_service.policy.network import PAPER_HIDDEN_LAYERS
-from sim.scenarios import SCENARIO_NAMES, HeadOnScenario, Scenario
+from sim.scenarios import SCENARIO_NAMES, HeadOnScenario, Scenario, for_protection
 from sim.simulator import RewardConfig
 from sim.train.demonstrations import DemonstrationConfig
 from sim.train.shaping import ShapingConfig
@@ -64,6 +65,12 @@ class TrainConfig(BaseModel):
         default_factory=RewardConfig, description="Episode rewards (paper: -200 / +1 / 0, no costs)."
     )
     seed: int = Field(default=0, ge=0, description="Seeds numpy and torch; same seed, same run.")
+    protection: str = Field(
+        default="paper",
+        min_length=1,
+        description="Protected volume (paper, nmac, f3442, do365 or a JSON/TOML file): the episode rules, "
+        "the random scenario's conflicts and the policy's recorded volume.",
+    )
 
     # Protocol (paper)
     episodes: int = Field(default=200, ge=1, description="Training episodes (paper: 200).")
@@ -179,6 +186,8 @@ class TrainConfig(BaseModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> TrainConfig:
+        # The random scenario draws its conflicts inside the volume (the config is frozen).
+        object.__setattr__(self, "scenario", for_protection(self.scenario, self.volume))
         if self.epsilon_end > self.epsilon_start:
             raise ValueError("epsilon_end must not exceed epsilon_start")
         if self.imitation is not None:
@@ -188,6 +197,11 @@ class TrainConfig(BaseModel):
                     f"imitation learns from its teacher; {', '.join(dqn_only)} apply to DQN only"
                 )
         return self
+
+    @property
+    def volume(self) -> ProtectedVolume:
+        """The protected volume ``protection`` names."""
+        return resolve_protection(self.protection)
 
     @property
     def output_dir(self) -> Path:

@@ -36,12 +36,13 @@ from tqdm import tqdm
 
 from daa_service.core.actions import ActionSet
 from daa_service.core.observation import ObservationSpec
+from daa_service.core.protection import ProtectedVolume
 from daa_service.policy.network import NetworkSpec, QNetwork
 from sim.controllers import PolicyController, ReplanningOracle
 from sim.envs import default_observation
 from sim.evaluate import Outcomes, evaluate, rollout
 from sim.scenarios import Encounters, Scenario
-from sim.simulator import EncounterSimulator, RewardConfig
+from sim.simulator import EncounterSimulator, RewardConfig, default_protection
 from sim.train.config import ImitationConfig, TrainConfig
 from sim.train.loop import (
     BestCheckpoint,
@@ -77,6 +78,7 @@ class _Job:
     encounters: Encounters
     network: NetworkSpec | None  # None: the teacher flies
     weights: dict | None
+    protection: ProtectedVolume | None = None  # None: the scenario's collision distance
 
 
 class _LabellingController:
@@ -87,7 +89,8 @@ class _LabellingController:
 
     def __init__(self, job: _Job) -> None:
         self.job = job
-        self.teacher = ReplanningOracle(job.imitation.clearance_m)
+        volume = job.protection or default_protection(job.scenario)
+        self.teacher = ReplanningOracle(job.imitation.clearance_m / volume.horizontal_m)
         self.network = None
         if job.network is not None:
             self.network = QNetwork(job.network)
@@ -103,7 +106,9 @@ class _LabellingController:
         live = np.nonzero(~sim.done)[0]
         picture = sim.picture().take(live)
         observation = self.job.observation.build(picture)
-        label = self.teacher.actions_for(picture, sim.actions, sim.scenario.dt_s)
+        label = self.teacher.actions_for(
+            picture, sim.actions, sim.scenario.dt_s, sim.protection, sim.level_off_z[live]
+        )
         self.observations.append(observation)
         self.labels.append(label)
         action = np.full(sim.num_encounters, sim.actions.no_turn_index, dtype=np.int64)
@@ -128,7 +133,7 @@ def fly_and_label(job: _Job) -> _Flights:
 
     outcomes = rollout(
         controller, job.scenario, job.encounters, job.actions, job.imitation.recovery_s,
-        on_step=record, reward=job.reward,
+        on_step=record, reward=job.reward, protection=job.protection,
     )  # fmt: skip
     return _Flights(
         np.concatenate(controller.observations),
@@ -215,6 +220,7 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
                 encounters.take(chunk),
                 None if by_teacher else spec,
                 None if by_teacher else network.state_dict(),
+                config.volume,
             )
             for chunk in _chunks(len(encounters), imitation.workers)
         ]
@@ -247,7 +253,10 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
         )
         if config.checkpoint_every_episodes and (episode + 1) % config.checkpoint_every_episodes == 0:
             report = evaluate(
-                PolicyController(as_policy(network, observation, config)), scenario, encounters=checkpoints
+                PolicyController(as_policy(network, observation, config)),
+                scenario,
+                encounters=checkpoints,
+                protection=config.volume,
             )
             row.checkpoint_collisions = report.collisions
             best.offer(report, episode, network)

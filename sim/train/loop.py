@@ -247,7 +247,9 @@ def train(
     )
     buffer = ReplayBuffer(config.replay_capacity, observation.size, rng)
     agent = _Agent(config, learner, buffer, rng, observation, config.simulations_per_episode)
-    sim = EncounterSimulator(scenario, config.simulations_per_episode, config.actions, config.reward)
+    sim = EncounterSimulator(
+        scenario, config.simulations_per_episode, config.actions, config.reward, config.volume
+    )
     track_episodes = default_track_episodes(config) if track_episodes is None else track_episodes
     metrics: list[EpisodeMetrics] = []
     tracks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -284,7 +286,9 @@ def train(
         )
         if _is_checkpoint(config, episode):
             policy = as_policy(network, observation, config)
-            report = evaluate(PolicyController(policy), scenario, encounters=checkpoint_set)
+            report = evaluate(
+                PolicyController(policy), scenario, encounters=checkpoint_set, protection=config.volume
+            )
             network.train()
             row.checkpoint_collisions = report.collisions
             best.offer(report, episode, network)
@@ -328,6 +332,7 @@ def as_policy(
         observation=observation,
         actions=config.actions,
         dt_s=config.scenario.dt_s,
+        protection=config.volume,
         network=network.spec,
         scenario=config.scenario.model_dump(mode="json"),
         training=training or {},

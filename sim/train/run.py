@@ -18,7 +18,13 @@ def evaluate_result(result: TrainResult) -> dict[str, Any]:
     if config.eval_encounters == 0:
         return {}
     policy = as_policy(result.network, result.observation, config)
-    report = evaluate(PolicyController(policy), result.scenario, config.eval_encounters, config.eval_seed)
+    report = evaluate(
+        PolicyController(policy),
+        result.scenario,
+        config.eval_encounters,
+        config.eval_seed,
+        protection=config.volume,
+    )
     return {"seed": config.eval_seed, **report.model_dump(mode="json")}
 
 
