@@ -23,6 +23,7 @@ from pydantic import (
     Field,
     TypeAdapter,
     ValidationError,
+    model_validator,
 )
 
 from daa_service.core.protection import ProtectedVolume
@@ -282,8 +283,31 @@ class Random3DScenario(RandomScenario):
     climbing_fraction: float = Field(default=1.0 / 3.0, ge=0, le=1)
 
 
+class Trajectory(BaseModel):
+    """Time-stamped positions an aircraft flies through (straight between them), from ``t_s[0] = 0``.
+
+    States every second are the special case ``t_s = [0, 1, 2, …]``. Past the last point the
+    aircraft flies on at its last segment's velocity.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    t_s: list[Finite] = Field(min_length=2)
+    x: list[Finite]
+    y: list[Finite]
+    z: list[Finite]
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Trajectory:
+        if not len(self.t_s) == len(self.x) == len(self.y) == len(self.z):
+            raise ValueError("t_s, x, y and z must have the same length")
+        if self.t_s[0] != 0 or any(b <= a for a, b in zip(self.t_s, self.t_s[1:], strict=False)):
+            raise ValueError("t_s must start at 0 and increase")
+        return self
+
+
 class AircraftState(BaseModel):
-    """Position (m) and velocity (m/s) of one aircraft, x east, y north, z up (height above ground)."""
+    """Position (m) and velocity (m/s) of one aircraft, x east, y north, z up; optionally a trajectory."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -291,10 +315,13 @@ class AircraftState(BaseModel):
     y: Finite
     vx: Finite
     vy: Finite
-    z: Finite = 0.0
-    vz: Finite = 0.0
+    z: Finite = Field(default=0.0, description="Altitude above ground, m (default: level with the rest).")
+    vz: Finite = Field(default=0.0, description="Vertical speed, m/s, up positive.")
     level_off_z: Finite | None = Field(
         default=None, description="An intruder climbing or descending levels off at this height."
+    )
+    trajectory: Trajectory | None = Field(
+        default=None, description="If given, the aircraft flies it instead of a constant velocity."
     )
 
     def as_state(self) -> list[float]:
@@ -309,6 +336,10 @@ class EncounterSpec(BaseModel):
     name: str = ""
     ownship: AircraftState
     intruders: list[AircraftState] = Field(min_length=1)
+    weight: Annotated[float, Field(gt=0, allow_inf_nan=False)] = Field(
+        default=1.0, description="Importance weight of the encounter (encounter-model samples)."
+    )
+    tca_s: Finite | None = Field(default=None, description="Time of the unmitigated closest approach, s.")
 
 
 class FileScenario(_Scenario):

@@ -99,7 +99,7 @@ def _one(own, own_vertical, intruder, intruder_vertical, level_off_z=np.nan):
 
 
 def _fly(encounters, volume, actions=None, action=None, steps=200, through=False):
-    """Fly ``steps`` steps of ``action`` (straight and level by default); ``through``: past the episode's end."""
+    """Fly ``steps`` steps of ``action`` (default straight and level); ``through``: past the episode's end."""
     sim = EncounterSimulator(SCENARIO, len(encounters), actions, protection=volume)
     sim.load(encounters)
     neutral = np.full(len(encounters), sim.actions.no_turn_index if action is None else action)
