@@ -69,9 +69,11 @@ def encode_adsb_vehicle(
     emitter_type: int,
     tslc_s: int,
     flags: int,
+    v_up_mps: float = 0.0,
 ) -> mavlink2.MAVLink_adsb_vehicle_message:
-    """ADSB_VEHICLE as ArduPilot's simulated receiver reports it: QNH altitude, no vertical speed,
-    squawk 1200; course and ground speed from the east/north velocity."""
+    """ADSB_VEHICLE as ArduPilot's simulated receiver reports it: QNH altitude, squawk 1200; course
+    and ground speed from the east/north velocity; the vertical speed (0 from ArduPilot's simulated
+    receiver, which reports none) up positive."""
     return mav.adsb_vehicle_encode(
         icao,
         deg_to_deg_e7(lat_deg),
@@ -80,7 +82,7 @@ def encode_adsb_vehicle(
         m_to_mm(alt_m),
         rad_to_cdeg(math.atan2(v_east_mps, v_north_mps)),
         m_to_cm(math.hypot(v_east_mps, v_north_mps)),
-        0,
+        m_to_cm(v_up_mps),
         callsign,
         emitter_type,
         tslc_s,

@@ -393,6 +393,15 @@ def make_scenario(name: str, **parameters: Any) -> Scenario:
         raise ScenarioError(f"scenario {name}: {describe_validation_error(error)}") from None
 
 
+def default_protection(scenario: Scenario) -> ProtectedVolume:
+    """The volume a scenario is judged on when none is given: its collision distance, and its
+    vertical miss limit if it draws one (none: no vertical limit, the paper's rule)."""
+    vertical = getattr(scenario, "vertical_miss_m", 0.0)
+    return ProtectedVolume(
+        name="scenario", horizontal_m=scenario.collision_distance_m, vertical_m=vertical or None
+    )
+
+
 def for_protection(scenario: Scenario, volume: ProtectedVolume) -> Scenario:
     """``scenario`` with a random scenario's conflicts drawn inside ``volume``; others unchanged.
 

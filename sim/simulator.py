@@ -29,7 +29,7 @@ from daa_service.core.geometry import heading_to_unit, velocity_heading_rad
 from daa_service.core.observation import TrafficPicture
 from daa_service.core.protection import NMAC, ProtectedVolume
 from sim.dynamics import POS, VEL, Z, step_encounters
-from sim.scenarios import Encounters, Scenario, X, Y
+from sim.scenarios import Encounters, Scenario, X, Y, default_protection
 
 
 class RewardConfig(BaseModel):
@@ -85,15 +85,6 @@ class StepResult:
     truncated: np.ndarray
     collision: np.ndarray
     success: np.ndarray
-
-
-def default_protection(scenario: Scenario) -> ProtectedVolume:
-    """The volume a scenario is judged on when none is given: its collision distance, and its
-    vertical miss limit if it draws one (none: no vertical limit, the paper's rule)."""
-    vertical = getattr(scenario, "vertical_miss_m", 0.0)
-    return ProtectedVolume(
-        name="scenario", horizontal_m=scenario.collision_distance_m, vertical_m=vertical or None
-    )
 
 
 class EncounterSimulator:

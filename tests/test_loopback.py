@@ -338,7 +338,8 @@ def test_plane_takes_change_heading_and_cancel_and_refuses_condition_yaw(peer, t
     assert headings[13.0] == pytest.approx(90.0)  # cancelled at 8 s: back to 90° by 12.5 s
     assert headings[18.0] == pytest.approx(90.0)
     assert result["setpoints"] | {"first_s": None, "last_s": None} == {
-        "velocity": 0, "change_heading": 1, "condition_yaw": 0, "cancel": 1, "first_s": None, "last_s": None
+        "velocity": 0, "change_heading": 1, "condition_yaw": 0, "change_altitude": 0, "cancel": 1,
+        "first_s": None, "last_s": None,
     }  # fmt: skip
 
 

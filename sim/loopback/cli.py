@@ -12,13 +12,14 @@ import signal
 import sys
 from pathlib import Path
 
+from daa_service.core.protection import ProtectionError, resolve_protection
 from daa_service.signing import SigningError, load_signing_key
 from sim.encounter_model.sensor import AdsbSensorModel
 from sim.loopback.link import LinkError
 from sim.loopback.runner import ARDUPILOT_SITL_HOME, LoopbackConfig, LoopbackRun
 from sim.loopback.vehicle import VehicleLimits
 from sim.loopback.world import select_encounter
-from sim.scenarios import SCENARIO_NAMES, ScenarioError, load_encounter_file, make_scenario
+from sim.scenarios import SCENARIO_NAMES, ScenarioError, for_protection, load_encounter_file, make_scenario
 
 
 class UsageError(Exception):
@@ -103,6 +104,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         help="MAVLink 2 signing key file, as daa-service's (32 raw bytes or 64 hex characters, chmod 600)",
     )
+    parser.add_argument(
+        "--protection",
+        default="paper",
+        help="protected volume the rules judge: paper, nmac, f3442, do365 or a JSON/TOML file "
+        "(a random scenario draws its conflicts inside it)",
+    )
     parser.add_argument("--json", action="store_true", help="print only the result, as one JSON line")
     return parser
 
@@ -115,10 +122,11 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"--system-id {args.system_id} is not within 1-255")
         if args.seed < 0:
             raise UsageError(f"--seed {args.seed} is negative")
+        volume = resolve_protection(args.protection)
         if args.encounters_file is not None:
             scenario, index = load_encounter_file(args.encounters_file), args.index
         else:
-            scenario, index = make_scenario(args.scenario), None
+            scenario, index = for_protection(make_scenario(args.scenario), volume), None
         encounter = select_encounter(scenario, args.seed, index)
         key = load_signing_key(args.signing_key_file) if args.signing_key_file else None
         config = LoopbackConfig(
@@ -133,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
             adsb_age_s=args.adsb_age,
             adsb_sensor=AdsbSensorModel() if args.adsb_sensor else None,
             adsb_sensor_seed=args.seed,
+            protection=volume,
         )
         reference = None
         if args.reference_policy is not None:
@@ -140,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         run = LoopbackRun(config, scenario, encounter, log)
         signal.signal(signal.SIGTERM, _interrupt)
         result = run.run()
-    except (ScenarioError, UsageError, LinkError, SigningError) as error:
+    except (ScenarioError, UsageError, LinkError, SigningError, ProtectionError) as error:
         print(f"daa-sim: {error}", file=sys.stderr)
         return 2
     identity = {"scenario": scenario.name, "seed": None if args.encounters_file else args.seed}

@@ -82,6 +82,16 @@ class CourseCommand:
     speed_mps: float | None = None
     rate_rad_s: float | None = None
     relative: bool = False
+    vertical_speed_mps: float | None = None  # up positive; None: the command says nothing vertical
+
+
+@dataclass(frozen=True)
+class AltitudeCommand:
+    """Climb or descend to ``altitude_m`` (m above mean sea level) at ``rate_mps`` at most."""
+
+    altitude_m: float
+    rate_mps: float
+    source: str = "change_altitude"
 
 
 @dataclass(frozen=True)
@@ -108,7 +118,7 @@ class ServiceHeartbeat:
     component_id: int
 
 
-Event = CourseCommand | CancelOverride | Alert | ServiceHeartbeat
+Event = CourseCommand | AltitudeCommand | CancelOverride | Alert | ServiceHeartbeat
 
 
 class VehicleLink:
@@ -159,6 +169,8 @@ class VehicleLink:
         turn_rate: float,
         yaw_rad: float | None = None,
         yaw_rate: float | None = None,
+        height_m: float = 0.0,
+        vertical_speed_mps: float = 0.0,
     ) -> None:
         """GLOBAL_POSITION_INT and ATTITUDE at vehicle time ``time_s`` (level flight, home at MSL).
 
@@ -169,7 +181,7 @@ class VehicleLink:
         yaw_rate = turn_rate if yaw_rate is None else yaw_rate
         time_ms = units.s_to_ms(time_s)
         lat, lon = self._lat_lon_e7(position[0], position[1])
-        alt_mm = units.m_to_mm(self.altitude_m)
+        alt_mm = units.m_to_mm(self.altitude_m + height_m)
         north = speed_mps * math.cos(course_rad)
         east = speed_mps * math.sin(course_rad)
         self.conn.mav.global_position_int_send(
@@ -180,29 +192,32 @@ class VehicleLink:
             alt_mm,
             units.m_to_cm(north),
             units.m_to_cm(east),
-            0,
+            units.m_to_cm(-vertical_speed_mps),
             units.rad_to_cdeg(yaw_rad),
         )
         roll = math.atan2(speed_mps * turn_rate, 9.80665)  # coordinated turn
         yaw = math.remainder(yaw_rad, 2.0 * math.pi)
         self.conn.mav.attitude_send(time_ms, roll, 0.0, yaw, 0.0, 0.0, yaw_rate)
 
-    def send_adsb(self, index: int, position, velocity, tslc_s: int) -> None:
+    def send_adsb(
+        self, index: int, position, velocity, tslc_s: int, height_m: float = 0.0, v_up_mps: float = 0.0
+    ) -> None:
         """One ADSB_VEHICLE for intruder ``index``: ``position`` (m) and ``velocity`` (m/s), east, north,
-        received ``tslc_s`` whole seconds ago."""
+        height above the origin and vertical speed, received ``tslc_s`` whole seconds ago."""
         lat, lon = offset_to_lat_lon(self.origin_lat, self.origin_lon, position[0], position[1])
         message = units.encode_adsb_vehicle(
             self.adsb,
             ICAO_BASE + index,
             float(lat),
             float(lon),
-            self.altitude_m,
+            self.altitude_m + float(height_m),
             float(velocity[0]),
             float(velocity[1]),
             f"INTR{index + 1}".encode(),
             mavlink.ADSB_EMITTER_TYPE_LIGHT,
             tslc_s,
             ADSB_FLAGS,
+            float(v_up_mps),
         )
         self.adsb.send(message)
 
@@ -241,17 +256,23 @@ class VehicleLink:
             self.ignored += 1
             return None
         speed = math.hypot(msg.vx, msg.vy)
+        vertical = None if msg.type_mask & mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE else -msg.vz
         if not msg.type_mask & _VELOCITY_IGNORED and speed > 0.1:
-            return CourseCommand(math.atan2(msg.vy, msg.vx), "velocity", speed_mps=speed)
+            return CourseCommand(
+                math.atan2(msg.vy, msg.vx), "velocity", speed_mps=speed, vertical_speed_mps=vertical
+            )
         if not msg.type_mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE:
             return CourseCommand(msg.yaw, "velocity")
         self.ignored += 1
         return None
 
-    def _command(self, msg) -> CourseCommand | CancelOverride | None:
+    def _command(self, msg) -> CourseCommand | AltitudeCommand | CancelOverride | None:
         result, event = mavlink.MAV_RESULT_UNSUPPORTED, None
+        plane = self.vehicle_type == mavlink.MAV_TYPE_FIXED_WING
         if msg.command == mavlink.MAV_CMD_GUIDED_CHANGE_HEADING:
             result, event = self._change_heading(msg)
+        elif msg.command == mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE and plane and hasattr(msg, "frame"):
+            result, event = self._change_altitude(msg)  # as a COMMAND_INT
         elif (
             msg.command == mavlink.MAV_CMD_CONDITION_YAW and self.vehicle_type != mavlink.MAV_TYPE_FIXED_WING
         ):
@@ -262,6 +283,14 @@ class VehicleLink:
             msg.command, result, target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent()
         )
         return event
+
+    @staticmethod
+    def _change_altitude(msg) -> tuple[int, AltitudeCommand | None]:
+        """ArduPlane's GUIDED_CHANGE_ALTITUDE: altitude (MSL) in ``z``, rate in param3 (0: at once)."""
+        if msg.frame != mavlink.MAV_FRAME_GLOBAL or not math.isfinite(msg.z) or msg.z in (-1.0, 0.0):
+            return mavlink.MAV_RESULT_DENIED, None
+        rate = abs(msg.param3) if msg.param3 else math.inf
+        return mavlink.MAV_RESULT_ACCEPTED, AltitudeCommand(msg.z, rate)
 
     @staticmethod
     def _change_heading(msg) -> tuple[int, CourseCommand | CancelOverride | None]:

@@ -42,8 +42,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from daa_service.core.protection import ProtectedVolume
 from sim.encounter_model.sensor import AdsbSensorModel
-from sim.loopback.link import Alert, CancelOverride, CourseCommand, ServiceHeartbeat, VehicleLink
+from sim.loopback.link import (
+    Alert,
+    AltitudeCommand,
+    CancelOverride,
+    CourseCommand,
+    ServiceHeartbeat,
+    VehicleLink,
+)
 from sim.loopback.vehicle import VehicleLimits
 from sim.loopback.world import LoopbackWorld
 from sim.scenarios import Encounters, Scenario
@@ -87,6 +95,8 @@ class LoopbackConfig:
     """ADS-B errors as ``daa-eval`` models them (its latency replaces ``adsb_age_s``); None: exact reports."""
     adsb_sensor_seed: int = 0
     """Seed of the sensor model's errors."""
+    protection: ProtectedVolume | None = None
+    """The volume the rules judge; None: the scenario's collision distance, no vertical limit."""
 
 
 @dataclass
@@ -95,7 +105,13 @@ class _Tally:
 
     service_heard: bool = False
     setpoints: dict[str, int] = field(
-        default_factory=lambda: {"velocity": 0, "change_heading": 0, "condition_yaw": 0, "cancel": 0}
+        default_factory=lambda: {
+            "velocity": 0,
+            "change_heading": 0,
+            "condition_yaw": 0,
+            "change_altitude": 0,
+            "cancel": 0,
+        }
     )
     first_setpoint_s: float | None = None
     last_setpoint_s: float | None = None
@@ -119,7 +135,7 @@ class LoopbackRun:
         log: Callable[[str], None] = lambda line: None,
     ) -> None:
         self.config = config
-        self.world = LoopbackWorld(scenario, encounter, config.limits, TICK_S)
+        self.world = LoopbackWorld(scenario, encounter, config.limits, TICK_S, config.protection)
         self.tally = _Tally()
         self.log = log
         self._decision_ms = round(1000 * (config.decision_period_s or scenario.dt_s))
@@ -185,6 +201,8 @@ class LoopbackRun:
                 vehicle.turn_rate_rad_s,
                 vehicle.yaw_rad,
                 vehicle.yaw_rate_rad_s,
+                vehicle.height_m,
+                vehicle.vertical_speed_mps,
             )
             self._report_wall = time.monotonic()
             self._answered = False
@@ -202,18 +220,25 @@ class LoopbackRun:
     def _send_adsb(self, tslc: int) -> None:
         """This second's ADSB_VEHICLE reports: exact, or through the sensor model (errors, dropouts)."""
         world, sensor = self.world, self.config.adsb_sensor
+        climb = world.intruder_vertical_speed_mps
         if sensor is None:
-            for j, position in enumerate(world.intruder_positions_at_age(self.config.adsb_age_s)):
-                self.link.send_adsb(j, position, world.intruder_velocity[j], tslc)
+            age = self.config.adsb_age_s
+            heights = world.intruder_heights_at_age(age)
+            for j, position in enumerate(world.intruder_positions_at_age(age)):
+                self.link.send_adsb(j, position, world.intruder_velocity[j], tslc, heights[j], climb[j])
             return
         positions = world.intruder_positions_at_age(sensor.latency_s)
-        level = np.zeros((len(positions), 1))  # everyone flies at the origin's altitude
+        heights = world.intruder_heights_at_age(sensor.latency_s)[:, None]
         reports = sensor.measure(
-            self._sensor_rng, np.hstack([positions, level]), np.hstack([world.intruder_velocity, level])
+            self._sensor_rng,
+            np.hstack([positions, heights]),
+            np.hstack([world.intruder_velocity, climb[:, None]]),
         )
         for j in np.flatnonzero(reports.received):
-            position, velocity = reports.position_m[j, :2], reports.velocity_mps[j, :2]
-            self.link.send_adsb(int(j), position, velocity, int(reports.tslc_s[j]))
+            position, velocity = reports.position_m[j], reports.velocity_mps[j]
+            self.link.send_adsb(
+                int(j), position[:2], velocity[:2], int(reports.tslc_s[j]), position[2], velocity[2]
+            )
 
     def _lockstep(self, now_s: float) -> None:
         commanding = self.tally.commanding
@@ -255,8 +280,13 @@ class LoopbackRun:
                 vehicle.point_nose(target, event.rate_rad_s)
             else:
                 vehicle.command(target, event.speed_mps, event.rate_rad_s)
+            if event.vertical_speed_mps is not None:
+                vehicle.climb(event.vertical_speed_mps)
             tally.setpoints[event.source] += 1
             tally.commanding = True
+        elif isinstance(event, AltitudeCommand):
+            vehicle.climb_to(event.altitude_m - self.config.origin[2], event.rate_mps)
+            tally.setpoints[event.source] += 1
         elif isinstance(event, CancelOverride):
             vehicle.cancel_override()
             tally.setpoints["cancel"] += 1
@@ -282,6 +312,10 @@ class LoopbackRun:
         return {
             "outcome": outcome,
             "collision": outcome == "collision",
+            "protection": world.protection.name,
+            "nmac": world.nmac,
+            "violation": world.violation,
+            "height_change_m": round(world.vehicle.height_m - world.vehicle.mission_height_m, 2),
             "min_separation_m": round(world.min_separation_m, 3),
             "min_separation_at_steps_m": round(world.min_separation_at_steps_m, 3),
             "path_stretch": round(world.path_stretch, 5),

@@ -31,13 +31,25 @@ class VehicleLimits:
     """Largest change of ground speed per second."""
     max_speed_mps: float = 40.0
     """Commanded speeds are clipped to this."""
+    vertical_acceleration_mps2: float = 2.0
+    """Largest change of vertical speed per second."""
+    max_vertical_speed_mps: float = 5.0
+    """Commanded vertical speeds are clipped to this."""
 
 
 class Vehicle:
     """Position (m, x east, y north), course and speed of the ownship, and what it is told to fly."""
 
-    def __init__(self, position: np.ndarray, velocity: np.ndarray, limits: VehicleLimits) -> None:
+    def __init__(
+        self, position: np.ndarray, velocity: np.ndarray, limits: VehicleLimits, height_m: float = 0.0
+    ) -> None:
         self.position = np.array(position, dtype=np.float64)
+        self.height_m = self.mission_height_m = float(height_m)
+        """Height above the origin (m, up positive), and the one the mission flies at."""
+        self.vertical_speed_mps = 0.0
+        self.commanded_vertical_speed_mps = 0.0
+        self.target_height_m: float | None = None
+        """A plane's commanded height (GUIDED_CHANGE_ALTITUDE); None: fly the vertical speed."""
         self.course_rad = float(velocity_heading_rad(velocity))
         self.speed_mps = float(np.hypot(*velocity))
         self.limits = limits
@@ -77,12 +89,35 @@ class Vehicle:
         cap = self.limits.turn_rate_rad_s
         self.yaw_rate_cap_rad_s = rate_rad_s if rate_rad_s and rate_rad_s > 0 else cap
 
+    def climb(self, vertical_speed_mps: float) -> None:
+        """Fly the vertical speed ``vertical_speed_mps`` (up positive)."""
+        cap = self.limits.max_vertical_speed_mps
+        self.commanded_vertical_speed_mps = float(np.clip(vertical_speed_mps, -cap, cap))
+        self.target_height_m = None
+
+    def climb_to(self, height_m: float, rate_mps: float) -> None:
+        """Climb or descend to ``height_m`` at ``rate_mps`` at most (a plane's altitude command)."""
+        self.target_height_m = float(height_m)
+        self.commanded_vertical_speed_mps = min(abs(rate_mps), self.limits.max_vertical_speed_mps)
+
+    def _vertical_step(self, dt_s: float) -> None:
+        wanted = self.commanded_vertical_speed_mps
+        if self.target_height_m is not None:
+            error = self.target_height_m - self.height_m
+            wanted = float(np.clip(error / dt_s, -wanted, wanted))
+        max_dv = self.limits.vertical_acceleration_mps2 * dt_s
+        self.vertical_speed_mps += float(np.clip(wanted - self.vertical_speed_mps, -max_dv, max_dv))
+        self.height_m += self.vertical_speed_mps * dt_s
+
     def cancel_override(self) -> None:
-        """Return to the mission course and speed."""
+        """Return to the mission course, speed and height."""
         self.command(self.mission_course_rad, self.mission_speed_mps)
+        if self.height_m != self.mission_height_m:
+            self.climb_to(self.mission_height_m, self.limits.max_vertical_speed_mps)
 
     def step(self, dt_s: float) -> None:
-        """Turn and accelerate towards the command within the limits, then move for ``dt_s``."""
+        """Turn, climb and accelerate towards the command within the limits, then move for ``dt_s``."""
+        self._vertical_step(dt_s)
         error = float(wrap_angle_rad(self.commanded_course_rad - self.course_rad))
         max_turn = self.turn_rate_cap_rad_s * dt_s
         turn = float(np.clip(error, -max_turn, max_turn))
