@@ -147,6 +147,16 @@ class _View:
     def level_off_z(self) -> np.ndarray:
         return np.full(self._sim.present.shape, np.nan)  # the trajectory's next second is its velocity
 
+    @property
+    def volume(self) -> Cylinder:
+        return self._flight.volume
+
+    def future_traffic(self) -> np.ndarray:
+        """The true intruder positions (n, T + 1 - now, 3) from now to the trajectory's end (oracles only)."""
+        if not self._truth:
+            raise RuntimeError("only a controller shown the truth may see the future")
+        return self._flight.encounters.intruder_m[:, self._flight.step :]
+
     def traffic(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Intruder positions (n, k, 3), velocities (n, k, 3) and presence as this controller sees them."""
         flight = self._flight
