@@ -184,7 +184,9 @@ def train_dqn(
     )
     buffer = ReplayBuffer(config.replay_capacity, observation.size, rng)
     agent = _Agent(config, learner, buffer, rng, observation, config.simulations_per_episode)
-    sim = EncounterSimulator(scenario, config.simulations_per_episode, config.actions, config.reward)
+    sim = EncounterSimulator(
+        scenario, config.simulations_per_episode, config.actions, config.reward, config.volume
+    )
     record = RunRecord(
         begun, config, default_track_episodes(config) if track_episodes is None else track_episodes
     )

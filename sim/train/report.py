@@ -118,6 +118,7 @@ def as_policy(
         observation=observation,
         actions=config.actions,
         dt_s=config.scenario.dt_s,
+        protection=config.volume,
         network=network.spec,
         scenario=config.scenario.model_dump(mode="json"),
         training=training or {},
@@ -154,7 +155,10 @@ class RunRecord:
         """Fly the network, record its collisions in ``row`` and keep it if it is the best so far."""
         policy = as_policy(network, self.begun.observation, self.config)
         report = evaluate(
-            PolicyController(policy), self.begun.scenario, encounters=self.checkpoint_encounters
+            PolicyController(policy),
+            self.begun.scenario,
+            encounters=self.checkpoint_encounters,
+            protection=self.config.volume,
         )
         row.checkpoint_collisions = report.collisions
         score = checkpoint_score(report)
