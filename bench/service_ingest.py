@@ -124,7 +124,7 @@ def main() -> None:
 
     spec = RelativePositionSpec()
     network = QNetwork(NetworkSpec(input_size=spec.size, output_size=5))
-    policy = Policy(network, PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec))
+    policy = Policy.from_network(network, PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec))
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]

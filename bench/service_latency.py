@@ -52,7 +52,7 @@ class TimedLink(MemoryLink):
 
 def paper_sized_policy(spec) -> Policy:
     network = QNetwork(NetworkSpec(input_size=spec.size, output_size=5))
-    return Policy(network, PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec))
+    return Policy.from_network(network, PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec))
 
 
 def measure(policy: Policy, tracks: int, decisions: int, seed: int) -> dict[str, float]:

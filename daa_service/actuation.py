@@ -6,7 +6,9 @@
               Cancelled with HEADING_TYPE_DEFAULT.
 ``yaw``       COMMAND_LONG MAV_CMD_CONDITION_YAW, absolute heading (yaw only, not the course).
 
-Messages are built here and sent by the link; nothing in this module touches a socket.
+Mode changes and hand-back are per autopilot (:mod:`daa_service.autopilots`,
+:mod:`daa_service.handback`). Messages are built here and sent by the link; nothing in this
+module touches a socket.
 """
 
 from __future__ import annotations
@@ -26,8 +28,7 @@ MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_GLOBAL = 0
 MAV_CMD_GUIDED_CHANGE_HEADING = 43002
 MAV_CMD_CONDITION_YAW = 115
-MAV_CMD_DO_SET_MODE = 176
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
 HEADING_TYPE_COURSE_OVER_GROUND = 0
 HEADING_TYPE_DEFAULT = 2
 AUTOPILOT_COMPONENT = 1
@@ -105,14 +106,22 @@ class Actuator:
             return self._change_heading(HEADING_TYPE_DEFAULT, 0.0)
         return None
 
-    def set_mode(self, custom_mode: int) -> Any:
-        return mavlink2.MAVLink_command_long_message(
-            self.target_system, AUTOPILOT_COMPONENT, MAV_CMD_DO_SET_MODE, 0,
-            MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode, 0.0, 0.0, 0.0, 0.0, 0.0,
-        )  # fmt: skip
-
     def _change_heading(self, heading_type: int, heading_deg: float) -> Any:
         return mavlink2.MAVLink_command_int_message(
             self.target_system, AUTOPILOT_COMPONENT, MAV_FRAME_GLOBAL, MAV_CMD_GUIDED_CHANGE_HEADING, 0, 0,
             heading_type, heading_deg, self.plane_turn_accel_mps2, 0.0, 0, 0, 0.0,
         )  # fmt: skip
+
+
+def message_interval(target_system: int, message_id: int, rate_hz: float) -> Any:
+    """MAV_CMD_SET_MESSAGE_INTERVAL: ask the autopilot to stream ``message_id`` at ``rate_hz``."""
+    return mavlink2.MAVLink_command_long_message(
+        target_system, AUTOPILOT_COMPONENT, MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+        float(message_id), 1e6 / rate_hz, 0.0, 0.0, 0.0, 0.0, 0.0,
+    )  # fmt: skip
+
+
+def param_request(target_system: int, name: str) -> Any:
+    return mavlink2.MAVLink_param_request_read_message(
+        target_system, AUTOPILOT_COMPONENT, name.encode("ascii"), -1
+    )

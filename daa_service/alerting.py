@@ -4,8 +4,7 @@ As in DAIDALUS, detection answers one question for relative states — time and 
 closest approach under constant velocity, and whether the aircraft are vertically close enough
 to matter to a 2-D policy — and alerting turns detections into NONE / LOW / HIGH with
 thresholds and hysteresis: a level rises at once and falls only after the lower level has held
-for ``hold_s``. :class:`Engagement` decides when the policy flies: from the first HIGH until
-every threat has been NONE for ``hold_s``.
+for ``hold_s``.
 """
 
 from __future__ import annotations
@@ -134,40 +133,3 @@ class Alerter:
         held = np.where(known, self._level[rows], 0)
         since = np.where(known, self._since[rows], now_s)
         return held, since
-
-
-class EngagementEvent(IntEnum):
-    ENGAGE = 1
-    RELEASE = 2
-
-
-class Engagement:
-    """Engaged from the first HIGH until every threat has been NONE for ``hold_s``."""
-
-    def __init__(self, hold_s: float) -> None:
-        self.hold_s = hold_s
-        self.engaged = False
-        self._clear_since: float | None = None
-
-    def reset(self) -> None:
-        self.engaged = False
-        self._clear_since = None
-
-    def update(self, now_s: float, worst: ThreatLevel) -> EngagementEvent | None:
-        """``worst``: the highest threat level of all tracks now."""
-        if not self.engaged:
-            if worst == ThreatLevel.HIGH:
-                self.engaged = True
-                self._clear_since = None
-                return EngagementEvent.ENGAGE
-            return None
-        if worst != ThreatLevel.NONE:
-            self._clear_since = None
-            return None
-        if self._clear_since is None:
-            self._clear_since = now_s
-        if now_s - self._clear_since >= self.hold_s:
-            self.engaged = False
-            self._clear_since = None
-            return EngagementEvent.RELEASE
-        return None

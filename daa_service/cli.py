@@ -92,14 +92,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _serve(settings: ServiceSettings) -> int:
-    import torch
-
     from daa_service.link import LinkError, MavlinkLink
     from daa_service.policy import PolicyError, load_policy
     from daa_service.service import Service
     from daa_service.signing import SigningError, load_signing_key
 
-    torch.set_num_threads(1)
     log = structlog.get_logger("daa_service")
     key = None
     if settings.signing_key_file is not None:
@@ -111,7 +108,10 @@ def _serve(settings: ServiceSettings) -> int:
     try:
         policy = load_policy(path)
     except PolicyError as error:
-        raise StartupError(str(error)) from None
+        if settings.policy_failure == "exit":
+            raise StartupError(str(error)) from None
+        policy = None  # the fallback resolver decides; the service says so at every engagement
+        log.error("policy_unusable", error=str(error), decisions="fallback resolver")
     try:
         link = MavlinkLink(
             settings.mavlink,
@@ -131,8 +131,8 @@ def _serve(settings: ServiceSettings) -> int:
         "started",
         mavlink=settings.mavlink,
         policy=str(path),
-        observation=policy.observation.kind,
-        dt_s=policy.metadata.dt_s,
+        observation=policy.observation.kind if policy is not None else None,
+        dt_s=service.dt_s,
         system_id=settings.system_id,
         component_id=settings.component_id,
         signed=key is not None,

@@ -42,8 +42,6 @@ MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_IN_PROGRESS = 5
 NON_VEHICLE_TYPES = frozenset({6, 18, 26, 27})  # GCS, onboard controller, gimbal, ADS-B
 FIXED_WING_TYPES = frozenset({1, 19, 20, 21, 22, 23, 24, 25})  # fixed wing and VTOL planes
-ARDUPILOT_GUIDED_MODE = {"plane": 15, "copter": 4}
-PX4_OFFBOARD_MAIN_MODE = 6
 
 MAX_ALTITUDE_M = 30_000.0
 MIN_ALTITUDE_M = -1_000.0
@@ -128,22 +126,6 @@ class Heartbeat:
     def is_fixed_wing(self) -> bool:
         return self.vehicle_type in FIXED_WING_TYPES
 
-    @property
-    def guided_mode(self) -> int | None:
-        """The custom mode that accepts external setpoints (GUIDED / OFFBOARD), if known."""
-        if self.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
-            return ARDUPILOT_GUIDED_MODE["plane" if self.is_fixed_wing else "copter"]
-        if self.autopilot == MAV_AUTOPILOT_PX4:
-            return PX4_OFFBOARD_MAIN_MODE << 16
-        return None
-
-    @property
-    def guided(self) -> bool:
-        mode = self.guided_mode
-        if self.autopilot == MAV_AUTOPILOT_PX4 and mode is not None:
-            return (self.custom_mode & 0xFF0000) == mode
-        return mode is not None and self.custom_mode == mode
-
 
 @dataclass(frozen=True, slots=True)
 class CommandAck:
@@ -157,7 +139,31 @@ class CommandAck:
         return self.result not in (MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS)
 
 
-Decoded = TrafficReport | OwnshipFix | Attitude | VfrHud | Heartbeat | CommandAck
+@dataclass(frozen=True, slots=True)
+class AutopilotText:
+    """STATUSTEXT of the autopilot: kept in the decision log."""
+
+    severity: int
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class MissionCurrent:
+    """The mission item the autopilot is flying to."""
+
+    sequence: int
+
+
+@dataclass(frozen=True, slots=True)
+class ParamValue:
+    name: str
+    value: float
+
+
+Decoded = (
+    TrafficReport | OwnshipFix | Attitude | VfrHud | Heartbeat | CommandAck | AutopilotText | MissionCurrent
+    | ParamValue
+)
 
 
 class Rejected(Exception):
@@ -191,6 +197,9 @@ class Decoder:
             "VFR_HUD": self._vfr_hud,
             "HEARTBEAT": self._heartbeat,
             "COMMAND_ACK": self._command_ack,
+            "STATUSTEXT": self._statustext,
+            "MISSION_CURRENT": self._mission_current,
+            "PARAM_VALUE": self._param_value,
         }
 
     def decode(self, message: Any, vehicle_time_s: float | None) -> Decoded | None:
@@ -295,6 +304,26 @@ class Decoder:
     def _command_ack(self, m: Any, _now_s: float | None) -> CommandAck:
         self._require_autopilot(m)
         return CommandAck(m.get_srcSystem(), m.command, m.result, getattr(m, "target_system", 0))
+
+    def _statustext(self, m: Any, _now_s: float | None) -> AutopilotText:
+        self._require_autopilot(m)
+        text = m.text
+        if isinstance(text, bytes):
+            text = text.decode("ascii", "replace")
+        return AutopilotText(int(m.severity), text.rstrip("\x00"))
+
+    def _mission_current(self, m: Any, _now_s: float | None) -> MissionCurrent:
+        self._require_autopilot(m)
+        return MissionCurrent(int(m.seq))
+
+    def _param_value(self, m: Any, _now_s: float | None) -> ParamValue:
+        self._require_autopilot(m)
+        name = m.param_id
+        if isinstance(name, bytes):
+            name = name.decode("ascii", "replace")
+        if not math.isfinite(m.param_value):
+            raise Rejected("value_invalid")
+        return ParamValue(name.rstrip("\x00"), float(m.param_value))
 
     def _require_autopilot(self, m: Any) -> None:
         if m.get_srcSystem() != self.autopilot_system:

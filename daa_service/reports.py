@@ -10,7 +10,10 @@ from typing import IO, Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from daa_service.actuation import Setpoint
 from daa_service.alerting import Alerts, ThreatLevel
+from daa_service.decision import Decision
+from daa_service.tracks import OwnshipState, Projection
 
 MAV_COLLISION_ACTION_MOVE_HORIZONTALLY = 3
 MAV_SEVERITY_CRITICAL = 2
@@ -88,3 +91,52 @@ class DecisionLog:
         if self._file is not None:
             self._file.close()
             self._file = None
+
+
+def decision_record(
+    own: OwnshipState,
+    projection: Projection,
+    alerts: Alerts,
+    decision: Decision | None,
+    setpoint: Setpoint,
+    intended_course_rad: float,
+) -> dict[str, Any]:
+    """The decision log's record of one decision step: ownship, tracks, the policy's choice, the setpoint."""
+    levels = [ThreatLevel(level).name for level in alerts.level.tolist()]
+    tracks = [
+        {
+            "source": key[0],
+            "id": key[1],
+            "east_m": round(float(projection.position[i, 0]), 2),
+            "north_m": round(float(projection.position[i, 1]), 2),
+            "v_east_mps": round(float(projection.velocity[i, 0]), 2),
+            "v_north_mps": round(float(projection.velocity[i, 1]), 2),
+            "level": levels[i],
+            "cpa_time_s": round(float(alerts.time_s[i]), 2),
+            "cpa_distance_m": round(float(alerts.distance_m[i]), 2),
+        }
+        for i, key in enumerate(projection.keys)
+    ]
+    record: dict[str, Any] = {
+        "event": "decision",
+        "vehicle_time_s": own.time_s,
+        "ownship": {
+            "lat_deg": own.lat_deg,
+            "lon_deg": own.lon_deg,
+            "alt_m": own.alt_m,
+            "v_east_mps": round(float(own.velocity[0]), 3),
+            "v_north_mps": round(float(own.velocity[1]), 3),
+            "course_deg": round(math.degrees(own.course_rad), 3),
+        },
+        "intended_course_deg": round(math.degrees(intended_course_rad), 3),
+        "tracks": tracks,
+        "setpoint": setpoint.as_dict(),
+    }
+    if decision is not None:
+        record |= {
+            "observation": [round(float(v), 6) for v in decision.observation],
+            "q_values": [round(float(v), 6) for v in decision.q_values],
+            "action": decision.action,
+            "heading_change_deg": round(math.degrees(decision.heading_change_rad), 3),
+        }
+    return record

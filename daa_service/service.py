@@ -1,5 +1,11 @@
 """The service loop: link → decode → tracks → alerting → decision → actuation, plus reports.
 
+The pieces: :mod:`~daa_service.decode` (messages → values), :mod:`~daa_service.tracks` (the
+picture), :mod:`~daa_service.alerting` (threat levels), :mod:`~daa_service.engagement` (when to
+command), :mod:`~daa_service.decision` (the policy), :mod:`~daa_service.guidance` (the commanded
+heading and speed, the check of the way back), :mod:`~daa_service.commanding` (everything sent to
+the autopilot, the hand-back, every ACK) and :mod:`~daa_service.reports`. This module wires them.
+
 Time base. Decisions, tracks, alerting and reports run on VEHICLE time, the autopilot's
 ``GLOBAL_POSITION_INT.time_boot_ms``; everything happens when an ownship fix arrives: tracks are
 projected to its time, threat levels updated, COLLISION reports sent, and, while engaged, the
@@ -24,27 +30,27 @@ import numpy as np
 import structlog
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from daa_service.actuation import Actuator, Setpoint, SetpointMode, default_mode
-from daa_service.alerting import (
-    Alerter,
-    Alerts,
-    CpaDetector,
-    Engagement,
-    EngagementEvent,
-    ThreatLevel,
-    Threshold,
-)
-from daa_service.decision import Decider, Decision, traffic_picture, turned
+from daa_service.actuation import Setpoint
+from daa_service.alerting import Alerter, Alerts, CpaDetector, ThreatLevel, Threshold
+from daa_service.commanding import Commander
+from daa_service.core.geometry import wrap_angle_rad
+from daa_service.decision import Decider, traffic_picture
 from daa_service.decode import (
     Attitude,
+    AutopilotText,
     CommandAck,
     Decoder,
     Heartbeat,
+    MissionCurrent,
     OwnshipFix,
+    ParamValue,
     TrafficReport,
     VfrHud,
 )
+from daa_service.engagement import Engagement, EngagementEvent
+from daa_service.guidance import course_is_clear, heading_command
 from daa_service.link import Link
+from daa_service.monitor import EnvelopeMonitor, FallbackReason, HeadingBandsResolver
 from daa_service.policy import Policy
 from daa_service.reports import (
     MAV_SEVERITY_CRITICAL,
@@ -52,6 +58,7 @@ from daa_service.reports import (
     MAV_SEVERITY_WARNING,
     CollisionReporter,
     DecisionLog,
+    decision_record,
     statustext,
 )
 from daa_service.settings import ServiceSettings
@@ -59,20 +66,25 @@ from daa_service.tracks import OwnshipEstimator, OwnshipState, Projection, Track
 
 HEARTBEAT_PERIOD_S = 1.0
 REBOOT_JUMP_S = 2.0
-REFUSAL_REPORT_PERIOD_S = 5.0
+CANNOT_COMMAND_PERIOD_S = 1.0
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
 _EPS = 1e-9
+DEFAULT_PROTECTED_RADIUS_M = 50.0
+"""The resolver's protected radius when there is no policy envelope to take it from (the paper's)."""
+NO_POLICY_DT_S = 1.0
 
 
 class Service:
-    """One detect-and-avoid service over ``link``; ``clock`` is monotonic wall time in seconds."""
+    """One detect-and-avoid service over ``link``; ``clock`` is monotonic wall time in seconds.
+
+    ``policy`` None (it could not be loaded): every decision is the fallback resolver's."""
 
     def __init__(
         self,
         settings: ServiceSettings,
-        policy: Policy,
+        policy: Policy | None,
         link: Link,
         clock: Callable[[], float] = time.monotonic,
         log: Any = None,
@@ -100,25 +112,33 @@ class Service:
             hold_s=s.hold_s,
         )
         self.engagement = Engagement(s.hold_s)
-        self.decider = Decider(policy)
+        self.decider = Decider(policy) if policy is not None else None
+        self.dt_s = policy.metadata.dt_s if policy is not None else NO_POLICY_DT_S
+        envelope = policy.metadata.envelope if policy is not None else None
+        radius = envelope.protected_radius_m if envelope is not None else DEFAULT_PROTECTED_RADIUS_M
+        self.resolver = HeadingBandsResolver(s.horizon_s, radius)
+        self.monitor = EnvelopeMonitor(envelope, self.resolver, s.monitor_late_s)
         self.collisions = CollisionReporter(s.collision_period_s, s.collision_linger_s)
         self.decision_log = DecisionLog(s.decision_log)
         self.counters: Counter[str] = Counter()
-        self.heartbeat: Heartbeat | None = None
+        self.commander = Commander(s, self._send, self._status, self._log_event, self.log, self.counters)
         self.alerts: Alerts | None = None
         self.vehicle_time_s: float | None = None
         self.stale = False
         self._start_wall = clock()
         self._last_heartbeat_wall = -math.inf
         self._last_fix_wall: float | None = None
+        self._last_cannot_command_wall = -math.inf
         self._intended_course = 0.0
+        self._intended_speed = 0.0
         self._commanded_heading = 0.0
         self._decision_step: int | None = None
-        self._last_setpoint: Setpoint | None = None
-        self._last_setpoint_time = -math.inf
-        self._last_refusal: tuple[tuple[int, int], float] | None = None
+        self._fallback: FallbackReason | None = None
         self._errors_logged: set[str] = set()
-        self._actuator_cache: Actuator | None = None
+
+    @property
+    def heartbeat(self) -> Heartbeat | None:
+        return self.commander.heartbeat
 
     # ---- input --------------------------------------------------------------------------
 
@@ -147,7 +167,14 @@ class Service:
         elif isinstance(value, Heartbeat):
             self._on_heartbeat(value)
         elif isinstance(value, CommandAck):
-            self._on_ack(value)
+            if value.target_system in (0, self.settings.system_id):
+                self.commander.on_ack(value, self.clock())
+        elif isinstance(value, AutopilotText):
+            self._log_event({"event": "autopilot_statustext", "severity": value.severity, "text": value.text})
+        elif isinstance(value, MissionCurrent):
+            self.commander.on_mission_item(value.sequence)
+        elif isinstance(value, ParamValue):
+            self.commander.on_param(value)
 
     def _on_heartbeat(self, heartbeat: Heartbeat) -> None:
         if not heartbeat.is_vehicle:
@@ -158,24 +185,7 @@ class Service:
                 "autopilot_found", system_id=heartbeat.system_id, vehicle_type=heartbeat.vehicle_type
             )
         if heartbeat.system_id == self.decoder.autopilot_system:
-            self.heartbeat = heartbeat
-
-    def _on_ack(self, ack: CommandAck) -> None:
-        if ack.target_system not in (0, self.settings.system_id):
-            return
-        if not ack.refused:
-            self.counters["command_accepted"] += 1
-            return
-        self.counters["command_refused"] += 1
-        now = self.clock()
-        what = (ack.command, ack.result)
-        last = self._last_refusal
-        if last is None or last[0] != what or now - last[1] >= REFUSAL_REPORT_PERIOD_S:
-            self._last_refusal = (what, now)
-            self.log.warning("command_refused", command=ack.command, result=ack.result)
-            self._status(
-                MAV_SEVERITY_WARNING, f"DAA: autopilot refused cmd {ack.command} result {ack.result}"
-            )
+            self.commander.on_heartbeat(heartbeat, self.clock())
 
     def _on_fix(self, fix: OwnshipFix) -> None:
         if self.vehicle_time_s is not None:
@@ -199,13 +209,19 @@ class Service:
                 "implausible_tracks", count=len(flagged), ids=[f"{k[1]:06X}" for k in flagged[:5]]
             )
         self.alerts = self.alerter.update(now, projection)
-        event = self.engagement.update(now, self.alerts.worst)
+        event = self.engagement.update(now, self.alerts.worst, lambda: self._resume_clear(projection))
         if event is EngagementEvent.ENGAGE:
             self._engage(own)
         elif event is EngagementEvent.RELEASE:
             self._release(own, "clear")
+        elif event is EngagementEvent.RESUME_BLOCKED:
+            self.counters["release_held"] += 1
+            self.log.info("release_held", vehicle_time_s=now, reason="resume course in conflict")
+            self._status(MAV_SEVERITY_INFO, "DAA: holding, resume course not clear")
         if self.engagement.engaged:
             self._fly(own, projection)
+        elif self.commander.handing_back and self.commander.repeat_due(own.time_s):
+            self._send_setpoint(self.commander.last_setpoint, own.time_s)
         for report in self.collisions.due(now, self.alerts):  # after the setpoint: it is the urgent one
             self._send(report, "collision_reports")
 
@@ -213,12 +229,15 @@ class Service:
 
     def _engage(self, own: OwnshipState) -> None:
         self._intended_course = self._commanded_heading = own.course_rad
+        self._intended_speed = own.ground_speed_mps
         self._decision_step = None
+        self._fallback = None
         alerts = self.alerts
         high = np.flatnonzero(alerts.level == ThreatLevel.HIGH)
         nearest = high[np.argmin(alerts.distance_m[high])]
         distance, cpa_time = float(alerts.distance_m[nearest]), float(alerts.time_s[nearest])
         self.counters["engagements"] += 1
+        hb = self.heartbeat
         self.log.warning(
             "engaged",
             vehicle_time_s=own.time_s,
@@ -226,86 +245,133 @@ class Service:
             cpa_time_s=round(cpa_time, 1),
             cpa_distance_m=round(distance, 1),
             course_deg=round(math.degrees(own.course_rad), 1),
-            armed=None if self.heartbeat is None else self.heartbeat.armed,
-            guided=None if self.heartbeat is None else self.heartbeat.guided,
+            speed_mps=round(self._intended_speed, 2),
+            armed=None if hb is None else hb.armed,
+            mode=None if hb is None else hb.custom_mode,
         )
         self._status(
             MAV_SEVERITY_WARNING,
             f"DAA engaged: {len(high)} threat, CPA {distance:.0f}m in {cpa_time:.0f}s",
         )
-        hb = self.heartbeat
-        if self.settings.set_guided_mode and hb is not None and not hb.guided and hb.guided_mode is not None:
-            self._send(self._actuator().set_mode(hb.guided_mode), "mode_changes")
+        self.commander.take_control(own.time_s)
+
+    def _resume_clear(self, projection: Projection) -> bool:
+        """Is the intended course, at the intended speed, clear of every vertically close track?"""
+        close = self.alerts.vertically_close
+        return course_is_clear(
+            self._intended_course,
+            self._intended_speed,
+            projection.position[close],
+            projection.velocity[close],
+            self.settings.horizon_s,
+            self.settings.high_distance_m,
+        )
 
     def _release(self, own: OwnshipState | None, reason: str) -> None:
-        """Hand the heading back: resume the course held before avoidance, or cancel the override."""
-        actuator = self._actuator()
+        """Resume the course held before avoidance (``release = resume``), then hand control back."""
+        self.engagement.reset()
         resume = self.settings.release == "resume"
         if resume and own is not None:
             self._send_setpoint(
-                Setpoint(actuator.mode, self._intended_course, own.ground_speed_mps), own.time_s
+                Setpoint(self.commander.actuator.mode, self._intended_course, self._intended_speed),
+                own.time_s,
             )
-        cancel = actuator.cancel()
-        if cancel is not None and (not resume or reason == "shutdown"):
-            self._send(cancel, "cancels")
-        self.engagement.reset()
-        self._last_setpoint = None
         heading = f"resuming {math.degrees(self._intended_course):03.0f}" if resume else "override cancelled"
         self.log.info("released", reason=reason, release=self.settings.release, heading=heading)
         self._status(MAV_SEVERITY_INFO, f"DAA released ({reason}): {heading}")
+        self.commander.hand_back(self.clock(), at_once=reason == "shutdown")
 
     def _fly(self, own: OwnshipState, projection: Projection) -> None:
-        step = math.floor(own.time_s / self.decider.dt_s + _EPS)
+        step = math.floor(own.time_s / self.dt_s + _EPS)
         if self._decision_step is None or step > self._decision_step:
             self._decision_step = step
             self._decide(own, projection)
-        elif (
-            self._last_setpoint is not None
-            and self._last_setpoint.mode is SetpointMode.VELOCITY
-            and own.time_s - self._last_setpoint_time >= self.settings.setpoint_period_s - _EPS
-        ):
-            self._send_setpoint(self._last_setpoint, own.time_s)
+        elif self.commander.repeat_due(own.time_s):
+            self._send_setpoint(self.commander.last_setpoint, own.time_s)
 
     def _decide(self, own: OwnshipState, projection: Projection) -> None:
-        """One policy step: fly the policy while a threat is HIGH, else hold the commanded heading."""
+        """One decision step: while a threat is HIGH the policy (or the fallback resolver) turns;
+        otherwise the commanded heading is held."""
         alerts = self.alerts
-        decision = None
+        decision = reason = None
         if alerts.worst is ThreatLevel.HIGH:
             close = alerts.vertically_close
-            picture = traffic_picture(
-                own, projection.position[close], projection.velocity[close], self._intended_course
-            )
-            decision = self.decider.decide(picture)
-            self._commanded_heading = turned(self._commanded_heading, decision.heading_change_rad)
+            position, velocity = projection.position[close], projection.velocity[close]
+            lead = math.radians(self.settings.max_heading_lead_deg)
+            high = alerts.level[close] == ThreatLevel.HIGH
+            reason = self.monitor.outside(own.ground_speed_mps, np.hypot(*velocity[high].T))
+            if reason is None and self.decider is None:
+                reason = FallbackReason.NO_POLICY
+            if reason is None:
+                try:
+                    picture = traffic_picture(own, position, velocity, self._intended_course)
+                    decision = self.decider.decide(picture)
+                except Exception as error:  # a policy that raises is replaced, never fatal
+                    self._log_once("policy_failed", error)
+                    reason = FallbackReason.POLICY_ERROR
+            bands = None
+            if decision is not None:
+                heading = heading_command(
+                    own.course_rad, self._commanded_heading, decision.heading_change_rad, lead
+                )
+                if self.monitor.late(heading, self._intended_speed, position, velocity):
+                    bands = self.resolver.bands(self._intended_speed, position, velocity)
+                    if self.monitor.unsafe(bands):
+                        reason = FallbackReason.UNSAFE
+            if reason is not None:
+                if bands is None:
+                    bands = self.resolver.bands(self._intended_speed, position, velocity)
+                target, _ = self.resolver.resolve(bands, self._intended_course, own.course_rad)
+                step = float(wrap_angle_rad(target - self._commanded_heading))
+                heading = heading_command(own.course_rad, self._commanded_heading, step, lead)
+            self._commanded_heading = heading
             self.counters["decisions"] += 1
-        setpoint = Setpoint(self._actuator().mode, self._commanded_heading, own.ground_speed_mps)
+            self._report_fallback(reason)
+        setpoint = Setpoint(self.commander.actuator.mode, self._commanded_heading, self._intended_speed)
         self._send_setpoint(setpoint, own.time_s)
         if self.decision_log.enabled:
-            self.decision_log.write(self._record(own, projection, alerts, decision, setpoint))
+            record = decision_record(own, projection, alerts, decision, setpoint, self._intended_course)
+            record["wall_s"] = round(self.clock() - self._start_wall, 4)
+            record["phase"] = str(self.engagement.phase)
+            if alerts.worst is ThreatLevel.HIGH:
+                record["decided_by"] = "policy" if reason is None else "resolver"
+                if reason is not None:
+                    record["fallback_reason"] = str(reason)
+            self.decision_log.write(record)
+
+    def _report_fallback(self, reason: FallbackReason | None) -> None:
+        """Counted at every fallback decision; told to the operator whenever the reason changes."""
+        if reason is not None:
+            self.counters["fallback_decisions"] += 1
+            self.counters[f"fallback.{reason.name.lower()}"] += 1
+        if reason == self._fallback:
+            return
+        self._fallback = reason
+        if reason is None:
+            self.log.info("policy_resumed")
+            self._status(MAV_SEVERITY_INFO, "DAA: policy deciding again")
+        else:
+            self.log.warning("fallback", reason=str(reason))
+            self._status(MAV_SEVERITY_WARNING, f"DAA fallback: {reason}")
+
+    def _log_once(self, event: str, error: Exception) -> None:
+        kind = f"{event}:{type(error).__name__}"
+        if kind not in self._errors_logged:
+            self._errors_logged.add(kind)
+            self.log.error(event, error=repr(error))
 
     # ---- output -------------------------------------------------------------------------
 
-    def _actuator(self) -> Actuator:
-        """The actuator for the current setpoint mode and autopilot (they follow the heartbeat)."""
-        mode = self.settings.setpoint_mode
-        if mode == "auto":
-            mode = default_mode(self.heartbeat) if self.heartbeat is not None else SetpointMode.VELOCITY
-        target = self.decoder.autopilot_system or 1
-        actuator = self._actuator_cache
-        if actuator is None or actuator.mode != mode or actuator.target_system != target:
-            actuator = self._actuator_cache = Actuator(
-                SetpointMode(mode), target, self.settings.yaw_rate_deg_s, self.settings.plane_turn_accel_mps2
-            )
-        return actuator
-
     def _send_setpoint(self, setpoint: Setpoint, vehicle_time_s: float) -> None:
         boot_ms = int((self.clock() - self._start_wall) * 1000.0)
-        self._send(self._actuator().command(setpoint, boot_ms), "setpoints")
-        self._last_setpoint = setpoint
-        self._last_setpoint_time = vehicle_time_s
+        self.commander.command(setpoint, vehicle_time_s, boot_ms)
 
     def _status(self, severity: int, text: str) -> None:
         self._send(statustext(severity, text), "statustexts")
+
+    def _log_event(self, record: dict[str, Any]) -> None:
+        if self.decision_log.enabled:
+            self.decision_log.write({"vehicle_time_s": self.vehicle_time_s, **record})
 
     def _send(self, message: Any, counter: str) -> None:
         try:
@@ -319,7 +385,7 @@ class Service:
     # ---- wall clock ---------------------------------------------------------------------
 
     def tick(self) -> None:
-        """Wall-clock duties: our heartbeat, and the ownship going stale."""
+        """Wall-clock duties: our heartbeat, the ownship going stale, the autopilot's answers overdue."""
         now = self.clock()
         if now - self._last_heartbeat_wall >= HEARTBEAT_PERIOD_S:
             self._last_heartbeat_wall = now
@@ -335,6 +401,16 @@ class Service:
             self.counters["ownship_stale"] += 1
             self.log.error("ownship_stale", seconds=round(now - fix_wall, 2), engaged=self.engagement.engaged)
             self._status(MAV_SEVERITY_CRITICAL, "DAA: ownship state stale, not commanding")
+            self._last_cannot_command_wall = now
+        elif (
+            self.stale
+            and self.engagement.engaged
+            and now - self._last_cannot_command_wall >= CANNOT_COMMAND_PERIOD_S
+        ):  # never silent: an engaged service that cannot command says so every second
+            self._last_cannot_command_wall = now
+            self.counters["cannot_command"] += 1
+            self._status(MAV_SEVERITY_CRITICAL, "DAA engaged, ownship stale: NOT commanding")
+        self.commander.poll(now)
 
     def run(self, should_stop: Callable[[], bool], poll_s: float = 0.05) -> None:
         """Receive and handle messages, and do the wall-clock duties, until ``should_stop()``."""
@@ -367,60 +443,11 @@ class Service:
             "tracks": len(self.tracks),
         }
 
-    # ---- helpers ------------------------------------------------------------------------
-
     def _reset_picture(self) -> None:
         self.tracks.clear()
         self.alerter.reset()
         self.collisions.reset()
         self.engagement.reset()
+        self.commander.reset()
         self.alerts = None
-        self._last_setpoint = None
         self._decision_step = None
-
-    def _record(
-        self,
-        own: OwnshipState,
-        projection: Projection,
-        alerts: Alerts,
-        decision: Decision | None,
-        setpoint: Setpoint,
-    ) -> dict[str, Any]:
-        levels = [ThreatLevel(level).name for level in alerts.level.tolist()]
-        tracks = [
-            {
-                "source": key[0],
-                "id": key[1],
-                "east_m": round(float(projection.position[i, 0]), 2),
-                "north_m": round(float(projection.position[i, 1]), 2),
-                "v_east_mps": round(float(projection.velocity[i, 0]), 2),
-                "v_north_mps": round(float(projection.velocity[i, 1]), 2),
-                "level": levels[i],
-                "cpa_time_s": round(float(alerts.time_s[i]), 2),
-                "cpa_distance_m": round(float(alerts.distance_m[i]), 2),
-            }
-            for i, key in enumerate(projection.keys)
-        ]
-        record: dict[str, Any] = {
-            "vehicle_time_s": own.time_s,
-            "wall_s": round(self.clock() - self._start_wall, 4),
-            "ownship": {
-                "lat_deg": own.lat_deg,
-                "lon_deg": own.lon_deg,
-                "alt_m": own.alt_m,
-                "v_east_mps": round(float(own.velocity[0]), 3),
-                "v_north_mps": round(float(own.velocity[1]), 3),
-                "course_deg": round(math.degrees(own.course_rad), 3),
-            },
-            "intended_course_deg": round(math.degrees(self._intended_course), 3),
-            "tracks": tracks,
-            "setpoint": setpoint.as_dict(),
-        }
-        if decision is not None:
-            record |= {
-                "observation": [round(float(v), 6) for v in decision.observation],
-                "q_values": [round(float(v), 6) for v in decision.q_values],
-                "action": decision.action,
-                "heading_change_deg": round(math.degrees(decision.heading_change_rad), 3),
-            }
-        return record

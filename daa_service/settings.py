@@ -88,7 +88,35 @@ class ServiceSettings(BaseSettings):
         default="resume",
         description="After avoidance: resume the heading held before, or cancel the override.",
     )
-    set_guided_mode: bool = Field(default=False, description="Switch the autopilot to GUIDED on engaging.")
+    set_guided_mode: bool = Field(
+        default=False,
+        description="Switch the autopilot to GUIDED (PX4: OFFBOARD) on engaging; the mode held before "
+        "is restored on release.",
+    )
+    handback_fallback_mode: Literal["loiter", "rtl", "none"] = Field(
+        default="loiter",
+        description="After release, when the vehicle was already in GUIDED and its override cannot be "
+        "cancelled: the mode it is put in (none: left in GUIDED).",
+    )
+    request_streams: bool = Field(
+        default=True,
+        description="Ask the autopilot (SET_MESSAGE_INTERVAL) for the messages the service reads.",
+    )
+    monitor_late_s: Positive = Field(
+        default=10.0,
+        description="The policy's heading is unsafe when, flown straight, it reaches the protected radius "
+        "within this time while another heading keeps clear: the fallback resolver decides.",
+    )
+    policy_failure: Literal["exit", "fallback"] = Field(
+        default="exit",
+        description="A policy that cannot be loaded: exit (code 2), or run with the fallback resolver alone.",
+    )
+    max_heading_lead_deg: float = Field(
+        default=30.0,
+        gt=0,
+        lt=180,
+        description="The commanded heading never leads the observed course by more than this.",
+    )
     ownship_stale_s: Positive = Field(default=1.0, description="Wall time without ownship state → stale.")
     track_stale_s: Positive = Field(default=5.0, description="Vehicle time after which a track is dropped.")
     max_tracks: int = Field(default=50, ge=1, le=10_000, description="Size of the track table.")
@@ -111,8 +139,11 @@ class ServiceSettings(BaseSettings):
         default=5.0, ge=0, description="Keep reporting this long after a threat clears."
     )
     yaw_rate_deg_s: Positive = Field(default=10.0, description="Yaw rate of CONDITION_YAW (deg/s).")
-    plane_turn_accel_mps2: float = Field(
-        default=10.0, gt=0, description="Lateral acceleration limit of GUIDED_CHANGE_HEADING (m/s²)."
+    plane_turn_accel_mps2: float | None = Field(
+        default=None,
+        gt=0,
+        description="Lateral acceleration limit of GUIDED_CHANGE_HEADING (m/s²); default: g·tan of the "
+        "autopilot's roll limit (ROLL_LIMIT_DEG / LIM_ROLL_CD) when it reports it, else g·tan(35°).",
     )
     receive_buffer_bytes: int = Field(
         default=4 * 1024 * 1024, ge=65536, description="Socket receive buffer of UDP links (bytes)."

@@ -1,18 +1,11 @@
-"""Closest-approach maths, the vertical filter, threat levels, hysteresis and engagement."""
+"""Closest-approach maths, the vertical filter, threat levels and hysteresis."""
 
 import math
 
 import numpy as np
 import pytest
 
-from daa_service.alerting import (
-    Alerter,
-    CpaDetector,
-    Engagement,
-    EngagementEvent,
-    ThreatLevel,
-    Threshold,
-)
+from daa_service.alerting import Alerter, CpaDetector, ThreatLevel, Threshold
 from daa_service.core.geometry import closest_approach
 from daa_service.tracks import Projection
 
@@ -106,15 +99,3 @@ def test_hysteresis_upgrades_at_once_downgrades_after_hold():
     gone = projection(np.zeros((0, 2)), np.zeros((0, 2)))
     assert len(a.update(5.1, gone)) == 0  # the track is gone: its state is dropped
     assert level(a, 5.2, low) is ThreatLevel.LOW
-
-
-def test_engagement_from_high_until_none_for_hold():
-    e = Engagement(hold_s=2.0)
-    assert e.update(0.0, ThreatLevel.LOW) is None and not e.engaged
-    assert e.update(1.0, ThreatLevel.HIGH) is EngagementEvent.ENGAGE
-    assert e.update(2.0, ThreatLevel.LOW) is None and e.engaged
-    assert e.update(3.0, ThreatLevel.NONE) is None
-    assert e.update(4.0, ThreatLevel.LOW) is None  # not clear yet: the hold restarts
-    assert e.update(5.0, ThreatLevel.NONE) is None
-    assert e.update(6.9, ThreatLevel.NONE) is None
-    assert e.update(7.0, ThreatLevel.NONE) is EngagementEvent.RELEASE and not e.engaged

@@ -167,7 +167,7 @@ def test_attitude_vfr_hud_heartbeat_ack(decoder):
     assert hud == VfrHud(12.5, pytest.approx(1.5 * math.pi))
     beat = decoder.decode(parse(ScriptedVehicle().heartbeat(PLANE_GUIDED)), None)
     assert isinstance(beat, Heartbeat)
-    assert beat.is_vehicle and beat.armed and beat.is_fixed_wing and beat.guided
+    assert beat.is_vehicle and beat.armed and beat.is_fixed_wing and beat.custom_mode == 15  # GUIDED
     ack = decoder.decode(parse(ScriptedVehicle().ack(43002, 4)), None)
     assert ack == CommandAck(1, 43002, 4, 1) and ack.refused
     bad_yaw = mav.attitude_encode(0, 0.0, 0.0, float("nan"), 0, 0, 0).pack(mav)

@@ -72,20 +72,28 @@ def test_health_check_passes_only_while_the_mavlink_port_is_bound():
     assert subprocess.run(_health_command(), env=env, timeout=30).returncode == 1
 
 
-def test_install_script_takes_torch_from_the_given_index(tmp_path):
-    """scripts/install.sh with a recording stand-in for pip: torch first (from TORCH_INDEX_URL), then `.`."""
+def test_install_script_installs_torch_only_for_the_extras_that_need_it(tmp_path):
+    """scripts/install.sh with a recording stand-in for pip: torch first (from TORCH_INDEX_URL) for the
+    test and train extras, then the package; the runtime alone gets no torch."""
     pip = tmp_path / "venv" / "bin" / "pip"
     pip.parent.mkdir(parents=True)
     pip.write_text(f'#!/bin/sh\necho "$*" >> {tmp_path / "calls"}\n')
     pip.chmod(pip.stat().st_mode | stat.S_IEXEC)
     base = {**os.environ, "VENV": str(tmp_path / "venv")}
-    for extra in ({"TORCH_INDEX_URL": "https://example.invalid/cpu"}, {}):
+    for extra in (
+        {"EXTRAS": "test", "TORCH_INDEX_URL": "https://example.invalid/cpu"},
+        {"EXTRAS": "sim,train"},
+        {"EXTRAS": "sim"},
+        {},
+    ):
         subprocess.run(["sh", "scripts/install.sh"], cwd=ROOT, env=base | extra, check=True, timeout=30)
     calls = (tmp_path / "calls").read_text().splitlines()
     assert calls == [
         "install --quiet --index-url https://example.invalid/cpu torch==2.13.0",
-        "install --quiet .",
+        "install --quiet -e .[test]",
         "install --quiet torch==2.13.0",
+        "install --quiet -e .[sim,train]",
+        "install --quiet -e .[sim]",
         "install --quiet .",
     ]
 

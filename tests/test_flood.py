@@ -31,7 +31,7 @@ TICK_S = 0.1  # ownship fixes at 10 Hz; every intruder reports once per fix: 10 
 def policy() -> Policy:
     spec = RelativePositionSpec()
     network = QNetwork(NetworkSpec(input_size=spec.size, output_size=5))
-    return Policy(network, PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec))
+    return Policy.from_network(network, PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec))
 
 
 def _icaos(service: Service) -> set[int]:

@@ -126,8 +126,8 @@ def test_init_policy_starts_from_the_policy_weights_and_refuses_another_network(
     started = train(first)
     save_policy(tmp_path, started.network, as_policy(started.network, started.observation, first).metadata)
     result = train(build_config(base, init_policy=str(tmp_path), seed=7, **quick))
-    start = load_policy(tmp_path).network.state_dict()
+    start = load_policy(tmp_path).weights
     for name, tensor in result.network.state_dict().items():
-        assert torch.equal(tensor, start[name]), name
+        assert np.array_equal(tensor.numpy(), start[name]), name
     with pytest.raises(ConfigError, match="init_policy"):
         train(build_config(base, init_policy=str(tmp_path), hidden_layers=[32], **quick))

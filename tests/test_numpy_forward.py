@@ -1,4 +1,4 @@
-"""The service's numpy forward of the Q-network computes torch's Q-values and never takes another action."""
+"""The runtime's numpy network computes the Q-values of the torch network it was trained as."""
 
 from __future__ import annotations
 
@@ -9,19 +9,24 @@ import pytest
 import torch
 
 from daa_service.core.observation import RelativePositionSpec, RelativeStateSpec, TrafficPicture
-from daa_service.decision import Decider, NumpyForward
+from daa_service.decision import Decider
 from daa_service.policy import Policy, PolicyMetadata, load_policy
 from daa_service.policy.network import NetworkSpec, QNetwork
+from daa_service.policy.spec import NumpyNetwork, WeightsMismatch
 
 ROOT = Path(__file__).resolve().parents[1]
 torch.set_num_threads(1)
+SHIPPED = ("head-on", "head-on-crossing", "general")
 
 
-def _policies() -> dict[str, Policy]:
-    policies = {}
-    for name in ("head-on", "head-on-crossing", "general"):
-        if (ROOT / "policies" / name / "policy.json").is_file():
-            policies[name] = load_policy(ROOT / "policies" / name)
+def _networks() -> dict[str, tuple[QNetwork, PolicyMetadata]]:
+    """Each shipped policy as a torch network, and two random networks of the other kinds."""
+    networks = {}
+    for name in SHIPPED:
+        policy = load_policy(ROOT / "policies" / name)
+        network = QNetwork(policy.metadata.network)
+        network.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in policy.weights.items()})
+        networks[name] = (network.eval(), policy.metadata)
     torch.manual_seed(0)
     for spec, activation, dueling in (
         (RelativePositionSpec(), "tanh", False),
@@ -30,13 +35,12 @@ def _policies() -> dict[str, Policy]:
         network = QNetwork(
             NetworkSpec(input_size=spec.size, output_size=5, activation=activation, dueling=dueling)
         )
-        policies[f"{spec.kind}-{activation}-dueling={dueling}"] = Policy(
-            network, PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec)
-        )
-    return policies
+        metadata = PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec)
+        networks[f"{spec.kind}-{activation}-dueling={dueling}"] = (network.eval(), metadata)
+    return networks
 
 
-POLICIES = _policies()
+NETWORKS = _networks()
 
 
 def _pictures(rng: np.random.Generator, count: int) -> list[TrafficPicture]:
@@ -56,37 +60,33 @@ def _pictures(rng: np.random.Generator, count: int) -> list[TrafficPicture]:
     return pictures
 
 
-@pytest.mark.parametrize("name", list(POLICIES))
-def test_numpy_q_values_match_torch_and_every_action_is_torchs(name):
-    policy = POLICIES[name]
-    decider = Decider(policy)
-    assert decider.forward is not None
+@pytest.mark.parametrize("name", list(NETWORKS))
+def test_numpy_q_values_match_torch(name):
+    network, metadata = NETWORKS[name]
+    policy = Policy.from_network(network, metadata)
     rng = np.random.default_rng(1)
-    observations = np.concatenate([policy.observation.build(p) for p in _pictures(rng, 2000)])
+    observations = np.concatenate([metadata.observation.build(p) for p in _pictures(rng, 2000)])
     wide = rng.normal(0.0, 3.0, observations.shape).astype(np.float32)  # beyond the usual ranges too
     for batch in (observations, wide):
-        expected = policy.q_values(batch)
-        got = NumpyForward(policy.network)(batch)
+        with torch.inference_mode():
+            expected = network(torch.from_numpy(batch)).numpy()
+        got = policy.q_values(batch)
         scale = 1.0 + np.abs(expected).max(axis=1, keepdims=True)
-        assert (np.abs(got - expected) / scale).max() < 5e-5  # NEAR_TIE is 20 times this
-    for picture in _pictures(rng, 300):
-        decision = decider.decide(picture)
-        torch_q = policy.q_values(policy.observation.build(picture))[0]
-        assert decision.action == int(np.argmax(torch_q))
-        np.testing.assert_allclose(decision.q_values, torch_q, rtol=5e-5, atol=5e-5 * np.abs(torch_q).max())
-
-
-def test_a_near_tie_is_decided_by_torch():
-    spec = RelativePositionSpec()
-    network = QNetwork(NetworkSpec(input_size=spec.size, output_size=5, hidden_layers=(8,)))
-    with torch.no_grad():  # actions 1 and 3 have the same weights: their Q-values tie exactly
-        network.head.weight[3] = network.head.weight[1]
-        network.head.bias[3] = network.head.bias[1] + 1e-6
-        network.head.bias[1] += 10.0  # and lead the others
-        network.head.bias[3] += 10.0
-    policy = Policy(network, PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec))
+        # float32 sums in another order: a few ulps of the largest |Q| (measured ≤ 1.2e-5)
+        assert (np.abs(got - expected) / scale).max() < 5e-5
     decider = Decider(policy)
-    picture = _pictures(np.random.default_rng(2), 1)[0]
-    decision = decider.decide(picture)
-    assert decider.torch_decisions == 1
-    assert decision.action == int(np.argmax(policy.q_values(spec.build(picture))[0]))
+    for picture in _pictures(rng, 100):
+        decision = decider.decide(picture)
+        assert decision.action == int(np.argmax(decision.q_values))
+        np.testing.assert_array_equal(
+            decision.q_values, policy.q_values(metadata.observation.build(picture))[0]
+        )
+
+
+def test_the_numpy_network_refuses_weights_of_another_shape():
+    spec = NetworkSpec(input_size=4, output_size=3, hidden_layers=(8,))
+    state = {k: v.detach().numpy() for k, v in QNetwork(spec).state_dict().items()}
+    with pytest.raises(WeightsMismatch, match=r"head.weight has shape \(3, 8\), the network needs \(4, 8\)"):
+        NumpyNetwork(spec.model_copy(update={"output_size": 4}), state)
+    with pytest.raises(WeightsMismatch, match="missing tensors"):
+        NumpyNetwork(spec.model_copy(update={"dueling": True}), state)

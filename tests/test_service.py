@@ -40,11 +40,17 @@ def fixed_action_policy(directory, action=RIGHT_TURN, spec=None):
 
 
 class Harness:
-    """A scripted vehicle flying the service's velocity setpoints at once; time in 0.1 s ticks."""
+    """A scripted vehicle flying the service's velocity setpoints at once; time in 0.1 s ticks.
 
-    def __init__(self, policy, intruders, own_velocity=(12.0, 0.0), wall_per_tick=0.1, **settings):
+    With ``answer`` it accepts every COMMAND_LONG (mode changes, stream requests) as an autopilot
+    would, and takes the mode it is set to."""
+
+    def __init__(
+        self, policy, intruders, own_velocity=(12.0, 0.0), wall_per_tick=0.1, answer=True, **settings
+    ):
         self.wall = 0.0
         self.wall_per_tick = wall_per_tick
+        self.answer = answer
         config = ServiceSettings(**settings)
         self.link = MemoryLink(config.system_id, config.component_id)
         self.service = Service(config, policy, self.link, clock=lambda: self.wall)
@@ -55,11 +61,8 @@ class Harness:
         self.intruders = [(np.asarray(p, float), np.asarray(v, float)) for p, v in intruders]
         self.cursor = self.applied = 0
         self.min_range = math.inf
-        self.send(
-            self.vehicle.heartbeat(
-                PLANE_GUIDED if settings.get("setpoint_mode") == "plane" else COPTER_GUIDED
-            )
-        )
+        self.vehicle_mode = PLANE_GUIDED if settings.get("setpoint_mode") == "plane" else COPTER_GUIDED
+        self.send(self.vehicle.heartbeat(self.vehicle_mode))
         self.time_s = START_S
 
     def start(self):
@@ -94,7 +97,17 @@ class Harness:
         for message in self.link.sent_messages[self.applied :]:
             if message.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
                 self.own_velocity = np.array([message.vy, message.vx])
+            if message.get_type() == "COMMAND_INT" and message.command == 43002 and message.param1 == 0:
+                course = math.radians(message.param2)  # a plane on a course command, turning at once
+                speed = np.hypot(*self.own_velocity)
+                self.own_velocity = speed * np.array([math.sin(course), math.cos(course)])
+            if self.answer and message.get_type() == "COMMAND_LONG":
+                if message.command == 176:  # DO_SET_MODE
+                    self.vehicle_mode = (self.vehicle_mode[0], int(message.param2))
+                self.send(self.vehicle.ack(message.command, 0))
         self.applied = len(self.link.sent_messages)
+        if whole:
+            self.send(self.vehicle.heartbeat(self.vehicle_mode))
         self.own = self.own + self.own_velocity * 0.1
         self.intruders = [(p + v * 0.1, v) for p, v in self.intruders]
         self.min_range = min(
@@ -134,7 +147,10 @@ def test_engage_setpoints_release(right_turner, tmp_path):
     h.run(60.0)
     texts = [(m.severity, m.text) for m in h.sent("STATUSTEXT")]
     assert texts[0][0] == 4 and texts[0][1].startswith("DAA engaged")
-    assert texts[-1][0] == 6 and texts[-1][1].startswith("DAA released (clear): resuming 090")
+    assert texts[-2][0] == 6 and texts[-2][1].startswith("DAA released (clear): resuming 090")
+    # it was in GUIDED before: not left to brake when setpoints stop, but put in LOITER (mode 5)
+    assert texts[-1] == (6, "DAA fallback mode loiter")
+    assert h.vehicle_mode == (2, 5) and h.service.counters["handback.fallback"] == 1
     setpoints = h.sent("SET_POSITION_TARGET_LOCAL_NED")
     assert all(s.type_mask == VELOCITY_YAW_TYPE_MASK == 2503 for s in setpoints)
     assert all(
@@ -151,7 +167,13 @@ def test_engage_setpoints_release(right_turner, tmp_path):
     assert h.min_range > 100.0
     assert not h.service.engagement.engaged
     # setpoints at >= 2 Hz of vehicle time while engaged
-    records = [json.loads(line) for line in log.read_text().splitlines()]
+    logged = [json.loads(line) for line in log.read_text().splitlines()]
+    records = [r for r in logged if r["event"] == "decision"]
+    assert {r["event"] for r in logged} == {"decision", "command_ack", "handback"}
+    assert {(r["command"], r["result"]) for r in logged if r["event"] == "command_ack"} == {
+        (511, "ACCEPTED"),  # the streams asked for
+        (176, "ACCEPTED"),  # the hand-back's mode change
+    }
     engaged_span = records[-1]["vehicle_time_s"] - records[0]["vehicle_time_s"]
     assert len(setpoints) >= 2 * engaged_span
     decided = [r for r in records if "action" in r]
@@ -244,8 +266,11 @@ def test_ownship_stale_stops_setpoints_then_resumes(right_turner):
     h.run(3.0, feed=False)  # the ownship feed cut
     during = h.new_messages()
     assert not [m for m in during if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    critical = [m for m in during if m.get_type() == "STATUSTEXT" and m.severity == 2]
-    assert len(critical) == 1 and "stale" in critical[0].text
+    critical = [m.text for m in during if m.get_type() == "STATUSTEXT" and m.severity == 2]
+    assert critical[0] == "DAA: ownship state stale, not commanding"
+    # never silent: engaged and unable to command, it says so every second
+    # (stale after 1 s of the 3 s cut: reminders at 1 s intervals of the remaining ~2 s)
+    assert critical[1:] and set(critical[1:]) == {"DAA engaged, ownship stale: NOT commanding"}, critical
     assert h.service.stale
     h.run(1.0)
     after = h.new_messages()
@@ -256,7 +281,7 @@ def test_ownship_stale_stops_setpoints_then_resumes(right_turner):
 
 def test_plane_mode_change_heading_ack_refusal_and_cancel(tmp_path):
     policy = fixed_action_policy(tmp_path / "p")
-    h = Harness(policy, HEAD_ON, setpoint_mode="plane", release="cancel")
+    h = Harness(policy, HEAD_ON, setpoint_mode="plane", release="cancel", answer=False)
     h.run(2.0)
     commands = h.sent("COMMAND_INT")
     assert commands and all(
@@ -281,7 +306,8 @@ def test_yaw_mode_and_guided_mode_change(tmp_path):
     h.send(h.vehicle.heartbeat((2, 5)))  # copter in LOITER
     h.run(1.0)
     longs = h.sent("COMMAND_LONG")
-    assert longs[0].command == 176 and longs[0].param2 == 4  # DO_SET_MODE GUIDED, only because enabled
+    modes = [c for c in longs if c.command == 176]
+    assert modes[0].param2 == 4  # DO_SET_MODE GUIDED, only because enabled
     yaws = [c for c in longs if c.command == 115]
     assert yaws and yaws[0].param1 == pytest.approx(100.0) and yaws[0].param4 == 0  # absolute
 
@@ -339,7 +365,8 @@ def test_observation_equals_the_simulators(tmp_path):
         h.own = np.array([own[0], own[2]])
         h.intruders = [(np.asarray(p), np.asarray(v)) for p, v in intruders]
         h.step()
-        (record,) = [json.loads(line) for line in (tmp_path / f"{spec.kind}.jsonl").read_text().splitlines()]
+        lines = (tmp_path / f"{spec.kind}.jsonl").read_text().splitlines()
+        (record,) = [r for r in map(json.loads, lines) if r["event"] == "decision"]
         # MAVLink quantisation: positions to 1e-7 deg (~1 cm), velocities to 1 cm/s
         np.testing.assert_allclose(record["observation"], expected, atol=2e-4)
 

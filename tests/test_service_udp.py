@@ -40,19 +40,15 @@ def free_udp_port():
 
 @pytest.mark.timeout(120)
 def test_head_on_over_udp(tmp_path):
-    if not (POLICY / "policy.json").is_file():
-        pytest.skip("the shipped head-on policy (policies/head-on) is not there yet")
+    fly_head_on([sys.executable, "-m", "daa_service", "--policy", str(POLICY)], tmp_path)
+
+
+def fly_head_on(service_command: list[str], tmp_path: Path) -> str:
+    """Fly the head-on against ``service_command`` (given ``--mavlink`` and logging flags here);
+    assert the avoidance, the reports and a clean exit; the service's stderr."""
     port = free_udp_port()
     log = tmp_path / "decisions.jsonl"
-    command = [
-        sys.executable,
-        "-m",
-        "daa_service",
-        "--mavlink",
-        f"udp:127.0.0.1:{port}",
-        "--policy",
-        str(POLICY),
-    ]
+    command = [*service_command, "--mavlink", f"udp:127.0.0.1:{port}"]
     service = subprocess.Popen(
         [*command, "--system-id", "1", "--decision-log", str(log), "--log-format", "json"],
         stdout=subprocess.PIPE,
@@ -136,6 +132,7 @@ def test_head_on_over_udp(tmp_path):
     assert min_range > COLLISION_M, f"collision: {min_range:.1f} m"
     assert log.read_text().count("\n") >= 10
     assert '"event": "engaged"' in stderr and '"event": "stopped"' in stderr
+    return stderr
 
 
 @pytest.mark.timeout(120)

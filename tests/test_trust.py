@@ -64,7 +64,7 @@ def _ownship(t: float) -> OwnshipState:
 def _untrained_policy() -> Policy:
     spec = RelativePositionSpec()
     network = QNetwork(NetworkSpec(input_size=spec.size, output_size=5))
-    return Policy(network, PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec))
+    return Policy.from_network(network, PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec))
 
 
 # ---- plausibility ------------------------------------------------------------------------

@@ -1,29 +1,17 @@
-"""The Q-network: a plain MLP from observation to one Q-value per action."""
+"""The Q-network in torch, for training: the architecture of :class:`NetworkSpec` as a module.
+
+The runtime never imports this module (it evaluates policies with
+:class:`daa_service.policy.spec.NumpyNetwork`); training and tests do.
+"""
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
-
 import torch
-from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-PAPER_HIDDEN_LAYERS = (200, 400, 400, 100, 10)
+from daa_service.policy.spec import PAPER_HIDDEN_LAYERS, NetworkSpec
 
-
-class NetworkSpec(BaseModel):
-    """Architecture of a Q-network, recorded in the policy file."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    input_size: int = Field(ge=1, description="Length of the observation vector.")
-    output_size: int = Field(ge=2, description="Number of actions.")
-    hidden_layers: tuple[Annotated[int, Field(ge=1)], ...] = Field(
-        default=PAPER_HIDDEN_LAYERS, description="Units of each fully connected hidden layer."
-    )
-    activation: Literal["relu", "tanh"] = "relu"
-    dueling: bool = Field(default=False, description="Split the last layer into value and advantage.")
-
+__all__ = ["PAPER_HIDDEN_LAYERS", "NetworkSpec", "QNetwork"]
 
 _ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh}
 

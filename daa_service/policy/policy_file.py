@@ -3,25 +3,26 @@
 Weights are plain tensors in safetensors format, so loading never executes code from the file.
 The metadata records what the policy needs (observation spec, action set, time step, network)
 and the SHA-256 of the weights file; loading refuses a tampered, truncated or mismatched policy
-with a :class:`PolicyError` whose message says what is wrong.
+with a :class:`PolicyError` whose message says what is wrong. Nothing here needs torch: weights
+are read and written as numpy arrays, and a loaded policy runs :class:`NumpyNetwork`.
 """
 
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.numpy import load_file, save_file
 
 from daa_service.core.actions import ActionSet
 from daa_service.core.observation import OBSERVATION_CODE_VERSION, ObservationSpec
 from daa_service.core.validation import describe_validation_error, read_json_object
-from daa_service.policy.network import NetworkSpec, QNetwork
+from daa_service.policy.spec import NetworkSpec, NumpyNetwork, WeightsMismatch
 
 FORMAT_VERSION = 1
 METADATA_FILE = "policy.json"
@@ -30,6 +31,35 @@ WEIGHTS_FILE = "weights.safetensors"
 
 class PolicyError(Exception):
     """A policy that cannot be used; the message is meant for the user."""
+
+
+class Envelope(BaseModel):
+    """The traffic a policy was trained for; outside it the service's monitor does not trust it."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    ownship_speed_mps: tuple[float, float] = Field(description="Ownship ground speeds trained for.")
+    intruder_speed_mps: tuple[float, float] = Field(description="Intruder ground speeds trained for.")
+    max_intruders: int = Field(ge=1, description="Most intruders in one encounter.")
+    protected_radius_m: float = Field(gt=0, description="Horizontal radius of the protected volume.")
+    vertical_limit_m: float | None = Field(
+        default=None, description="Half-height of the protected volume; None: the policy is horizontal only."
+    )
+    dt_s: float = Field(gt=0, description="Decision period.")
+
+    @classmethod
+    def from_scenario(cls, scenario: dict[str, Any], dt_s: float) -> Envelope | None:
+        """The envelope of a training scenario as ``sim`` records it; None if it does not say."""
+        try:
+            return cls(
+                ownship_speed_mps=tuple(scenario["ownship_speed_mps"]),
+                intruder_speed_mps=tuple(scenario["intruder_speed_mps"]),
+                max_intruders=int(scenario.get("max_intruders_k", 1)),
+                protected_radius_m=float(scenario["collision_distance_m"]),
+                dt_s=dt_s,
+            )
+        except (KeyError, TypeError, ValueError):
+            return None
 
 
 class PolicyMetadata(BaseModel):
@@ -45,15 +75,30 @@ class PolicyMetadata(BaseModel):
     scenario: dict[str, Any] = Field(default_factory=dict, description="Training scenario.")
     training: dict[str, Any] = Field(default_factory=dict, description="Training configuration.")
     evaluation: dict[str, Any] = Field(default_factory=dict, description="Figures at save time.")
+    envelope: Envelope | None = Field(
+        default=None, description="What the policy was trained for; default: from the training scenario."
+    )
     weights_sha256: str = ""
+
+    @model_validator(mode="after")
+    def _declare_envelope(self) -> PolicyMetadata:
+        if self.envelope is None:
+            self.envelope = Envelope.from_scenario(self.scenario, self.dt_s)
+        return self
 
 
 class Policy:
-    """A loaded Q-network with its metadata; picks greedy actions for batches of observations."""
+    """A Q-network's weights with their metadata; Q-values and greedy actions for batches of observations."""
 
-    def __init__(self, network: QNetwork, metadata: PolicyMetadata) -> None:
-        self.network = network.eval()
+    def __init__(self, weights: Mapping[str, np.ndarray], metadata: PolicyMetadata) -> None:
         self.metadata = metadata
+        self.weights = {name: np.asarray(value, dtype=np.float32) for name, value in weights.items()}
+        self.forward = NumpyNetwork(metadata.network, self.weights)
+
+    @classmethod
+    def from_network(cls, network: Any, metadata: PolicyMetadata) -> Policy:
+        """The policy of a trained torch module (anything with ``state_dict()`` of tensors)."""
+        return cls(_numpy_state(network), metadata)
 
     @property
     def observation(self) -> ObservationSpec:
@@ -63,24 +108,22 @@ class Policy:
     def actions(self) -> ActionSet:
         return self.metadata.actions
 
-    @torch.inference_mode()
     def q_values(self, observations: np.ndarray) -> np.ndarray:
         """Q-values (N, actions) for observations (N, size)."""
-        tensor = torch.from_numpy(np.ascontiguousarray(observations, dtype=np.float32))
-        return self.network(tensor).numpy()
+        return self.forward(observations)
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         """Greedy action indices (N,)."""
         return np.argmax(self.q_values(observations), axis=1)
 
 
-def save_policy(path: str | Path, network: QNetwork, metadata: PolicyMetadata) -> Path:
-    """Write ``network`` and ``metadata`` into the directory ``path`` (created if needed)."""
+def save_policy(path: str | Path, network: Any, metadata: PolicyMetadata) -> Path:
+    """Write ``network`` (a torch module or a :class:`Policy`) and ``metadata`` into directory ``path``."""
     directory = Path(path)
     directory.mkdir(parents=True, exist_ok=True)
     weights = directory / WEIGHTS_FILE
-    state = {name: tensor.detach().cpu().contiguous() for name, tensor in network.state_dict().items()}
-    save_file(state, str(weights))
+    state = network.weights if isinstance(network, Policy) else _numpy_state(network)
+    save_file({name: np.ascontiguousarray(value) for name, value in state.items()}, str(weights))
     metadata = metadata.model_copy(update={"weights_sha256": _sha256(weights)})
     (directory / METADATA_FILE).write_text(metadata.model_dump_json(indent=2) + "\n")
     return directory
@@ -103,14 +146,10 @@ def load_policy(path: str | Path) -> Policy:
             f"policy {directory}: {WEIGHTS_FILE} does not match the SHA-256 recorded "
             "in its metadata (tampered or truncated)"
         )
-    network = QNetwork(metadata.network)
     try:
-        state = load_file(str(weights))
-        network.load_state_dict(state, strict=True)
-    except (SafetensorError, RuntimeError, OSError) as error:
-        problem = " ".join(str(error).split())  # torch lists each mismatch on a line of its own
-        raise PolicyError(f"policy {directory}: weights do not fit the recorded network: {problem}") from None
-    return Policy(network, metadata)
+        return Policy(load_file(str(weights)), metadata)
+    except (SafetensorError, WeightsMismatch, OSError) as error:
+        raise PolicyError(f"policy {directory}: weights do not fit the recorded network: {error}") from None
 
 
 def _read_metadata(directory: Path) -> PolicyMetadata:
@@ -150,3 +189,7 @@ def _read_metadata(directory: Path) -> PolicyMetadata:
 
 def _sha256(file: Path) -> str:
     return hashlib.sha256(file.read_bytes()).hexdigest()
+
+
+def _numpy_state(network: Any) -> dict[str, np.ndarray]:
+    return {name: tensor.detach().cpu().numpy() for name, tensor in network.state_dict().items()}

@@ -198,7 +198,7 @@ def _initial_weights(config: TrainConfig, observation: ObservationSpec, network:
         raise ConfigError(
             f"init_policy {config.init_policy}: its network or observation differs from the config's"
         )
-    return start.network.state_dict()
+    return {name: torch.from_numpy(value.copy()) for name, value in start.weights.items()}
 
 
 def track_positions(sim: EncounterSimulator) -> np.ndarray:
@@ -333,7 +333,7 @@ def as_policy(
         training=training or {},
         evaluation=evaluation or {},
     )
-    return Policy(network, metadata)
+    return Policy.from_network(network, metadata)
 
 
 class BestCheckpoint:

@@ -1,0 +1,71 @@
+"""When the service commands: the engagement state machine.
+
+IDLE → AVOIDING at the first HIGH threat. AVOIDING → IDLE (RELEASE) once every threat has been
+NONE for ``hold_s`` *and* the resume course is clear for the whole look-ahead; while the level
+is clear but the resume course is not, the machine is HOLDING (the avoidance heading is kept)
+and says so once (RESUME_BLOCKED). A HIGH threat during HOLDING returns to AVOIDING.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from enum import IntEnum, StrEnum
+
+from daa_service.alerting import ThreatLevel
+
+
+class Phase(StrEnum):
+    IDLE = "idle"
+    AVOIDING = "avoiding"
+    HOLDING = "holding"
+
+
+class EngagementEvent(IntEnum):
+    ENGAGE = 1
+    RELEASE = 2
+    RESUME_BLOCKED = 3
+
+
+class Engagement:
+    """Engaged from the first HIGH until every threat is NONE for ``hold_s`` and the way back is clear."""
+
+    def __init__(self, hold_s: float) -> None:
+        self.hold_s = hold_s
+        self.phase = Phase.IDLE
+        self._clear_since: float | None = None
+
+    @property
+    def engaged(self) -> bool:
+        return self.phase is not Phase.IDLE
+
+    def reset(self) -> None:
+        self.phase = Phase.IDLE
+        self._clear_since = None
+
+    def update(
+        self, now_s: float, worst: ThreatLevel, resume_clear: Callable[[], bool] = lambda: True
+    ) -> EngagementEvent | None:
+        """``worst``: the highest threat level now; ``resume_clear()``: is the resume course free of
+        conflict over the look-ahead (asked only when the level alone would release)."""
+        if self.phase is Phase.IDLE:
+            if worst == ThreatLevel.HIGH:
+                self.phase = Phase.AVOIDING
+                self._clear_since = None
+                return EngagementEvent.ENGAGE
+            return None
+        if worst != ThreatLevel.NONE:
+            self._clear_since = None
+            if worst == ThreatLevel.HIGH:
+                self.phase = Phase.AVOIDING
+            return None
+        if self._clear_since is None:
+            self._clear_since = now_s
+        if now_s - self._clear_since < self.hold_s:
+            return None
+        if resume_clear():
+            self.reset()
+            return EngagementEvent.RELEASE
+        if self.phase is Phase.AVOIDING:
+            self.phase = Phase.HOLDING
+            return EngagementEvent.RESUME_BLOCKED
+        return None

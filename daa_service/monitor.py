@@ -1,0 +1,122 @@
+"""The envelope monitor and the deterministic fallback resolver beside the policy.
+
+The policy decides only inside the envelope its file declares (:class:`Envelope`): ownship and
+HIGH-threat intruder speeds within the trained ranges (with ``SPEED_MARGIN``), no more vertically
+close intruders than it was trained with. Outside it, when there is no usable policy, when the
+policy raises, or when its choice is unsafe — the commanded heading, flown straight at the
+intended speed, reaches a predicted closest approach inside the protected radius within
+``late_s`` while another heading keeps clear — the heading comes from :class:`HeadingBandsResolver`.
+
+The resolver draws heading bands as DAIDALUS does: every ``step_deg`` around the circle, the
+smallest predicted separation to every intruder over the look-ahead; of the headings that keep
+every intruder beyond the protected radius it takes the one nearest the intended course (ties:
+the smaller turn from the current course, then the right turn); when none is clear, the one of
+the largest separation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from daa_service.core.geometry import closest_approach, heading_to_unit, wrap_angle_rad
+from daa_service.policy import Envelope
+
+SPEED_MARGIN = 0.1
+"""Speeds up to 10 % outside the trained range are still inside the envelope."""
+
+
+class FallbackReason(StrEnum):
+    NO_POLICY = "no policy"
+    POLICY_ERROR = "policy error"
+    OWNSHIP_SPEED = "ownship speed outside envelope"
+    INTRUDER_SPEED = "intruder speed outside envelope"
+    INTRUDERS = "more intruders than the envelope"
+    UNSAFE = "policy heading unsafe"
+
+
+@dataclass(frozen=True)
+class Bands:
+    """Candidate headings (rad) and each one's smallest predicted separation (m) and its time (s)."""
+
+    heading_rad: np.ndarray
+    separation_m: np.ndarray
+    time_s: np.ndarray
+
+
+class HeadingBandsResolver:
+    """Deterministic resolution: the clear heading nearest the intended course."""
+
+    def __init__(self, horizon_s: float, protected_radius_m: float, step_deg: float = 5.0) -> None:
+        self.horizon_s = horizon_s
+        self.protected_radius_m = protected_radius_m
+        self.headings = np.radians(np.arange(0.0, 360.0, step_deg))
+        self._units = heading_to_unit(self.headings)  # (H, 2)
+
+    def bands(self, speed_mps: float, relative_position: np.ndarray, intruder_velocity: np.ndarray) -> Bands:
+        """Separation per candidate heading against intruders (relative positions, velocities (K, 2))."""
+        if not len(relative_position):
+            zeros = np.zeros(len(self.headings))
+            return Bands(self.headings, np.full(len(self.headings), np.inf), zeros)
+        own = speed_mps * self._units  # (H, 2)
+        relative_velocity = intruder_velocity[None, :, :] - own[:, None, :]  # (H, K, 2)
+        time, miss = closest_approach(relative_position[None, :, :], relative_velocity, self.horizon_s)
+        worst = np.argmin(miss, axis=1)
+        rows = np.arange(len(self.headings))
+        return Bands(self.headings, miss[rows, worst], time[rows, worst])
+
+    def resolve(self, bands: Bands, intended_course_rad: float, course_rad: float) -> tuple[float, bool]:
+        """The heading to fly and whether it is clear."""
+        clear = bands.separation_m > self.protected_radius_m
+        if not clear.any():
+            return float(bands.heading_rad[int(np.argmax(bands.separation_m))]), False
+        off_course = np.round(np.abs(wrap_angle_rad(bands.heading_rad - intended_course_rad)), 9)
+        turn = np.round(wrap_angle_rad(bands.heading_rad - course_rad), 9)
+        # nearest the intended course, then the smaller turn, then the right turn (lexsort: last key first)
+        order = np.lexsort((turn < 0, np.abs(turn), off_course, ~clear))
+        return float(bands.heading_rad[order[0]]), True
+
+
+class EnvelopeMonitor:
+    """Checks the traffic against the policy's envelope and the policy's heading against the bands."""
+
+    def __init__(self, envelope: Envelope | None, resolver: HeadingBandsResolver, late_s: float) -> None:
+        self.envelope = envelope
+        self.resolver = resolver
+        self.late_s = late_s
+
+    def outside(self, ownship_speed_mps: float, intruder_speeds_mps: np.ndarray) -> FallbackReason | None:
+        """Why the traffic (vertically close HIGH threats' speeds) is outside the envelope, or None."""
+        envelope = self.envelope
+        if envelope is None:
+            return None
+        if not _within(ownship_speed_mps, envelope.ownship_speed_mps):
+            return FallbackReason.OWNSHIP_SPEED
+        if len(intruder_speeds_mps) > envelope.max_intruders:
+            return FallbackReason.INTRUDERS
+        low, high = envelope.intruder_speed_mps
+        if np.any(intruder_speeds_mps < low * (1 - SPEED_MARGIN)) or np.any(
+            intruder_speeds_mps > high * (1 + SPEED_MARGIN)
+        ):
+            return FallbackReason.INTRUDER_SPEED
+        return None
+
+    def late(self, heading_rad: float, speed_mps: float, relative_position: np.ndarray,
+             intruder_velocity: np.ndarray) -> bool:  # fmt: skip
+        """Does ``heading_rad``, flown straight, reach the protected radius within ``late_s``?"""
+        if not len(relative_position):
+            return False
+        own = speed_mps * heading_to_unit(heading_rad)
+        time, miss = closest_approach(relative_position, intruder_velocity - own, self.resolver.horizon_s)
+        return bool(np.any((miss <= self.resolver.protected_radius_m) & (time <= self.late_s)))
+
+    def unsafe(self, bands: Bands) -> bool:
+        """Given a late heading: is there another that keeps clear (then the policy's choice is unsafe)?"""
+        return bool(np.any(bands.separation_m > self.resolver.protected_radius_m))
+
+
+def _within(value: float, bounds: tuple[float, float]) -> bool:
+    low, high = bounds
+    return low * (1 - SPEED_MARGIN) <= value <= high * (1 + SPEED_MARGIN)

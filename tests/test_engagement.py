@@ -1,0 +1,45 @@
+"""The engagement state machine: engage at HIGH, release after the hold only when the way back is clear."""
+
+from daa_service.alerting import ThreatLevel
+from daa_service.engagement import Engagement, EngagementEvent, Phase
+
+
+def test_engagement_from_high_until_none_for_hold():
+    e = Engagement(hold_s=2.0)
+    assert e.update(0.0, ThreatLevel.LOW) is None and not e.engaged
+    assert e.update(1.0, ThreatLevel.HIGH) is EngagementEvent.ENGAGE and e.phase is Phase.AVOIDING
+    assert e.update(2.0, ThreatLevel.LOW) is None and e.engaged
+    assert e.update(3.0, ThreatLevel.NONE) is None
+    assert e.update(4.0, ThreatLevel.LOW) is None  # not clear yet: the hold restarts
+    assert e.update(5.0, ThreatLevel.NONE) is None
+    assert e.update(6.9, ThreatLevel.NONE) is None
+    assert e.update(7.0, ThreatLevel.NONE) is EngagementEvent.RELEASE and not e.engaged
+    assert e.phase is Phase.IDLE
+
+
+def test_no_release_while_the_resume_course_is_in_conflict():
+    e = Engagement(hold_s=1.0)
+    clear = [False]
+    asked = []
+
+    def resume_clear():
+        asked.append(True)
+        return clear[0]
+
+    assert e.update(0.0, ThreatLevel.HIGH, resume_clear) is EngagementEvent.ENGAGE
+    assert e.update(1.0, ThreatLevel.NONE, resume_clear) is None
+    assert not asked  # only asked once the level alone would release
+    assert e.update(2.0, ThreatLevel.NONE, resume_clear) is EngagementEvent.RESUME_BLOCKED
+    assert e.phase is Phase.HOLDING and e.engaged
+    assert e.update(3.0, ThreatLevel.NONE, resume_clear) is None  # said once
+    assert e.update(4.0, ThreatLevel.HIGH, resume_clear) is None and e.phase is Phase.AVOIDING
+    assert e.update(5.0, ThreatLevel.NONE, resume_clear) is None
+    clear[0] = True
+    assert e.update(6.0, ThreatLevel.NONE, resume_clear) is EngagementEvent.RELEASE and not e.engaged
+
+
+def test_reset_forgets_the_engagement():
+    e = Engagement(hold_s=1.0)
+    e.update(0.0, ThreatLevel.HIGH)
+    e.reset()
+    assert not e.engaged and e.update(0.5, ThreatLevel.NONE) is None

@@ -1,0 +1,148 @@
+"""The envelope monitor and the fallback resolver: each trigger, and the resolver's choice."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from test_service import HEAD_ON, Harness, fixed_action_policy
+
+from daa_service.monitor import EnvelopeMonitor, FallbackReason, HeadingBandsResolver
+from daa_service.policy import Envelope, load_policy
+
+ENVELOPE = Envelope(
+    ownship_speed_mps=(10.0, 15.0),
+    intruder_speed_mps=(10.0, 16.0),
+    max_intruders=1,
+    protected_radius_m=50.0,
+    dt_s=1.0,
+)
+
+
+def test_envelope_triggers():
+    monitor = EnvelopeMonitor(ENVELOPE, HeadingBandsResolver(60.0, 50.0), late_s=10.0)
+    assert monitor.outside(12.0, np.array([13.0])) is None
+    assert monitor.outside(16.4, np.array([13.0])) is None  # within the 10 % margin
+    assert monitor.outside(25.0, np.array([13.0])) is FallbackReason.OWNSHIP_SPEED
+    assert monitor.outside(12.0, np.array([60.0])) is FallbackReason.INTRUDER_SPEED
+    assert monitor.outside(12.0, np.array([13.0, 12.0])) is FallbackReason.INTRUDERS
+    assert EnvelopeMonitor(None, HeadingBandsResolver(60.0, 50.0), 10.0).outside(99.0, np.ones(9)) is None
+
+
+def test_the_resolver_takes_the_clear_heading_nearest_the_intended_course():
+    resolver = HeadingBandsResolver(horizon_s=60.0, protected_radius_m=50.0)
+    position, velocity = np.array([[500.0, 0.0]]), np.array([[-13.0, 0.0]])  # head-on, flying east
+    bands = resolver.bands(12.0, position, velocity)
+    heading, clear = resolver.resolve(bands, math.pi / 2, math.pi / 2)
+    assert clear
+    assert (
+        bands.separation_m[np.argmin(np.abs(bands.heading_rad - math.pi / 2))] < 1.0
+    )  # straight on: collision
+    deviation = math.degrees(abs(math.remainder(heading - math.pi / 2, 2 * math.pi)))
+    assert 0.0 < deviation <= 15.0 + 1e-6  # the first clear band off the course
+    others = bands.separation_m > 50.0
+    nearer = np.abs(
+        np.degrees(np.remainder(bands.heading_rad - math.pi / 2 + math.pi, 2 * math.pi) - math.pi)
+    )
+    assert deviation <= nearer[others].min() + 1e-6
+    # mirror-symmetric encounter: the right turn wins the tie, every time
+    assert math.degrees(heading) > 90.0
+    assert resolver.resolve(bands, math.pi / 2, math.pi / 2) == (heading, True)
+
+
+def test_no_clear_heading_takes_the_largest_separation():
+    resolver = HeadingBandsResolver(horizon_s=60.0, protected_radius_m=5000.0)
+    bands = resolver.bands(12.0, np.array([[500.0, 0.0]]), np.array([[-13.0, 0.0]]))
+    heading, clear = resolver.resolve(bands, math.pi / 2, math.pi / 2)
+    assert (
+        not clear
+        and bands.separation_m[np.argmin(np.abs(bands.heading_rad - heading))] == bands.separation_m.max()
+    )
+
+
+def decisions(log):
+    return [r for r in map(json.loads, log.read_text().splitlines()) if "decided_by" in r]
+
+
+def test_a_policy_that_flies_straight_into_the_intruder_is_overruled(tmp_path):
+    straight = fixed_action_policy(tmp_path / "straight", action=2)  # 0°: never turns
+    log = tmp_path / "d.jsonl"
+    h = Harness(straight, HEAD_ON, decision_log=log)
+    h.run(40.0)
+    records = decisions(log)
+    assert records[0]["decided_by"] == "policy"  # CPA 20 s away: not late yet
+    overruled = [r for r in records if r["decided_by"] == "resolver"]
+    assert overruled and {r["fallback_reason"] for r in overruled} == {"policy heading unsafe"}
+    assert h.min_range > 50.0, h.min_range
+    texts = [m.text for m in h.sent("STATUSTEXT")]
+    assert "DAA fallback: policy heading unsafe" in texts
+    assert h.service.counters["fallback.unsafe"] == len(overruled)
+
+
+def test_traffic_outside_the_envelope_goes_to_the_resolver(tmp_path):
+    policy = fixed_action_policy(tmp_path / "p", action=4)
+    assert policy.metadata.envelope is None  # a policy with no training scenario declares none
+    from daa_service.policy import save_policy
+
+    metadata = policy.metadata.model_copy(update={"envelope": ENVELOPE})
+    narrow = load_policy(save_policy(tmp_path / "narrow", policy, metadata))
+    log = tmp_path / "d.jsonl"
+    fast = [((900.0, 0.0), (-40.0, 0.0))]  # 40 m/s: the envelope ends at 16 m/s
+    h = Harness(narrow, fast, decision_log=log)
+    h.run(20.0)
+    records = decisions(log)
+    assert records and {r["fallback_reason"] for r in records} == {"intruder speed outside envelope"}
+    assert h.min_range > 50.0
+
+
+def test_a_policy_that_raises_is_replaced(tmp_path, monkeypatch):
+    policy = fixed_action_policy(tmp_path / "p")
+    log = tmp_path / "d.jsonl"
+    h = Harness(policy, HEAD_ON, decision_log=log)
+
+    def broken(picture):
+        raise FloatingPointError("weights went bad")
+
+    monkeypatch.setattr(h.service.decider, "decide", broken)
+    h.run(40.0)
+    records = decisions(log)
+    assert records and {r["fallback_reason"] for r in records} == {"policy error"}
+    assert h.min_range > 50.0
+    assert h.service.counters["handler_error"] == 0
+
+
+def test_without_a_policy_the_resolver_flies(tmp_path):
+    from daa_service.link import MemoryLink  # noqa: F401  (the harness builds its own)
+
+    h = Harness(None, HEAD_ON, decision_log=tmp_path / "d.jsonl")
+    h.run(40.0)
+    records = decisions(tmp_path / "d.jsonl")
+    assert records and {r["fallback_reason"] for r in records} == {"no policy"}
+    assert h.min_range > 50.0
+    assert "DAA fallback: no policy" in [m.text for m in h.sent("STATUSTEXT")]
+
+
+@pytest.mark.timeout(120)
+def test_cli_with_an_unusable_policy_and_policy_failure_fallback_starts(tmp_path):
+    import subprocess
+    import sys
+
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "policy.json").write_text("{}")
+    command = [sys.executable, "-m", "daa_service", "--policy", str(bad), "--mavlink", "udp:127.0.0.1:0"]
+    refused = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2 and "policy" in refused.stderr
+    service = subprocess.Popen([*command, "--policy-failure", "fallback", "--log-format", "json"],
+                               stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        for line in service.stderr:
+            if '"event": "started"' in line:
+                break
+        else:
+            pytest.fail("the service did not start")
+        assert service.poll() is None
+    finally:
+        service.terminate()
+        service.communicate(timeout=30)
+    assert service.returncode == 0

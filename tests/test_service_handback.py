@@ -1,0 +1,139 @@
+"""The service takes control and gives it back, per vehicle, with the autopilot answering (memory link)."""
+
+import math
+
+import numpy as np
+import pytest
+from test_service import HEAD_ON, Harness, fixed_action_policy, heading_deg
+
+COPTER_AUTO = (2, 3)
+PLANE_AUTO = (1, 10)
+
+
+@pytest.fixture
+def policy(tmp_path):
+    return fixed_action_policy(tmp_path / "right")
+
+
+def mission_current(h, seq):
+    message = h.vehicle.autopilot.mission_current_encode(seq)
+    h.send(message.pack(h.vehicle.autopilot))
+
+
+def test_copter_in_auto_is_switched_to_guided_and_back_to_its_mission(policy):
+    h = Harness(policy, HEAD_ON, set_guided_mode=True)
+    h.vehicle_mode = COPTER_AUTO
+    h.send(h.vehicle.heartbeat(COPTER_AUTO))
+    mission_current(h, 7)
+    h.run(60.0)
+    modes = [int(m.param2) for m in h.sent("COMMAND_LONG") if m.command == 176]
+    assert modes == [4, 3]  # GUIDED on engaging, AUTO on release
+    (resume,) = h.sent("MISSION_SET_CURRENT")
+    assert resume.seq == 7 and resume.target_system == 1
+    order = [
+        m.get_type() for m in h.link.sent_messages if m.get_type() in ("MISSION_SET_CURRENT", "COMMAND_LONG")
+    ]
+    assert order.index("MISSION_SET_CURRENT") < len(order) - 1  # before the AUTO mode change
+    assert h.vehicle_mode == COPTER_AUTO and h.service.counters["handback.mode_restored"] == 1
+    assert any(m.text == "DAA mode restored auto" for m in h.sent("STATUSTEXT"))
+
+
+def test_copter_setpoints_stream_until_the_mode_change_is_accepted(policy):
+    """No ACK yet: velocity setpoints go on at the resume course (ArduCopter brakes ~3 s after the last)."""
+    h = Harness(policy, HEAD_ON, answer=False)
+    h.run(60.0)
+    released_at = next(i for i, m in enumerate(h.link.sent_messages) if m.get_type() == "STATUSTEXT"
+                       and m.text.startswith("DAA released"))  # fmt: skip
+    after = h.link.sent_messages[released_at:]
+    resumes = [m for m in after if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert len(resumes) >= 5 and {round(heading_deg(m)) for m in resumes} == {90}
+    h.send(h.vehicle.ack(176, 0))  # LOITER accepted: setpoints stop
+    before = len(h.sent("SET_POSITION_TARGET_LOCAL_NED"))
+    h.run(3.0)
+    assert len(h.sent("SET_POSITION_TARGET_LOCAL_NED")) == before
+
+
+def test_plane_cancel_denied_then_back_to_auto(policy):
+    """ArduPlane 4.5.7 denies HEADING_TYPE_DEFAULT: the mode held before (AUTO) is restored."""
+    h = Harness(policy, HEAD_ON, setpoint_mode="plane", set_guided_mode=True, answer=False)
+    h.vehicle_mode = PLANE_AUTO
+    h.send(h.vehicle.heartbeat(PLANE_AUTO))
+    h.run(1.0)
+    assert [int(m.param2) for m in h.sent("COMMAND_LONG") if m.command == 176] == [15]  # GUIDED
+    h.vehicle_mode = (1, 15)
+    for _ in range(900):
+        h.step()
+        cancels = [m for m in h.sent("COMMAND_INT") if m.param1 == 2]
+        if cancels:
+            break
+    assert cancels, "no HEADING_TYPE_DEFAULT"
+    h.send(h.vehicle.ack(43002, 2))  # DENIED
+    modes = [int(m.param2) for m in h.sent("COMMAND_LONG") if m.command == 176]
+    assert modes == [15, 10]
+    h.send(h.vehicle.ack(176, 0))
+    assert h.service.counters["handback.mode_restored"] == 1
+    assert h.service.counters["ack.43002.DENIED"] == 1
+
+
+def test_plane_cancel_accepted_in_guided_needs_no_mode_change(policy):
+    h = Harness(policy, HEAD_ON, setpoint_mode="plane", answer=False)
+    for _ in range(900):
+        h.step()
+        if [m for m in h.sent("COMMAND_INT") if m.param1 == 2]:
+            break
+    h.send(h.vehicle.ack(43002, 0))
+    assert h.service.counters["handback.cancelled"] == 1
+    assert not [m for m in h.sent("COMMAND_LONG") if m.command == 176]
+
+
+def test_speed_command_is_the_intended_speed_not_the_current_one(policy):
+    """A vehicle that slows down in the turn is not told to keep the slower speed."""
+    h = Harness(policy, HEAD_ON)
+    h.run(2.0)
+    h.own_velocity = h.own_velocity * 0.7  # it slowed in the turn
+    h.run(3.0)
+    speeds = {round(math.hypot(m.vx, m.vy), 2) for m in h.sent("SET_POSITION_TARGET_LOCAL_NED")}
+    assert speeds == {12.0}
+
+
+def test_the_plane_lateral_acceleration_comes_from_the_autopilot_roll_limit(policy):
+    h = Harness(policy, HEAD_ON, setpoint_mode="plane", answer=False)
+    requested = {m.param_id for m in h.sent("PARAM_REQUEST_READ")}
+    assert requested == {"ROLL_LIMIT_DEG", "LIM_ROLL_CD"}
+    value = h.vehicle.autopilot.param_value_encode(b"ROLL_LIMIT_DEG", 30.0, 9, 1, 0)
+    h.send(value.pack(h.vehicle.autopilot))
+    h.run(2.0)
+    accel = {round(m.param3, 3) for m in h.sent("COMMAND_INT") if m.param1 == 0}
+    assert accel == {round(9.80665 * math.tan(math.radians(30.0)), 3)}
+
+
+def test_the_lateral_acceleration_setting_wins(policy):
+    h = Harness(policy, HEAD_ON, setpoint_mode="plane", plane_turn_accel_mps2=4.0, answer=False)
+    h.run(2.0)
+    assert {m.param3 for m in h.sent("COMMAND_INT")} == {4.0}
+
+
+def test_the_autopilot_statustext_is_kept_in_the_decision_log(policy, tmp_path):
+    import json
+
+    log = tmp_path / "d.jsonl"
+    h = Harness(policy, HEAD_ON, decision_log=log)
+    text = h.vehicle.autopilot.statustext_encode(4, b"EKF variance")
+    h.send(text.pack(h.vehicle.autopilot))
+    h.run(1.0)
+    h.service.shutdown()
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    assert {"event": "autopilot_statustext", "severity": 4, "text": "EKF variance"}.items() <= next(
+        r for r in records if r["event"] == "autopilot_statustext"
+    ).items()
+
+
+def test_streams_are_requested_from_the_autopilot(policy):
+    h = Harness(policy, [], answer=False)
+    requests = [m for m in h.sent("COMMAND_LONG") if m.command == 511]
+    ids = {int(m.param1): m.param2 for m in requests}
+    assert ids[33] == 100_000 and 246 in ids and 42 in ids  # GLOBAL_POSITION_INT 10 Hz, ADS-B, mission
+    h.run(10.0)
+    again = [m for m in h.sent("COMMAND_LONG") if m.command == 511]
+    assert len(again) == 3 * len(requests)  # unanswered: asked three times, then no more
+    assert np.all([m.target_system == 1 for m in again])
