@@ -104,7 +104,12 @@ CASES = {
     "service truncated weights": ("process", "daa-service", ["--policy", "truncated"], "match the SHA-256"),
     "service garbage weights": ("main", "daa-service", ["--policy", "garbage"], "weights do not fit the"),
     "service other spec": ("main", "daa-service", ["--policy", "other_spec"], "3 intruders) builds 16"),
-    "service wrong layers": ("main", "daa-service", ["--policy", "wrong_layers"], "size mismatch for body.0"),
+    "service wrong layers": (
+        "main",
+        "daa-service",
+        ["--policy", "wrong_layers"],
+        "tensor body.0.weight has shape",
+    ),
     "service negative layer": ("main", "daa-service", ["--policy", "negative_layer"], "hidden_layers.0"),
     "service config types": ("process", "daa-service", ["--config", "service_types.toml"], "max_tracks:"),
     "service config values": ("main", "daa-service", ["--config", "service_values.toml"], "ownship_stale"),
