@@ -15,7 +15,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_service_udp import fly_head_on
+
+from tests.support.head_on import fly_head_on
 
 ROOT = Path(__file__).resolve().parents[1]
 HEAVY = ("torch", "gymnasium", "numba", "matplotlib", "tqdm", "sim")
@@ -75,7 +76,9 @@ def test_pip_install_gives_the_runtime_without_torch(lean_venv):
 
 
 @pytest.mark.timeout(1200)
-def test_the_lean_service_flies_a_head_on_over_udp_with_its_installed_default_policy(lean_venv, tmp_path):
-    stderr = fly_head_on([str(lean_venv / "bin" / "daa-service")], tmp_path)
+def test_the_lean_service_flies_a_head_on_over_udp_with_its_installed_default_policy(
+    lean_venv, tmp_path, spawn, udp_port
+):
+    stderr = fly_head_on([str(lean_venv / "bin" / "daa-service")], tmp_path, spawn, udp_port())
     started = next(json.loads(line) for line in stderr.splitlines() if '"event": "started"' in line)
     assert Path(started["policy"]) == lean_venv / "share" / "daa-service" / "policies" / "general"

@@ -5,10 +5,11 @@ import math
 
 import numpy as np
 import pytest
-from test_service import HEAD_ON, Harness, fixed_action_policy
 
 from daa_service.monitor import EnvelopeMonitor, FallbackReason, HeadingBandsResolver
 from daa_service.policy import Envelope, load_policy
+from tests.support.harness import HEAD_ON, Harness
+from tests.support.policies import fixed_action_policy
 
 ENVELOPE = Envelope(
     ownship_speed_mps=(10.0, 15.0),

@@ -4,7 +4,9 @@ import math
 
 import numpy as np
 import pytest
-from test_service import HEAD_ON, Harness, fixed_action_policy, heading_deg
+
+from tests.support.harness import HEAD_ON, Harness, heading_deg
+from tests.support.policies import fixed_action_policy
 
 COPTER_AUTO = (2, 3)
 PLANE_AUTO = (1, 10)
