@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
+import signal
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -124,6 +126,33 @@ def targets(summary: dict) -> dict:
     return met
 
 
+COLUMNS = (
+    "vehicle", "geometry", "runs", "losses < 50 m", "NMACs", "min range: min / median (m)",
+    "unequipped: losses / runs", "AUTO ≤ 2 s after release", "next waypoint reached",
+    "reaction: median / p95 (s)", "loopback − SITL: median / max abs (m)", "same verdict",
+)  # fmt: skip
+
+
+def markdown(summary: dict) -> str:
+    """The figures as a Markdown table, one row per vehicle and geometry."""
+    rows = [COLUMNS, ("---",) * len(COLUMNS)]
+    for vehicle, geometries in summary.items():
+        for geometry, c in geometries.items():
+            failed = f" (+{len(c['failed_runs'])} failed)" if c["failed_runs"] else ""
+            ranges, reaction, twins = c["min_range_m"], c["reaction_s"], c["parity"]
+            rows.append((
+                vehicle, geometry, f"{c['runs']}{failed}", c["losses"], c["nmacs"],
+                f"{ranges.get('min')} / {ranges.get('median')}",
+                f"{c['baseline']['losses']} / {c['baseline']['runs']}",
+                f"{c['resumed_within_2s']} / {c['released']}",
+                f"{c['reached_next_waypoint']} / {c['released']}",
+                f"{reaction.get('median')} / {reaction.get('p95')}",
+                f"{twins['loopback_minus_sitl_m'].get('median')} / {twins['abs_difference_m'].get('max')}",
+                f"{twins['same_verdict']} / {twins['twins']}",
+            ))  # fmt: skip
+    return "".join("| " + " | ".join(str(v) for v in row) + " |\n" for row in rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--vehicles", default="copter,plane")
@@ -134,15 +163,52 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--speedup", type=float, default=8.0)
     parser.add_argument("--no-twins", action="store_true", help="skip the loopback twins")
     parser.add_argument("--out", type=Path, help="write every run's result here (JSON)")
+    parser.add_argument("--service-command", help="how to start the service (default: this checkout's)")
+    parser.add_argument(
+        "--summarise",
+        type=Path,
+        nargs="+",
+        help="summarise the runs of earlier --out files instead of flying",
+    )
+    parser.add_argument("--markdown", type=Path, help="also write the figures as a Markdown table here")
     args = parser.parse_args(argv)
+    if args.summarise:
+        runs = [run for path in args.summarise for run in json.loads(path.read_text())["runs"]]
+        vehicles = sorted({r["vehicle"] for r in runs}, key=["copter", "plane"].index)
+        geometries = [g for g in GEOMETRIES if any(r["encounter"] == g for r in runs)]
+        summary = {
+            v: {
+                g: summarise([r for r in runs if r["vehicle"] == v and r["encounter"] == g])
+                for g in geometries
+            }
+            for v in vehicles
+        }
+        report = {
+            "benchmark": "sitl_encounters",
+            "from": [str(p) for p in args.summarise],
+            "summary": summary,
+            "targets_met": targets(summary),
+            "machine": machine_info(),
+        }
+        if args.markdown is not None:
+            args.markdown.write_text(markdown(summary))
+        print(json.dumps(report, indent=2))
+        return 0
     missing = processes.missing_binaries(processes.sitl_dir())
     if missing:
         print(f"sitl_encounters: ArduPilot SITL absent ({', '.join(missing)})", file=sys.stderr)
         return 2
     vehicles, geometries = args.vehicles.split(","), args.geometries.split(",")
+    command = tuple(shlex.split(args.service_command)) if args.service_command else processes.SERVICE_COMMAND
     configs = [
         EncounterConfig(
-            vehicle=v, kind=g, seed=s, service=service, speedup=args.speedup, wall_timeout_s=600.0
+            vehicle=v,
+            kind=g,
+            seed=s,
+            service=service,
+            speedup=args.speedup,
+            wall_timeout_s=600.0,
+            service_command=command,
         )
         for s in range(args.seeds)
         for v in vehicles
@@ -150,8 +216,16 @@ def main(argv: list[str] | None = None) -> int:
         for service in ((True, False) if s < args.baseline_seeds else (True,))
     ]
     started = time.monotonic()
-    with ThreadPoolExecutor(args.parallel) as pool:
+    signal.signal(signal.SIGTERM, _interrupt)
+    pool = ThreadPoolExecutor(args.parallel)
+    try:
         runs = list(pool.map(lambda c: fly(c, not args.no_twins), configs))
+    except KeyboardInterrupt:
+        processes.stop_all()  # the runs then fail fast and no new one starts
+        print("sitl_encounters: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
     summary = {
         v: {g: summarise([r for r in runs if r["vehicle"] == v and r["encounter"] == g]) for g in geometries}
         for v in vehicles
@@ -163,6 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         "speedup": args.speedup,
         "parallel": args.parallel,
         "service_args": list(DEFAULT_SERVICE_ARGS),
+        "service_command": list(command),
         "wall_s": round(time.monotonic() - started, 1),
         "summary": summary,
         "targets_met": targets(summary),
@@ -170,8 +245,14 @@ def main(argv: list[str] | None = None) -> int:
     }
     if args.out is not None:
         args.out.write_text(json.dumps({"report": report, "runs": runs}, indent=1) + "\n")
+    if args.markdown is not None:
+        args.markdown.write_text(markdown(summary))
     print(json.dumps(report, indent=2))
     return 0
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 if __name__ == "__main__":

@@ -9,14 +9,10 @@ and then avoids a head-on encounter flown by daa-sim.
 from __future__ import annotations
 
 import itertools
-import json
 import math
 import os
 import socket
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import pytest
 import torch
@@ -36,12 +32,11 @@ from daa_service.settings import ServiceSettings
 from sim.loopback.runner import LoopbackConfig, LoopbackRun
 from sim.loopback.world import select_encounter
 from sim.scenarios import make_scenario
+from tests.support.flights import service_events, start_service
 from tests.support.hostile import KINDS, HostileFrames
 from tests.support.policies import shipped_policy
 from tests.support.vehicle import ADSB_ALL_VALID, ScriptedVehicle
 
-ROOT = Path(__file__).resolve().parents[1]
-POLICY = ROOT / "policies" / "head-on"
 torch.set_num_threads(1)
 
 u8, u16, i16 = st.integers(0, 2**8 - 1), st.integers(0, 2**16 - 1), st.integers(-(2**15), 2**15 - 1)
@@ -80,23 +75,21 @@ def _parsed(message) -> object:
 
 
 def _policy():
-    shipped_policy("head-on")
-    return load_policy(POLICY)
+    return load_policy(shipped_policy("head-on"))
 
 
-ACCEPTED: list[str] = []
+def _decode_adsb(fields: tuple, now_s: float) -> tuple[TrafficReport | None, Decoder]:
+    decoder = Decoder(own_icao=0xABCDEF)
+    return decoder.decode(_parsed(mavlink2.MAVLink_adsb_vehicle_message(*fields)), now_s), decoder
 
 
 @settings(max_examples=300, deadline=None)
 @given(ADSB_FIELDS, st.floats(0.0, 1e6))
 def test_any_adsb_vehicle_decodes_to_a_sane_report_or_a_counted_drop(fields, now_s):
-    decoder = Decoder(own_icao=0xABCDEF)
-    report = decoder.decode(_parsed(mavlink2.MAVLink_adsb_vehicle_message(*fields)), now_s)
+    report, decoder = _decode_adsb(fields, now_s)
     if report is None:
         assert sum(decoder.dropped.values()) == 1
-        ACCEPTED.append("dropped")
         return
-    ACCEPTED.append("accepted")
     assert isinstance(report, TrafficReport) and report.id != 0xABCDEF
     values = [report.time_s, report.lat_deg, report.lon_deg, report.v_east_mps, report.v_north_mps]
     assert all(math.isfinite(v) for v in values) and math.isfinite(report.v_up_mps)
@@ -106,11 +99,17 @@ def test_any_adsb_vehicle_decodes_to_a_sane_report_or_a_counted_drop(fields, now
     assert report.alt_m is None or -1000.0 <= report.alt_m <= 30_000.0
 
 
-def test_the_adsb_property_test_saw_both_outcomes():
-    """Guards the strategies above: a property test that never accepts a report tests little."""
-    if not ACCEPTED:
-        pytest.skip("reads what the property test above recorded; run the module")
-    assert ACCEPTED.count("accepted") > 30 and ACCEPTED.count("dropped") > 30, ACCEPTED.count("accepted")
+def test_the_adsb_strategy_makes_reports_of_both_outcomes():
+    """Guards the strategy above: a property test that never accepts (or never drops) tests little."""
+    accepted: list[bool] = []
+
+    @settings(max_examples=300, deadline=None, derandomize=True, database=None)
+    @given(ADSB_FIELDS, st.floats(0.0, 1e6))
+    def decode(fields, now_s):
+        accepted.append(_decode_adsb(fields, now_s)[0] is not None)
+
+    decode()
+    assert accepted.count(True) > 30 and accepted.count(False) > 30, accepted.count(True)
 
 
 @settings(max_examples=200, deadline=None)
@@ -144,16 +143,23 @@ def policy():
     return _policy()
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(st.lists(st.binary(min_size=1, max_size=400), min_size=1, max_size=8))
-def test_arbitrary_bytes_never_reach_a_handler_error(policy, datagrams):
+ARBITRARY_BYTES = st.binary(min_size=1, max_size=400).flatmap(
+    lambda data: st.sampled_from([data, b"\xfd" + data])
+)
+"""Any bytes, also behind a MAVLink 2 start byte so that the parser reads on."""
+HOSTILE_FRAMES = HostileFrames(seed=0).strategy().map(lambda kind_frame: kind_frame[1])
+"""Every kind of :class:`HostileFrames`, drawn (and shrunk) by hypothesis."""
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.one_of(ARBITRARY_BYTES, HOSTILE_FRAMES), min_size=1, max_size=16))
+def test_arbitrary_and_hostile_datagrams_never_reach_a_handler_error(policy, datagrams):
     link = MemoryLink()
     service = Service(ServiceSettings(), policy, link, clock=lambda: 0.0)
     vehicle = ScriptedVehicle()
     link.inject(vehicle.heartbeat())
     link.inject(vehicle.position(10.0, 47.0, 8.0, 500.0, 12.0, 0.0))
     for data in datagrams:
-        link.inject(b"\xfd" + data)
         link.inject(data)
     for message in link.recv(0.0):
         service.handle(message)
@@ -218,25 +224,11 @@ def _rss_kib(pid: int) -> int:
         return next(int(line.split()[1]) for line in status if line.startswith("VmRSS:"))
 
 
-def _stopped_stats(log_file: Path) -> dict:
-    for line in log_file.read_text().splitlines():
-        record = json.loads(line)
-        if record["event"] == "stopped":
-            return record
-    raise AssertionError("no 'stopped' log line")
-
-
 @pytest.mark.timeout(120)
 def test_fuzzed_over_udp_the_service_lives_keeps_its_heartbeat_and_avoids(spawn, udp_port, tmp_path):
-    _policy()
     port = udp_port()
     log_file = tmp_path / "service.log"
-    with log_file.open("w") as stderr:
-        service = spawn(
-            [sys.executable, "-m", "daa_service", "--mavlink", f"udp:127.0.0.1:{port}",
-             "--policy", str(POLICY), "--log-format", "json"],
-            stdout=subprocess.DEVNULL, stderr=stderr,
-        )  # fmt: skip
+    service = start_service(spawn, port, shipped_policy("head-on"), log_file)
     peer = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
     vehicle = ScriptedVehicle()
     deadline = time.monotonic() + 60
@@ -277,6 +269,6 @@ def test_fuzzed_over_udp_the_service_lives_keeps_its_heartbeat_and_avoids(spawn,
 
     service.terminate()
     assert service.wait(20) == 0
-    stopped = _stopped_stats(log_file)
+    [stopped] = [event for event in service_events(log_file) if event["event"] == "stopped"]
     assert "handler_error" not in stopped["counters"]
     assert stopped["dropped"]["BAD_DATA"] > 1000 and stopped["dropped"]["UNKNOWN"] > 0
