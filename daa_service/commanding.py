@@ -187,7 +187,13 @@ class Commander:
         self._guided_due_s = vehicle_time_s + autopilot.setpoints_before_guided_s
 
     def command(self, setpoint: Setpoint, vehicle_time_s: float, time_boot_ms: int) -> None:
-        self._send(self.actuator.command(setpoint, time_boot_ms), "setpoints")
+        """Send ``setpoint`` (and, for a plane, its altitude when that changed)."""
+        actuator = self.actuator
+        self._send(actuator.command(setpoint, time_boot_ms), "setpoints")
+        previous = self.last_setpoint
+        altitude = actuator.altitude(setpoint, setpoint.vertical_speed_mps or 1.0)
+        if altitude is not None and (previous is None or previous.altitude_m != setpoint.altitude_m):
+            self._send(altitude, "altitude_setpoints")
         self.last_setpoint, self.last_setpoint_time_s = setpoint, vehicle_time_s
         if self._guided_due_s is not None and vehicle_time_s >= self._guided_due_s - 1e-9:
             self._guided_due_s = None

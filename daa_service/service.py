@@ -71,8 +71,6 @@ MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
 _EPS = 1e-9
-DEFAULT_PROTECTED_RADIUS_M = 50.0
-"""The resolver's protected radius when there is no policy envelope to take it from (the paper's)."""
 NO_POLICY_DT_S = 1.0
 
 
@@ -115,8 +113,7 @@ class Service:
         self.decider = Decider(policy) if policy is not None else None
         self.dt_s = policy.metadata.dt_s if policy is not None else NO_POLICY_DT_S
         envelope = policy.metadata.envelope if policy is not None else None
-        radius = envelope.protected_radius_m if envelope is not None else DEFAULT_PROTECTED_RADIUS_M
-        self.resolver = HeadingBandsResolver(s.horizon_s, radius)
+        self.resolver = HeadingBandsResolver(s.horizon_s, s.volume.horizontal_m)
         self.monitor = EnvelopeMonitor(envelope, self.resolver, s.monitor_late_s)
         self.collisions = CollisionReporter(s.collision_period_s, s.collision_linger_s)
         self.decision_log = DecisionLog(s.decision_log)
@@ -132,6 +129,8 @@ class Service:
         self._intended_course = 0.0
         self._intended_speed = 0.0
         self._commanded_heading = 0.0
+        self._commanded_climb_mps = 0.0
+        self._commanded_altitude_m: float | None = None
         self._decision_step: int | None = None
         self._fallback: FallbackReason | None = None
         self._errors_logged: set[str] = set()
@@ -230,6 +229,7 @@ class Service:
     def _engage(self, own: OwnshipState) -> None:
         self._intended_course = self._commanded_heading = own.course_rad
         self._intended_speed = own.ground_speed_mps
+        self._commanded_climb_mps, self._commanded_altitude_m = 0.0, None
         self._decision_step = None
         self._fallback = None
         alerts = self.alerts
@@ -325,9 +325,16 @@ class Service:
                 step = float(wrap_angle_rad(target - self._commanded_heading))
                 heading = heading_command(own.course_rad, self._commanded_heading, step, lead)
             self._commanded_heading = heading
+            self._climb(own, decision.climb_mps if reason is None else 0.0)
             self.counters["decisions"] += 1
             self._report_fallback(reason)
-        setpoint = Setpoint(self.commander.actuator.mode, self._commanded_heading, self._intended_speed)
+        setpoint = Setpoint(
+            self.commander.actuator.mode,
+            self._commanded_heading,
+            self._intended_speed,
+            self._commanded_climb_mps,
+            self._commanded_altitude_m,
+        )
         self._send_setpoint(setpoint, own.time_s)
         if self.decision_log.enabled:
             record = decision_record(own, projection, alerts, decision, setpoint, self._intended_course)
@@ -359,6 +366,13 @@ class Service:
         if kind not in self._errors_logged:
             self._errors_logged.add(kind)
             self.log.error(event, error=repr(error))
+
+    def _climb(self, own: OwnshipState, climb_mps: float) -> None:
+        """A vertical resolution: the vertical speed, and the altitude it leads to over one decision."""
+        self._commanded_climb_mps = climb_mps
+        if climb_mps or self._commanded_altitude_m is not None:
+            start = own.alt_m if self._commanded_altitude_m is None else self._commanded_altitude_m
+            self._commanded_altitude_m = start + climb_mps * self.dt_s
 
     # ---- output -------------------------------------------------------------------------
 

@@ -21,6 +21,7 @@ from safetensors.numpy import load_file, save_file
 
 from daa_service.core.actions import ActionSet
 from daa_service.core.observation import OBSERVATION_CODE_VERSION, ObservationSpec
+from daa_service.core.protection import PAPER, ProtectedVolume
 from daa_service.core.validation import describe_validation_error, read_json_object
 from daa_service.policy.spec import NetworkSpec, NumpyNetwork, WeightsMismatch
 
@@ -48,14 +49,17 @@ class Envelope(BaseModel):
     dt_s: float = Field(gt=0, description="Decision period.")
 
     @classmethod
-    def from_scenario(cls, scenario: dict[str, Any], dt_s: float) -> Envelope | None:
+    def from_scenario(
+        cls, scenario: dict[str, Any], protection: ProtectedVolume, dt_s: float
+    ) -> Envelope | None:
         """The envelope of a training scenario as ``sim`` records it; None if it does not say."""
         try:
             return cls(
                 ownship_speed_mps=tuple(scenario["ownship_speed_mps"]),
                 intruder_speed_mps=tuple(scenario["intruder_speed_mps"]),
                 max_intruders=int(scenario.get("max_intruders_k", 1)),
-                protected_radius_m=float(scenario["collision_distance_m"]),
+                protected_radius_m=protection.horizontal_m,
+                vertical_limit_m=protection.vertical_m,
                 dt_s=dt_s,
             )
         except (KeyError, TypeError, ValueError):
@@ -71,6 +75,9 @@ class PolicyMetadata(BaseModel):
     observation: ObservationSpec
     actions: ActionSet = ActionSet()
     dt_s: float = Field(gt=0, description="Policy time step: one decision per dt_s seconds.")
+    protection: ProtectedVolume = Field(
+        default=PAPER, description="The protected volume the policy was trained to keep clear of."
+    )
     network: NetworkSpec
     scenario: dict[str, Any] = Field(default_factory=dict, description="Training scenario.")
     training: dict[str, Any] = Field(default_factory=dict, description="Training configuration.")
@@ -83,7 +90,7 @@ class PolicyMetadata(BaseModel):
     @model_validator(mode="after")
     def _declare_envelope(self) -> PolicyMetadata:
         if self.envelope is None:
-            self.envelope = Envelope.from_scenario(self.scenario, self.dt_s)
+            self.envelope = Envelope.from_scenario(self.scenario, self.protection, self.dt_s)
         return self
 
 

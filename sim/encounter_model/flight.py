@@ -126,6 +126,28 @@ class _View:
         return self._flight.own_z
 
     @property
+    def protection(self):
+        """The chosen volume, which the 3-D baselines (geometric, oracle) judge separation on."""
+        return self._flight.volume
+
+    @property
+    def own_vertical(self) -> np.ndarray:
+        return np.stack([self._flight.own_z, self._flight.own_vz], axis=-1)
+
+    @property
+    def intended_z(self) -> np.ndarray:
+        return self._flight.mission_z
+
+    @property
+    def intruder_vertical(self) -> np.ndarray:
+        position, velocity, _ = self.traffic()
+        return np.stack([position[..., 2], velocity[..., 2]], axis=-1)
+
+    @property
+    def level_off_z(self) -> np.ndarray:
+        return np.full(self._sim.present.shape, np.nan)  # the trajectory's next second is its velocity
+
+    @property
     def volume(self) -> Cylinder:
         return self._flight.volume
 
@@ -159,6 +181,9 @@ class _View:
             intruder_position=position[..., :2],
             intruder_velocity=velocity[..., :2],
             present=present,
+            own_vertical=self.own_vertical,
+            intruder_vertical=np.stack([position[..., 2], velocity[..., 2]], axis=-1),
+            intended_z=self._flight.mission_z,
         )
 
 

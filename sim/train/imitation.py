@@ -35,11 +35,12 @@ from tqdm import tqdm
 
 from daa_service.core.actions import ActionSet
 from daa_service.core.observation import ObservationSpec
+from daa_service.core.protection import ProtectedVolume
 from daa_service.policy.network import NetworkSpec, QNetwork
 from sim.controllers import ReplanningOracle
 from sim.evaluate import Outcomes, rollout
 from sim.scenarios import Encounters, Scenario
-from sim.simulator import EncounterSimulator, RewardConfig
+from sim.simulator import EncounterSimulator, RewardConfig, default_protection
 from sim.train.config import ImitationConfig, TrainConfig
 from sim.train.report import EpisodeMetrics, RunRecord, TrainResult, start_run, track_positions
 
@@ -67,6 +68,7 @@ class _Job:
     encounters: Encounters
     network: NetworkSpec | None  # None: the teacher flies
     weights: dict | None
+    protection: ProtectedVolume | None = None  # None: the scenario's collision distance
 
 
 class _LabellingController:
@@ -77,7 +79,8 @@ class _LabellingController:
 
     def __init__(self, job: _Job) -> None:
         self.job = job
-        self.teacher = ReplanningOracle(job.imitation.clearance_m)
+        volume = job.protection or default_protection(job.scenario)
+        self.teacher = ReplanningOracle(job.imitation.clearance_m / volume.horizontal_m)
         self.network = None
         if job.network is not None:
             self.network = QNetwork(job.network)
@@ -93,7 +96,9 @@ class _LabellingController:
         live = np.nonzero(~sim.done)[0]
         picture = sim.picture().take(live)
         observation = self.job.observation.build(picture)
-        label = self.teacher.actions_for(picture, sim.actions, sim.scenario.dt_s)
+        label = self.teacher.actions_for(
+            picture, sim.actions, sim.scenario.dt_s, sim.protection, sim.level_off_z[live]
+        )
         self.observations.append(observation)
         self.labels.append(label)
         action = np.full(sim.num_encounters, sim.actions.no_turn_index, dtype=np.int64)
@@ -118,7 +123,7 @@ def fly_and_label(job: _Job) -> _Flights:
 
     outcomes = rollout(
         controller, job.scenario, job.encounters, job.actions, job.imitation.recovery_s,
-        on_step=record, reward=job.reward,
+        on_step=record, reward=job.reward, protection=job.protection,
     )  # fmt: skip
     return _Flights(
         np.concatenate(controller.observations),
@@ -198,6 +203,7 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
                 encounters.take(chunk),
                 None if by_teacher else spec,
                 None if by_teacher else network.state_dict(),
+                config.volume,
             )
             for chunk in _chunks(len(encounters), imitation.workers)
         ]
