@@ -124,7 +124,7 @@ def as_policy(
         training=training or {},
         evaluation=evaluation or {},
     )
-    return Policy(network, metadata)
+    return Policy.from_network(network, metadata)
 
 
 class RunRecord:
