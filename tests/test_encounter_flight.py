@@ -245,3 +245,25 @@ def test_the_trajectory_oracle_avoids_a_turning_intruder_it_sees_coming():
     assert out.alerted[0]
     with pytest.raises(RuntimeError, match="truth"):
         fly(TrajectoryOracle(), encounters, NMAC, F3442, NMAC, truth=False)
+
+
+def test_vertical_actions_of_the_action_set_are_flown_and_judged():
+    """Climbing through the action set's vertical speeds leaves a level head-on intruder below."""
+    from daa_service.core.actions import ActionSet, VerticalActions
+
+    actions = ActionSet(vertical=VerticalActions())
+
+    class Climber(StraightController):
+        def __init__(self):
+            self.actions = actions
+
+        def act(self, sim):
+            climb = int(
+                np.flatnonzero((np.asarray(actions.turns_deg) == 0) & (np.asarray(actions.climbs_mps) > 0))[0]
+            )
+            return np.full(sim.num_encounters, climb, dtype=np.int64)
+
+    encounter = straight_encounter(0.0, 0.0)
+    out = fly(Climber(), encounter, NMAC, F3442, NMAC)
+    assert not out.nmac[0] and out.vertical_at_min_m[0] > NMAC.half_height_m and out.alerted[0]
+    assert fly(StraightController(), encounter, NMAC, F3442, NMAC).nmac[0]

@@ -7,9 +7,11 @@ simulator's compiled kernel stays what it is:
 * **trajectory following**: before each step every intruder's velocity is set to the displacement
   of its trajectory over the coming second, so the kernel's constant-velocity step lands it exactly
   on its next trajectory point (past the trajectory's end it flies on at its last velocity);
-* **altitude**: the ownship flies level at its mission altitude unless its controller also
-  commands a vertical rate (``vertical_rate_mps(view)``, as the AP_Avoidance baseline does), held
-  between ``floor_m`` and ``ceiling_m``;
+* **altitude**: the ownship flies level at its mission altitude unless its controller commands a
+  vertical rate: through the action set's vertical speeds (the simulator flies them, within the
+  set's floor and ceiling), or directly (``vertical_rate_mps(view)``, as the AP_Avoidance baseline
+  does), held between ``floor_m`` and ``ceiling_m``; the intruders' heights follow their
+  trajectories in the simulator's vertical state too;
 * **what the controllers see**: a view of the simulator whose traffic picture is the ADS-B
   tracker's (:mod:`sim.encounter_model.sensor`), or the truth without a sensor model, limited to
   intruders within ``vertical_filter_m`` (the service's 300 m altitude filter); the oracle always
@@ -258,7 +260,12 @@ class _Flight:
 
     def after_step(self) -> None:
         """Judge the second just flown, then set the intruders' velocities for the next one."""
-        self.own_z = np.clip(self.own_z + self.own_vz * self.sim.scenario.dt_s, self.floor_m, self.ceiling_m)
+        sim = self.sim
+        if sim.actions.vertical is not None:  # the simulator flew the action set's vertical speeds
+            self.own_z, self.own_vz = sim.own_vertical[:, 0].copy(), sim.own_vertical[:, 1].copy()
+        else:
+            self.own_z = np.clip(self.own_z + self.own_vz * sim.scenario.dt_s, self.floor_m, self.ceiling_m)
+            sim.own_vertical[:, 0], sim.own_vertical[:, 1] = self.own_z, self.own_vz
         rel_xy, rel_z = self.relative()
         for volume, flag in (
             (self.nmac_volume, self.nmac),
@@ -275,6 +282,7 @@ class _Flight:
         position, velocity = self._trajectory_at(self.step)
         sim.intruders[:, 0, 0], sim.intruders[:, 0, 2] = position[:, 0], position[:, 1]
         sim.intruders[:, 0, 1], sim.intruders[:, 0, 3] = velocity[:, 0], velocity[:, 1]
+        sim.intruder_vertical[:, 0, 0], sim.intruder_vertical[:, 0, 1] = position[:, 2], velocity[:, 2]
         self.last_rel_xy, self.last_rel_z = self.relative()
         if self.tracker is not None and self.sensor is not None:
             reported = position - velocity * self.sensor.latency_s
@@ -353,7 +361,9 @@ def fly(
     intruders = np.stack(
         [track[:, 0, 0], first_velocity[:, 0], track[:, 0, 1], first_velocity[:, 1]], axis=-1
     )[:, None, :]
-    loaded = Encounters(ownship, intruders, np.ones((n, 1), dtype=bool))
+    own_vertical = np.column_stack([encounters.own_position_m[:, 2], np.zeros(n)])
+    intruder_vertical = np.stack([track[:, 0, 2], first_velocity[:, 2]], axis=-1)[:, None, :]
+    loaded = Encounters(ownship, intruders, np.ones((n, 1), dtype=bool), own_vertical, intruder_vertical)
     flight = _Flight(
         encounters, volume, well_clear, nmac, sensor, np.random.default_rng(seed), floor_m, ceiling_m
     )
