@@ -23,6 +23,7 @@ from daa_service.mavlink_units import (
     cdeg_to_rad,
     cm_to_m,
     deg_e7_to_deg,
+    hpa_to_pressure_altitude_m,
     mm_to_m,
     ms_to_s,
 )
@@ -33,6 +34,8 @@ ADSB_VALID_ALTITUDE = 2
 ADSB_VALID_HEADING = 4
 ADSB_VALID_VELOCITY = 8
 ADSB_VERTICAL_VELOCITY_VALID = 128
+ADSB_ALTITUDE_TYPE_PRESSURE = 0  # ADSB_ALTITUDE_TYPE_PRESSURE_QNH; 1 is GEOMETRIC (GNSS)
+MIN_PRESSURE_HPA, MAX_PRESSURE_HPA = 100.0, 1100.0
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
@@ -140,6 +143,13 @@ class CommandAck:
 
 
 @dataclass(frozen=True, slots=True)
+class Pressure:
+    """SCALED_PRESSURE of the autopilot: the ownship's pressure altitude."""
+
+    pressure_altitude_m: float
+
+
+@dataclass(frozen=True, slots=True)
 class AutopilotText:
     """STATUSTEXT of the autopilot: kept in the decision log."""
 
@@ -161,8 +171,16 @@ class ParamValue:
 
 
 Decoded = (
-    TrafficReport | OwnshipFix | Attitude | VfrHud | Heartbeat | CommandAck | AutopilotText | MissionCurrent
+    TrafficReport
+    | OwnshipFix
+    | Attitude
+    | VfrHud
+    | Heartbeat
+    | CommandAck
+    | AutopilotText
+    | MissionCurrent
     | ParamValue
+    | Pressure
 )
 
 
@@ -189,6 +207,9 @@ class Decoder:
         self.cooperative_traffic = cooperative_traffic
         self.own_system = own_system
         self.autopilot_system: int | None = None
+        self.pressure_to_ownship_m: float | None = None
+        """Added to ADS-B pressure altitudes to compare them with the ownship's altitude: the ownship's
+        GLOBAL_POSITION_INT altitude minus its own pressure altitude; None: compared as they are."""
         self.dropped: Counter[str] = Counter()
         self._handlers = {
             "ADSB_VEHICLE": self._adsb_vehicle,
@@ -200,6 +221,7 @@ class Decoder:
             "STATUSTEXT": self._statustext,
             "MISSION_CURRENT": self._mission_current,
             "PARAM_VALUE": self._param_value,
+            "SCALED_PRESSURE": self._scaled_pressure,
         }
 
     def decode(self, message: Any, vehicle_time_s: float | None) -> Decoded | None:
@@ -241,6 +263,9 @@ class Decoder:
         if m.tslc > self.max_tslc_s:
             raise Rejected("stale")
         alt = _altitude(m.altitude) if flags & ADSB_VALID_ALTITUDE else None
+        offset = self.pressure_to_ownship_m
+        if alt is not None and offset is not None and m.altitude_type == ADSB_ALTITUDE_TYPE_PRESSURE:
+            alt += offset  # pressure against pressure: like with like
         v_up = cm_to_m(m.ver_velocity) if flags & ADSB_VERTICAL_VELOCITY_VALID else 0.0
         course = cdeg_to_rad(m.heading)
         callsign = m.callsign
@@ -304,6 +329,12 @@ class Decoder:
     def _command_ack(self, m: Any, _now_s: float | None) -> CommandAck:
         self._require_autopilot(m)
         return CommandAck(m.get_srcSystem(), m.command, m.result, getattr(m, "target_system", 0))
+
+    def _scaled_pressure(self, m: Any, _now_s: float | None) -> Pressure:
+        self._require_autopilot(m)
+        if not (math.isfinite(m.press_abs) and MIN_PRESSURE_HPA <= m.press_abs <= MAX_PRESSURE_HPA):
+            raise Rejected("pressure_range")
+        return Pressure(hpa_to_pressure_altitude_m(m.press_abs))
 
     def _statustext(self, m: Any, _now_s: float | None) -> AutopilotText:
         self._require_autopilot(m)

@@ -49,6 +49,15 @@ def rad_to_cdeg(value_rad: float) -> int:
     return round(math.degrees(value_rad % (2.0 * math.pi)) * 100.0) % 36000
 
 
+STANDARD_PRESSURE_HPA = 1013.25
+
+
+def hpa_to_pressure_altitude_m(pressure_hpa: float) -> float:
+    """Pressure altitude (m) of a static pressure (hPa): the ICAO standard atmosphere's troposphere,
+    referenced to 1013.25 hPa, as ADS-B barometric altitude is."""
+    return 44330.77 * (1.0 - (pressure_hpa / STANDARD_PRESSURE_HPA) ** 0.190263)
+
+
 def ms_to_s(value: int) -> float:
     return value * 1e-3
 

@@ -44,6 +44,7 @@ from daa_service.decode import (
     MissionCurrent,
     OwnshipFix,
     ParamValue,
+    Pressure,
     TrafficReport,
     VfrHud,
 )
@@ -72,6 +73,8 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
 _EPS = 1e-9
 NO_POLICY_DT_S = 1.0
+PRESSURE_STALE_S = 5.0
+"""The ownship's pressure altitude is used this long (wall time) after its last SCALED_PRESSURE."""
 
 
 class Service:
@@ -133,6 +136,7 @@ class Service:
         self._commanded_altitude_m: float | None = None
         self._decision_step: int | None = None
         self._fallback: FallbackReason | None = None
+        self._pressure: tuple[float, float] | None = None  # ownship pressure altitude, wall time
         self._errors_logged: set[str] = set()
 
     @property
@@ -174,6 +178,8 @@ class Service:
             self.commander.on_mission_item(value.sequence)
         elif isinstance(value, ParamValue):
             self.commander.on_param(value)
+        elif isinstance(value, Pressure):
+            self._pressure = (value.pressure_altitude_m, self.clock())
 
     def _on_heartbeat(self, heartbeat: Heartbeat) -> None:
         if not heartbeat.is_vehicle:
@@ -201,6 +207,7 @@ class Service:
             self.log.info("ownship_fresh", vehicle_time_s=now)
             self._status(MAV_SEVERITY_INFO, "DAA: ownship state fresh, resuming")
         own = self.ownship.fix(fix)
+        self._choose_altitude_reference(fix)
         projection = self.tracks.project(own)
         if self.tracks.newly_flagged:
             flagged = self.tracks.newly_flagged
@@ -223,6 +230,24 @@ class Service:
             self._send_setpoint(self.commander.last_setpoint, own.time_s)
         for report in self.collisions.due(now, self.alerts):  # after the setpoint: it is the urgent one
             self._send(report, "collision_reports")
+
+    def _choose_altitude_reference(self, fix: OwnshipFix) -> None:
+        """ADS-B pressure altitudes are compared with the ownship's own pressure altitude when the
+        autopilot reports it (SCALED_PRESSURE, fresh); else with its GNSS altitude, as they are."""
+        pressure = self._pressure
+        fresh = (
+            self.settings.altitude_reference == "auto"
+            and pressure is not None
+            and self.clock() - pressure[1] <= PRESSURE_STALE_S
+        )
+        self.decoder.pressure_to_ownship_m = fix.alt_m - pressure[0] if fresh else None
+
+    @property
+    def altitude_reference(self) -> str:
+        """How ADS-B pressure altitudes are compared now (the decision log says it)."""
+        if self.decoder.pressure_to_ownship_m is None:
+            return "gnss"
+        return "pressure"
 
     # ---- engagement ---------------------------------------------------------------------
 
@@ -340,6 +365,9 @@ class Service:
             record = decision_record(own, projection, alerts, decision, setpoint, self._intended_course)
             record["wall_s"] = round(self.clock() - self._start_wall, 4)
             record["phase"] = str(self.engagement.phase)
+            record["altitude_reference"] = self.altitude_reference
+            if self.decoder.pressure_to_ownship_m is not None:
+                record["pressure_to_ownship_m"] = round(self.decoder.pressure_to_ownship_m, 2)
             if alerts.worst is ThreatLevel.HIGH:
                 record["decided_by"] = "policy" if reason is None else "resolver"
                 if reason is not None:

@@ -112,6 +112,12 @@ class ServiceSettings(BaseSettings):
         default="exit",
         description="A policy that cannot be loaded: exit (code 2), or run with the fallback resolver alone.",
     )
+    altitude_reference: Literal["auto", "gnss"] = Field(
+        default="auto",
+        description="auto: ADS-B pressure altitudes are compared with the ownship's pressure altitude "
+        "(SCALED_PRESSURE) when the autopilot sends it, geometric ones with its GNSS altitude; gnss: "
+        "every ADS-B altitude with the GNSS altitude.",
+    )
     max_heading_lead_deg: float = Field(
         default=30.0,
         gt=0,
