@@ -7,7 +7,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from daa_service.core.actions import ActionSet
 from daa_service.core.observation import RelativePositionSpec
+from daa_service.core.protection import PAPER
 from daa_service.policy import Policy, PolicyMetadata, load_policy, save_policy
 from daa_service.policy.network import NetworkSpec, QNetwork
 
@@ -24,13 +26,18 @@ def shipped_policy(name: str) -> Path:
     return path
 
 
-def fixed_action_policy(directory: Path, action: int = RIGHT_TURN, spec=None) -> Policy:
+def fixed_action_policy(
+    directory: Path, action: int = RIGHT_TURN, spec=None, actions: ActionSet | None = None, protection=PAPER
+) -> Policy:
     """A policy whose Q-values always prefer ``action``: every weight zero, the bias decides."""
-    spec = spec or RelativePositionSpec()
-    network = QNetwork(NetworkSpec(input_size=spec.size, output_size=5, hidden_layers=(8,)))
+    spec, actions = spec or RelativePositionSpec(), actions or ActionSet()
+    network = QNetwork(NetworkSpec(input_size=spec.size, output_size=actions.size, hidden_layers=(8,)))
     with torch.no_grad():
         for parameter in network.parameters():
             parameter.zero_()
         network.head.bias[action] = 1.0
-    save_policy(directory, network, PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec))
+    metadata = PolicyMetadata(
+        observation=spec, actions=actions, dt_s=1.0, protection=protection, network=network.spec
+    )
+    save_policy(directory, network, metadata)
     return load_policy(directory)
