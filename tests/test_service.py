@@ -13,105 +13,16 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from daa_service.actuation import VELOCITY_YAW_TYPE_MASK
 from daa_service.core.observation import RelativePositionSpec, RelativeStateSpec
 from daa_service.geodesy import east_north_offset, offset_to_lat_lon
-from daa_service.link import MemoryLink
-from daa_service.service import Service
-from daa_service.settings import ServiceSettings
+from tests.support.harness import ALT, HEAD_ON, ICAO, LAT0, LON0, START_S, Harness, heading_deg
 from tests.support.policies import RIGHT_TURN, fixed_action_policy
-from tests.support.vehicle import COPTER_GUIDED, PLANE_GUIDED, ScriptedVehicle
+from tests.support.vehicle import PLANE_GUIDED, ScriptedVehicle
 
 torch.set_num_threads(1)
-LAT0, LON0, ALT = 47.0, 8.0, 100.0
-ICAO = 0xABC123
-START_S = 100.0  # vehicle time of the first tick
-
-
-class Harness:
-    """A scripted vehicle flying the service's velocity setpoints at once; time in 0.1 s ticks."""
-
-    def __init__(self, policy, intruders, own_velocity=(12.0, 0.0), wall_per_tick=0.1, **settings):
-        self.wall = 0.0
-        self.wall_per_tick = wall_per_tick
-        config = ServiceSettings(**settings)
-        self.link = MemoryLink(config.system_id, config.component_id)
-        self.service = Service(config, policy, self.link, clock=lambda: self.wall)
-        self.vehicle = ScriptedVehicle()
-        self.time_s = 0.0
-        self.own = np.zeros(2)
-        self.own_velocity = np.asarray(own_velocity, float)
-        self.intruders = [(np.asarray(p, float), np.asarray(v, float)) for p, v in intruders]
-        self.cursor = self.applied = 0
-        self.min_range = math.inf
-        self.send(
-            self.vehicle.heartbeat(
-                PLANE_GUIDED if settings.get("setpoint_mode") == "plane" else COPTER_GUIDED
-            )
-        )
-        self.time_s = START_S
-
-    def start(self):
-        """As the loopback does: one fix a tick early, so that the first ADS-B reports can be stamped."""
-        if self.service.vehicle_time_s is None:
-            earlier = self.own - self.own_velocity * 0.1
-            self.send(
-                self.vehicle.position(self.time_s - 0.1, *self.lat_lon(earlier), ALT, *self.own_velocity)
-            )
-
-    def send(self, frame):
-        self.link.inject(frame)
-        for message in self.link.recv(0.0):
-            self.service.handle(message)
-
-    def lat_lon(self, east_north):
-        lat, lon = offset_to_lat_lon(LAT0, LON0, east_north[0], east_north[1])
-        return float(lat), float(lon)
-
-    def step(self, feed=True):
-        """One tick: on whole seconds ADS-B (where the intruder was ``tslc`` = 1 s before the last
-        fix sent, the time the service stamps it with), then the ownship fix."""
-        self.start()
-        whole = abs(self.time_s - round(self.time_s)) < 1e-6
-        if feed and whole:
-            for index, (position, velocity) in enumerate(self.intruders):
-                then = position - velocity * 1.1
-                self.send(self.vehicle.adsb(ICAO + index, *self.lat_lon(then), ALT, *velocity))
-        if feed:
-            self.send(self.vehicle.position(self.time_s, *self.lat_lon(self.own), ALT, *self.own_velocity))
-        self.service.tick()
-        for message in self.link.sent_messages[self.applied :]:
-            if message.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
-                self.own_velocity = np.array([message.vy, message.vx])
-        self.applied = len(self.link.sent_messages)
-        self.own = self.own + self.own_velocity * 0.1
-        self.intruders = [(p + v * 0.1, v) for p, v in self.intruders]
-        self.min_range = min(
-            [self.min_range] + [float(np.linalg.norm(p - self.own)) for p, _ in self.intruders]
-        )
-        self.time_s = round(self.time_s + 0.1, 6)
-        self.wall += self.wall_per_tick
-
-    def run(self, seconds, feed=True):
-        for _ in range(round(seconds * 10)):
-            self.step(feed)
-
-    def new_messages(self):
-        messages = self.link.sent_messages[self.cursor :]
-        self.cursor = len(self.link.sent_messages)
-        return messages
-
-    def sent(self, kind):
-        return [m for m in self.link.sent_messages if m.get_type() == kind]
 
 
 @pytest.fixture
 def right_turner(tmp_path):
     return fixed_action_policy(tmp_path / "right")
-
-
-HEAD_ON = [((500.0, 0.0), (-13.0, 0.0))]
-
-
-def heading_deg(setpoint):
-    return math.degrees(math.atan2(setpoint.vy, setpoint.vx)) % 360.0
 
 
 def test_engage_setpoints_release(right_turner, tmp_path):
@@ -120,7 +31,10 @@ def test_engage_setpoints_release(right_turner, tmp_path):
     h.run(60.0)
     texts = [(m.severity, m.text) for m in h.sent("STATUSTEXT")]
     assert texts[0][0] == 4 and texts[0][1].startswith("DAA engaged")
-    assert texts[-1][0] == 6 and texts[-1][1].startswith("DAA released (clear): resuming 090")
+    assert texts[-2][0] == 6 and texts[-2][1].startswith("DAA released (clear): resuming 090")
+    # it was in GUIDED before: not left to brake when setpoints stop, but put in LOITER (mode 5)
+    assert texts[-1] == (6, "DAA fallback mode loiter")
+    assert h.vehicle_mode == (2, 5) and h.service.counters["handback.fallback"] == 1
     setpoints = h.sent("SET_POSITION_TARGET_LOCAL_NED")
     assert all(s.type_mask == VELOCITY_YAW_TYPE_MASK == 2503 for s in setpoints)
     assert all(
@@ -137,7 +51,13 @@ def test_engage_setpoints_release(right_turner, tmp_path):
     assert h.min_range > 100.0
     assert not h.service.engagement.engaged
     # setpoints at >= 2 Hz of vehicle time while engaged
-    records = [json.loads(line) for line in log.read_text().splitlines()]
+    logged = [json.loads(line) for line in log.read_text().splitlines()]
+    records = [r for r in logged if r["event"] == "decision"]
+    assert {r["event"] for r in logged} == {"decision", "command_ack", "handback"}
+    assert {(r["command"], r["result"]) for r in logged if r["event"] == "command_ack"} == {
+        (511, "ACCEPTED"),  # the streams asked for
+        (176, "ACCEPTED"),  # the hand-back's mode change
+    }
     engaged_span = records[-1]["vehicle_time_s"] - records[0]["vehicle_time_s"]
     assert len(setpoints) >= 2 * engaged_span
     decided = [r for r in records if "action" in r]
@@ -230,8 +150,11 @@ def test_ownship_stale_stops_setpoints_then_resumes(right_turner):
     h.run(3.0, feed=False)  # the ownship feed cut
     during = h.new_messages()
     assert not [m for m in during if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    critical = [m for m in during if m.get_type() == "STATUSTEXT" and m.severity == 2]
-    assert len(critical) == 1 and "stale" in critical[0].text
+    critical = [m.text for m in during if m.get_type() == "STATUSTEXT" and m.severity == 2]
+    assert critical[0] == "DAA: ownship state stale, not commanding"
+    # never silent: engaged and unable to command, it says so every second
+    # (stale after 1 s of the 3 s cut: reminders at 1 s intervals of the remaining ~2 s)
+    assert critical[1:] and set(critical[1:]) == {"DAA engaged, ownship stale: NOT commanding"}, critical
     assert h.service.stale
     h.run(1.0)
     after = h.new_messages()
@@ -242,7 +165,7 @@ def test_ownship_stale_stops_setpoints_then_resumes(right_turner):
 
 def test_plane_mode_change_heading_ack_refusal_and_cancel(tmp_path):
     policy = fixed_action_policy(tmp_path / "p")
-    h = Harness(policy, HEAD_ON, setpoint_mode="plane", release="cancel")
+    h = Harness(policy, HEAD_ON, setpoint_mode="plane", release="cancel", answer=False)
     h.run(2.0)
     commands = h.sent("COMMAND_INT")
     assert commands and all(
@@ -267,7 +190,8 @@ def test_yaw_mode_and_guided_mode_change(tmp_path):
     h.send(h.vehicle.heartbeat((2, 5)))  # copter in LOITER
     h.run(1.0)
     longs = h.sent("COMMAND_LONG")
-    assert longs[0].command == 176 and longs[0].param2 == 4  # DO_SET_MODE GUIDED, only because enabled
+    modes = [c for c in longs if c.command == 176]
+    assert modes[0].param2 == 4  # DO_SET_MODE GUIDED, only because enabled
     yaws = [c for c in longs if c.command == 115]
     assert yaws and yaws[0].param1 == pytest.approx(100.0) and yaws[0].param4 == 0  # absolute
 
@@ -325,7 +249,8 @@ def test_observation_equals_the_simulators(tmp_path):
         h.own = np.array([own[0], own[2]])
         h.intruders = [(np.asarray(p), np.asarray(v)) for p, v in intruders]
         h.step()
-        (record,) = [json.loads(line) for line in (tmp_path / f"{spec.kind}.jsonl").read_text().splitlines()]
+        lines = (tmp_path / f"{spec.kind}.jsonl").read_text().splitlines()
+        (record,) = [r for r in map(json.loads, lines) if r["event"] == "decision"]
         # MAVLink quantisation: positions to 1e-7 deg (~1 cm), velocities to 1 cm/s
         np.testing.assert_allclose(record["observation"], expected, atol=2e-4)
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from daa_service.core.observation import ObservationSpec
@@ -153,7 +154,7 @@ def _initial_weights(config: TrainConfig, observation: ObservationSpec, network:
         raise ConfigError(
             f"init_policy {config.init_policy}: its network or observation differs from the config's"
         )
-    return start.network.state_dict()
+    return {name: torch.from_numpy(value.copy()) for name, value in start.weights.items()}
 
 
 def default_track_episodes(config: TrainConfig) -> tuple[int, ...]:
