@@ -85,7 +85,11 @@ def test_paper_scenarios_avoid_match_in_process_and_collide_without_service(
 
         reference = in_process_outcome(policy, make_scenario(scenario), seed)
         assert reference["collision"] is False
-        assert abs(result["min_separation_m"] - reference["min_separation_m"]) <= PARITY_TOLERANCE_M
+        # Never worse than the policy in process by more than the parity bound. The service adds what
+        # the rollout has not (it holds the avoidance heading until the way back is clear; the
+        # envelope monitor), which may keep it farther away: on a head-on-crossing copter run, 77.9 m
+        # over MAVLink against 61.8 m in process.
+        assert result["min_separation_m"] >= reference["min_separation_m"] - PARITY_TOLERANCE_M, result
 
         unprotected = _fly(udp_port(), scenario, seed, vehicle, speedup=50.0, wait_for_service_s=0.0)
         assert not unprotected["service_heard"] and unprotected["collision"], unprotected

@@ -5,7 +5,6 @@ its ADS-B receiver, at five times real time, and flies the velocity setpoints it
 a 10°/s turn-rate limit. The service runs as a real process with the shipped head-on policy.
 """
 
-import math
 import os
 import signal
 import sys
@@ -17,16 +16,9 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
 
 from daa_service.geodesy import offset_to_lat_lon
-from tests.support.head_on import fly_head_on
+from tests.support.head_on import ALT, ICAO, LAT0, LON0, fly_head_on
 from tests.support.policies import fixed_action_policy, shipped_policy
 from tests.support.vehicle import ScriptedVehicle
-
-LAT0, LON0, ALT = -35.363261, 149.165230, 584.0
-ICAO = 0xC0FFEE
-SPEEDUP = 5.0
-TICK_S = 0.1
-TURN_RATE = math.radians(10.0)
-COLLISION_M = 50.0
 
 
 @pytest.mark.timeout(120)
