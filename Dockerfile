@@ -1,8 +1,12 @@
-# daa-service runtime image: CPU-only torch, the package, the shipped policies, a non-root user.
+# daa-service runtime image: the runtime alone (numpy inference, no torch), the shipped policies,
+# a non-root user. BASE_IMAGE: any Python 3.11 image with pip and venv (default python:3.11-slim;
+# a local one, e.g. made with debootstrap and imported, works the same).
 #   docker build -t daa-service .
+#   buildah bud --isolation chroot --storage-driver vfs --build-arg BASE_IMAGE=localhost/base -t daa-service .
 #   docker run --rm -p 14550:14550/udp daa-service            # listens on UDP 14550
 #   docker run --rm -p 14550:14550/udp daa-service --mavlink udp:0.0.0.0:14550 --policy /opt/daa/policies/head-on
-FROM python:3.11-slim
+ARG BASE_IMAGE=python:3.11-slim
+FROM ${BASE_IMAGE}
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
@@ -11,14 +15,15 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     VENV=/opt/venv \
     PATH=/opt/venv/bin:$PATH
 
-# The same install script CI runs through `make setup`; here torch comes from the CPU wheel index.
+# The same install script CI runs through `make setup`, with no extras: the runtime, no torch.
 WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY scripts/install.sh scripts/install.sh
 COPY daa_service daa_service
 COPY sim sim
+COPY policies policies
 RUN python -m venv "$VENV" \
- && TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu sh scripts/install.sh \
+ && sh scripts/install.sh \
  && rm -rf /src
 
 COPY policies /opt/daa/policies

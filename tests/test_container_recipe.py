@@ -32,12 +32,13 @@ def _all(name: str) -> list[str]:
 
 
 def test_dockerfile_installs_with_the_ci_script_and_ships_the_policies():
-    assert _all("FROM") == ["python:3.11-slim"]
+    assert _all("ARG") == ["BASE_IMAGE=python:3.11-slim"] and _all("FROM") == ["${BASE_IMAGE}"]
     runs = " ".join(_all("RUN"))
     assert "sh scripts/install.sh" in runs and "pip install" not in runs  # one install path for CI and image
+    assert "EXTRAS" not in runs and "TORCH" not in runs  # the runtime alone: no torch in the image
     copies = [args.split() for args in _all("COPY")]
     assert ["scripts/install.sh", "scripts/install.sh"] in copies
-    assert [parts[-1] for parts in copies if parts[:-1] == ["policies"]] == ["/opt/daa/policies"]
+    assert [parts[-1] for parts in copies if parts[:-1] == ["policies"]] == ["policies", "/opt/daa/policies"]
     env = " ".join(_all("ENV"))
     assert "DAA_POLICIES_DIR=/opt/daa/policies" in env
     ignored = {line.strip() for line in (ROOT / ".dockerignore").read_text().splitlines()}
