@@ -238,17 +238,44 @@ def save_comparison_plot(
     return path
 
 
+def _default_policy(args: argparse.Namespace, names: list[str], volume) -> None:
+    """Without ``--policy``, the policy controller flies the shipped policy for the volume."""
+    if "policy" in names and args.policy is None:
+        from daa_service.cli import StartupError, shipped_policy
+
+        try:
+            args.policy = shipped_policy(args.protection or volume.name)
+        except StartupError as error:
+            raise PolicyError(f"{error} (or choose --controller straight|geometric|oracle)") from None
+
+
+def load_checked_policy(args: argparse.Namespace, volume) -> Policy:
+    """``--policy``, refused if it was made for a smaller volume (unless ``--allow-smaller-policy``)."""
+    policy = load_policy(args.policy)
+    problem = smaller_volume_problem(policy.metadata.protection, volume)
+    if problem is not None and not args.allow_smaller_policy:
+        raise PolicyError(f"policy {args.policy}: {problem} (--allow-smaller-policy)")
+    return policy
+
+
 def _encounter_model_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int | None:
     """Hand ``--encounter-model`` runs and trajectory files to :mod:`sim.encounter_model.cli`."""
+    scenario = None
     if args.encounter_model is not None:
         if args.scenario is not None or args.encounters_file is not None:
             parser.error("--encounter-model samples its own encounters; drop --scenario/--encounters-file")
-        return encounter_model_cli.run(args, parser)
-    if args.encounters_file is not None:
+    elif args.encounters_file is not None:
         scenario = load_encounter_file(args.encounters_file)
-        if has_trajectories(scenario):
-            return encounter_model_cli.run(args, parser, scenario)
-    return None
+        if not has_trajectories(scenario):
+            return None
+    else:
+        return None
+    volume = resolve_protection(args.protection or encounter_model_cli.DEFAULT_PROTECTION)
+    names = args.compare or [args.controller]
+    _default_policy(args, names, volume)
+    if args.policy is not None and "policy" in names:
+        load_checked_policy(args, volume)
+    return encounter_model_cli.run(args, parser, scenario)
 
 
 def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -257,13 +284,7 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         return handled
     names = args.compare or [args.controller]
     volume = _protection(args)
-    if "policy" in names and args.policy is None:
-        from daa_service.cli import StartupError, shipped_policy
-
-        try:
-            args.policy = shipped_policy(args.protection or volume.name)
-        except StartupError as error:
-            raise PolicyError(f"{error} (or choose --controller straight|geometric|oracle)") from None
+    _default_policy(args, names, volume)
     if args.policy is not None and args.vertical is not None:
         parser.error("--vertical sets the action set of a run without a policy; a policy brings its own")
     if args.plot is not None and args.compare is None:
@@ -281,11 +302,8 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         actions = ActionSet(vertical=VerticalActions(speeds_mps=(-args.vertical, 0.0, args.vertical)))
     if args.policy is not None:
         torch.set_num_threads(args.threads)
-        policy = load_policy(args.policy)
+        policy = load_checked_policy(args, volume)
         actions = policy.actions
-        problem = smaller_volume_problem(policy.metadata.protection, volume)
-        if problem is not None and not args.allow_smaller_policy:
-            raise PolicyError(f"policy {args.policy}: {problem} (--allow-smaller-policy)")
     results = []
     for name in names:
         controller = make_controller(name, policy)

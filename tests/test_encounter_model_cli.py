@@ -29,7 +29,8 @@ def test_compare_reports_the_fields_figures(capsys, tmp_path):
         capsys,
         "--encounter-model", "fwse", "--encounters", "40", "--block-size", "25", "--seed", "3",
         "--protection", "nmac", "--compare", "straight,ap-avoidance,geometric,policy",
-        "--policy", "policies/general", "--plot", str(tmp_path / "plot.png"), "--encounters-out", str(out),
+        "--policy", "policies/general", "--allow-smaller-policy",
+        "--plot", str(tmp_path / "plot.png"), "--encounters-out", str(out),
     )  # fmt: skip
     assert result["encounters"] == 40 and result["protection"] == "nmac"
     controllers = result["controllers"]
@@ -50,6 +51,22 @@ def test_compare_reports_the_fields_figures(capsys, tmp_path):
     original, replayed = without_timing(result)["controllers"], without_timing(replay)["controllers"]
     for name, figures in replayed.items():
         assert figures == original[name]
+
+
+def test_a_policy_made_for_a_smaller_volume_is_refused(capsys):
+    args = [
+        "--encounter-model",
+        "fwse",
+        "--encounters",
+        "5",
+        "--protection",
+        "nmac",
+        "--policy",
+        "policies/general",
+    ]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--allow-smaller-policy" in err[0]
 
 
 def test_a_bad_model_is_one_line_and_exit_2(capsys, tmp_path):

@@ -1,7 +1,7 @@
 """``daa-eval --encounter-model NAME``: the field's figures on encounter-model samples.
 
     daa-eval --encounter-model fwse --encounters 10000 --seed 0 --protection nmac \\
-        --compare straight,ap-avoidance,geometric,oracle,policy --policy policies/general --json
+        --compare straight,ap-avoidance,geometric,oracle,policy --policy DIR --json
     daa-eval --encounter-model rotorcraft --encounters 100000 --workers 2 --encounters-out enc.json
     daa-eval --encounters-file enc.json --compare straight,geometric      # replay a sample
 
@@ -31,6 +31,7 @@ DEFAULT_PLOT = "daa-eval-encounter-model.png"
 USER_ERRORS = (ModelFileError, RayUnavailable, SamplingError)
 """Errors that are the user's input: ``daa-eval`` prints them in one line and exits 2."""
 WELL_CLEAR = "f3442"
+DEFAULT_PROTECTION = "nmac"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -59,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _volumes(name: str | None):
     from daa_service.core.protection import NMAC, PRESETS, resolve_protection
 
-    return resolve_protection(name or "nmac"), PRESETS[WELL_CLEAR], NMAC
+    return resolve_protection(name or DEFAULT_PROTECTION), PRESETS[WELL_CLEAR], NMAC
 
 
 def _table(figures: list[SafetyFigures]) -> str:
