@@ -106,7 +106,10 @@ def test_ownship_feed_cut_for_3_s_mid_avoidance_stops_commanding_says_so_and_res
     assert setpoints(log, first, cut), "setpoints before the cut"
     assert not setpoints(log, cut + in_flight, back), "no setpoint while the ownship state is missing"
     critical = statustexts(log, MAV_SEVERITY_CRITICAL, cut)
-    assert len(critical) == 1 and b"ownship state stale" in critical[0][1].text.encode(), critical
+    # Said once when the state goes stale; then, engaged and unable to command, every second.
+    texts = [message.text for _, message in critical]
+    assert texts and "ownship state stale" in texts[0], texts
+    assert all("NOT commanding" in text for text in texts[1:]), texts
     # Staleness is a wall-clock duty: never declared before the limit; when after it depends on the
     # machine's load (the in-process test with a fake clock pins it), so only "during the outage".
     assert OWNSHIP_STALE_S - in_flight <= critical[0][0] - cut < back - cut, critical[0][0] - cut

@@ -3,8 +3,9 @@
 docs/results.md gives the command that rebuilds each policy (training is deterministic, so the
 same command gives the same weights); the configuration a policy records in its policy.json must
 therefore be the one that command builds today, key for key, or the documented command no longer
-rebuilds it. Keys added to the configuration since a policy was trained are not in its record
-and are not compared.
+rebuilds it. Keys added to the configuration since a policy was trained (at any depth, such as
+the vertical fields of a scenario) are not in its record and are not compared: their defaults
+leave the old behaviour as it was.
 """
 
 from __future__ import annotations
@@ -56,5 +57,14 @@ def test_the_documented_command_builds_the_configuration_the_policy_records(name
     assert name in commands, f"docs/results.md gives no daa-train command for policies/{name}"
     built = config_from_args(parser().parse_args(commands[name])).model_dump(mode="json")
     recorded = json.loads((shipped_policy(name) / "policy.json").read_text())["training"]["config"]
-    differing = {key: (value, built.get(key)) for key, value in recorded.items() if built.get(key) != value}
+    differing = dict(_differences(recorded, built))
     assert not differing, f"policies/{name}: recorded vs documented command: {differing}"
+
+
+def _differences(recorded: object, built: object, path: str = ""):
+    """(key path, (recorded, built)) wherever they differ, over the keys the record has (any depth)."""
+    if isinstance(recorded, dict) and isinstance(built, dict):
+        for key, value in recorded.items():
+            yield from _differences(value, built.get(key), f"{path}.{key}" if path else key)
+    elif recorded != built:
+        yield path, (recorded, built)
