@@ -222,3 +222,39 @@ def test_baselines_use_the_vertical_when_they_may():
     assert (geometric.mean_altitude_deviation_m > 0).any()  # it does climb or descend
     assert not geometric.altitude_limit_crossed.any()
     assert math.isfinite(float(np.nanmax(both.time_to_course_s)))
+
+
+def test_the_oracle_tail_is_the_exact_minimum_over_future_steps():
+    """The straight-flight tail (convex pieces, level-offs) against brute force over 2000 steps."""
+    from sim.controllers import _Flight
+
+    rng = np.random.default_rng(7)
+    n, k = 400, 2
+    picture_args = {
+        "own_position": rng.uniform(-50, 50, (n, 2)),
+        "own_velocity": rng.uniform(-20, 20, (n, 2)),
+        "intended_course_rad": np.zeros(n),
+        "intruder_position": rng.uniform(-2000, 2000, (n, k, 2)),
+        "intruder_velocity": rng.uniform(-60, 60, (n, k, 2)),
+        "present": np.ones((n, k), dtype=bool),
+        "own_vertical": np.stack([rng.uniform(30, 100, n), np.zeros(n)], axis=-1),
+        "intruder_vertical": np.stack([rng.uniform(0, 200, (n, k)), rng.uniform(-8, 8, (n, k))], axis=-1),
+    }
+    from daa_service.core.observation import TrafficPicture
+
+    picture = TrafficPicture(**picture_args)
+    level = picture.intruder_vertical[..., 0] + picture.intruder_vertical[..., 1] * rng.uniform(1, 60, (n, k))
+    level[rng.uniform(size=(n, k)) < 0.5] = np.nan  # half never level off
+    for volume in (PRESETS["nmac"], PRESETS["f3442"], PRESETS["paper"]):
+        flight = _Flight.of(picture, level, 1.0, volume, (-np.inf, np.inf))
+        tail = flight.straight_tail(0.0)
+        brute = np.full(n, np.inf)
+        walker = flight.copy()
+        for _ in range(2000):
+            brute = np.minimum(brute, walker.step(np.zeros(n), np.zeros(n)))
+        # Where every relative horizontal speed is at least 10 m/s, the horizontal range 2000 s on is
+        # over 15 km and only grows: no later step can be nearer, so brute force is the exact minimum.
+        relative = picture.intruder_velocity - picture.own_velocity[:, None, :]
+        fast = (np.hypot(relative[..., 0], relative[..., 1]) >= 10.0).all(axis=1)
+        assert fast.sum() > 300
+        np.testing.assert_allclose(tail[fast], brute[fast], rtol=1e-9, atol=1e-9, err_msg=volume.name)
