@@ -168,6 +168,12 @@ class Commander:
         return GRAVITY_MPS2 * math.tan(math.radians(min(bank, 80.0)))
 
     @property
+    def in_guided(self) -> bool:
+        """Does the vehicle accept setpoints (its mode is GUIDED / OFFBOARD)? True when unknown."""
+        hb, autopilot = self.heartbeat, self.autopilot
+        return hb is None or autopilot is None or autopilot.is_guided(hb.custom_mode)
+
+    @property
     def handing_back(self) -> bool:
         return self.handback is not None
 

@@ -68,6 +68,8 @@ from daa_service.tracks import OwnshipEstimator, OwnshipState, Projection, Track
 HEARTBEAT_PERIOD_S = 1.0
 REBOOT_JUMP_S = 2.0
 CANNOT_COMMAND_PERIOD_S = 1.0
+NOT_GUIDED_GRACE_S = 2.0
+"""Engaged this long (wall) and the vehicle still not in GUIDED: the commands are being ignored."""
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
@@ -129,6 +131,7 @@ class Service:
         self._last_heartbeat_wall = -math.inf
         self._last_fix_wall: float | None = None
         self._last_cannot_command_wall = -math.inf
+        self._engaged_wall = -math.inf
         self._intended_course = 0.0
         self._intended_speed = 0.0
         self._commanded_heading = 0.0
@@ -279,6 +282,7 @@ class Service:
             f"DAA engaged: {len(high)} threat, CPA {distance:.0f}m in {cpa_time:.0f}s",
         )
         self.commander.take_control(own.time_s)
+        self._engaged_wall = self.clock()
 
     def _resume_clear(self, projection: Projection) -> bool:
         """Is the intended course, at the intended speed, clear of every vertically close track?"""
@@ -452,6 +456,15 @@ class Service:
             self._last_cannot_command_wall = now
             self.counters["cannot_command"] += 1
             self._status(MAV_SEVERITY_CRITICAL, "DAA engaged, ownship stale: NOT commanding")
+        elif (
+            self.engagement.engaged
+            and not self.commander.in_guided
+            and now - self._engaged_wall >= NOT_GUIDED_GRACE_S
+            and now - self._last_cannot_command_wall >= CANNOT_COMMAND_PERIOD_S
+        ):  # the vehicle ignores setpoints outside GUIDED: say so every second
+            self._last_cannot_command_wall = now
+            self.counters["not_guided"] += 1
+            self._status(MAV_SEVERITY_CRITICAL, "DAA engaged, vehicle not in GUIDED: commands ignored")
         self.commander.poll(now)
 
     def run(self, should_stop: Callable[[], bool], poll_s: float = 0.05) -> None:

@@ -139,3 +139,20 @@ def test_streams_are_requested_from_the_autopilot(policy):
     again = [m for m in h.sent("COMMAND_LONG") if m.command == 511]
     assert len(again) == 3 * len(requests)  # unanswered: asked three times, then no more
     assert np.all([m.target_system == 1 for m in again])
+
+
+def test_an_engaged_service_whose_vehicle_is_not_in_guided_says_so_every_second(policy):
+    """Without --set-guided-mode, a copter left in LOITER ignores the setpoints: never silently."""
+    h = Harness(policy, HEAD_ON, answer=False)
+    h.vehicle_mode = (2, 5)  # LOITER
+    h.send(h.vehicle.heartbeat((2, 5)))
+    h.run(6.0)
+    warnings = [m.text for m in h.sent("STATUSTEXT") if "not in GUIDED" in m.text]
+    assert 3 <= len(warnings) <= 5, warnings  # from 2 s after engaging, once a second
+    assert h.service.counters["not_guided"] == len(warnings)
+
+
+def test_in_guided_no_such_warning(policy):
+    h = Harness(policy, HEAD_ON)
+    h.run(6.0)
+    assert not [m for m in h.sent("STATUSTEXT") if "not in GUIDED" in m.text]
