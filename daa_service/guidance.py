@@ -25,7 +25,8 @@ def heading_command(observed_course_rad: float, previous_command_rad: float, ste
     the observed course."""
     lead = float(wrap_angle_rad(previous_command_rad + step_rad - observed_course_rad))
     lead = max(-max_lead_rad, min(max_lead_rad, lead))
-    return (observed_course_rad + lead) % TWO_PI
+    heading = (observed_course_rad + lead) % TWO_PI
+    return 0.0 if heading >= TWO_PI else heading  # -1e-22 % 2π rounds to 2π
 
 
 def course_is_clear(
