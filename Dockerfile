@@ -16,14 +16,18 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PATH=/opt/venv/bin:$PATH
 
 # The same install script CI runs through `make setup`, with no extras: the runtime, no torch.
+# PIP_CERT (build argument): a CA bundle for pip where the network re-signs TLS (scripts/build_image.sh).
+ARG PIP_CERT
 WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY scripts/install.sh scripts/install.sh
 COPY daa_service daa_service
 COPY sim sim
 COPY policies policies
-RUN python -m venv "$VENV" \
+RUN chmod 755 / \
+ && python3 -m venv "$VENV" \
  && sh scripts/install.sh \
+ && chmod -R a+rX "$VENV" \
  && rm -rf /src
 
 COPY policies /opt/daa/policies

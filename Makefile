@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test lint bench clean
+.PHONY: setup demo test lint bench image clean
 
 setup: $(STAMP)
 
@@ -24,6 +24,10 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/run_all.py
+
+# The runtime image with Debian's buildah from a debootstrap base (no Docker engine needed).
+image:
+	sh scripts/build_image.sh
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -32,7 +32,7 @@ def _all(name: str) -> list[str]:
 
 
 def test_dockerfile_installs_with_the_ci_script_and_ships_the_policies():
-    assert _all("ARG") == ["BASE_IMAGE=python:3.11-slim"] and _all("FROM") == ["${BASE_IMAGE}"]
+    assert _all("ARG") == ["BASE_IMAGE=python:3.11-slim", "PIP_CERT"] and _all("FROM") == ["${BASE_IMAGE}"]
     runs = " ".join(_all("RUN"))
     assert "sh scripts/install.sh" in runs and "pip install" not in runs  # one install path for CI and image
     assert "EXTRAS" not in runs and "TORCH" not in runs  # the runtime alone: no torch in the image
