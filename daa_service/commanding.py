@@ -189,6 +189,9 @@ class Commander:
     def command(self, setpoint: Setpoint, vehicle_time_s: float, time_boot_ms: int) -> None:
         """Send ``setpoint`` (and, for a plane, its altitude when that changed)."""
         actuator = self.actuator
+        guided_first = self._guided_due_s is not None and self.autopilot.setpoints_before_guided_s == 0.0
+        if guided_first:  # ArduPilot: in GUIDED before the setpoint (ArduPlane answers FAILED outside it)
+            self._switch_to_guided()
         self._send(actuator.command(setpoint, time_boot_ms), "setpoints")
         previous = self.last_setpoint
         altitude = actuator.altitude(setpoint, setpoint.vertical_speed_mps or 1.0)
@@ -196,11 +199,13 @@ class Commander:
             self._send(altitude, "altitude_setpoints")
         self.last_setpoint, self.last_setpoint_time_s = setpoint, vehicle_time_s
         if self._guided_due_s is not None and vehicle_time_s >= self._guided_due_s - 1e-9:
-            self._guided_due_s = None
-            assert self.autopilot is not None
-            self._send(
-                self.autopilot.set_mode(self.target_system, self.autopilot.named("guided")), "mode_changes"
-            )
+            self._switch_to_guided()  # PX4: OFFBOARD once setpoints have streamed
+
+    def _switch_to_guided(self) -> None:
+        self._guided_due_s = None
+        autopilot = self.autopilot
+        assert autopilot is not None
+        self._send(autopilot.set_mode(self.target_system, autopilot.named("guided")), "mode_changes")
 
     def repeat_due(self, vehicle_time_s: float) -> bool:
         """Is a velocity setpoint due again (they time out in the autopilot when they stop)?"""
