@@ -22,7 +22,7 @@ import shlex
 import signal
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -218,8 +218,12 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     signal.signal(signal.SIGTERM, _interrupt)
     pool = ThreadPoolExecutor(args.parallel)
+    runs: list[dict] = []
     try:
-        runs = list(pool.map(lambda c: fly(c, not args.no_twins), configs))
+        for future in as_completed([pool.submit(fly, c, not args.no_twins) for c in configs]):
+            runs.append(future.result())
+            if args.out is not None:  # as they come: an interrupted benchmark still leaves its runs
+                args.out.write_text(json.dumps({"runs": runs}, indent=1) + "\n")
     except KeyboardInterrupt:
         processes.stop_all()  # the runs then fail fast and no new one starts
         print("sitl_encounters: interrupted", file=sys.stderr)
