@@ -103,7 +103,7 @@ class Actuator:
                 0.0, 0.0, 0.0,
                 heading, 0.0,
             )  # fmt: skip
-        heading_deg = math.degrees(heading) % 360.0
+        heading_deg = round(math.degrees(heading), 3) % 360.0  # as float32 on the wire, 359.99999… is 360.0
         if self.mode is SetpointMode.PLANE:
             return self._change_heading(HEADING_TYPE_COURSE_OVER_GROUND, heading_deg)
         return mavlink2.MAVLink_command_long_message(
