@@ -208,7 +208,9 @@ class Service:
                 "implausible_tracks", count=len(flagged), ids=[f"{k[1]:06X}" for k in flagged[:5]]
             )
         self.alerts = self.alerter.update(now, projection)
-        event = self.engagement.update(now, self.alerts.worst, lambda: self._resume_clear(projection))
+        flying = self.heartbeat is None or self.heartbeat.armed  # a disarmed vehicle is not commanded
+        level = self.alerts.worst if flying else ThreatLevel.NONE
+        event = self.engagement.update(now, level, lambda: not flying or self._resume_clear(projection))
         if event is EngagementEvent.ENGAGE:
             self._engage(own)
         elif event is EngagementEvent.RELEASE:
