@@ -46,7 +46,7 @@ from sim.sitl.vehicle import Autopilot, Waypoint, enum_name, result_name
 LOSS_M = 50.0
 NMAC_HORIZONTAL_M, NMAC_VERTICAL_M = 152.4, 30.5
 SETUP_TIMEOUT_S = 240.0
-"""Wall-clock limit of each set-up step (GPS, arming, take-off): generous, a loaded machine slows SITL."""
+"""Wall-clock limit of each set-up step (GPS, arming, mission start): generous, load slows SITL."""
 MAX_LISTED = 500
 """At most this many commands and log events are listed in a result."""
 HANDBACK_SLACK_S = 1.0
@@ -74,8 +74,13 @@ class Plan:
 
 PLANS = {
     "copter": Plan(
-        (Waypoint(0.0, 150.0, 50.0), Waypoint(0.0, 1000.0, 50.0), Waypoint(0.0, 1100.0, 50.0)),
-        leg=2,
+        (
+            Waypoint(0.0, 0.0, 50.0, command=22),  # MAV_CMD_NAV_TAKEOFF
+            Waypoint(0.0, 150.0, 50.0),
+            Waypoint(0.0, 1000.0, 50.0),
+            Waypoint(0.0, 1100.0, 50.0),
+        ),
+        leg=3,
         start_north_m=200.0,
     ),
     "plane": Plan(
@@ -238,14 +243,13 @@ class EncounterRun:
             ap.request_streams({"ADSB_VEHICLE": 10.0})
         ap.upload_mission(list(self.plan.items))
         ap.wait_for(lambda: ap.fix is not None and ap.fix.lat != 0, SETUP_TIMEOUT_S, "a GPS fix")
-        if c.vehicle == "copter":
+        if c.vehicle == "copter":  # armed in GUIDED, then the mission from its NAV_TAKEOFF
             ap.set_mode("GUIDED")
             ap.arm(SETUP_TIMEOUT_S)
-            result = ap.command(22, 0, 0, 0, 0, 0, 0, CRUISE_HEIGHT_M["copter"])  # MAV_CMD_NAV_TAKEOFF
+            result = ap.command(300, 0, 0)  # MAV_CMD_MISSION_START: AUTO, and starts without throttle
             if result != 0:
-                raise SitlError(f"take-off refused ({result_name(result)})")
-            ap.wait_for(lambda: ap.truth and ap.truth[3] > 45.0, SETUP_TIMEOUT_S, "the take-off")
-            ap.set_mode("AUTO")
+                raise SitlError(f"mission start refused ({result_name(result)})")
+            ap.wait_for(lambda: ap.mode == "AUTO", 30.0, "mode AUTO")
         else:
             ap.set_mode("AUTO")
             ap.arm(SETUP_TIMEOUT_S)
