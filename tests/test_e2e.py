@@ -45,7 +45,9 @@ def _service(spawn, port: int, policy_dir, *settings: str) -> subprocess.Popen:
 
 
 def _fly(port: int, scenario: str, seed: int, vehicle: str, **config) -> dict:
-    config = {"speedup": SPEEDUP, "wait_for_service_s": 30.0} | config
+    # Exact ADS-B reports (no age): these tests compare the MAVLink loop with the in-process
+    # rollout, which sees the traffic exactly; the receiver's 0.5 s age is tested in test_loopback.
+    config = {"speedup": SPEEDUP, "wait_for_service_s": 30.0, "adsb_age_s": 0.0} | config
     loopback = LoopbackConfig(mavlink=f"udpout:127.0.0.1:{port}", vehicle=vehicle, **config)
     encounter_scenario = make_scenario(scenario)
     run = LoopbackRun(loopback, encounter_scenario, select_encounter(encounter_scenario, seed))

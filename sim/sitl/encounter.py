@@ -95,10 +95,11 @@ PLANS = {
     ),
 }
 HARNESS_PARAMS = {
-    "copter": {"ADSB_TYPE": 1, "AVD_ENABLE": 0, "WPNAV_SPEED": 1000, "RTL_ALT": 5000},
+    "copter": {"ADSB_TYPE": 1, "AVD_ENABLE": 0, "WPNAV_SPEED": 1000, "RTL_ALT": 5000, "AUTO_OPTIONS": 3},
     "plane": {"ADSB_TYPE": 1, "AVD_ENABLE": 0, "TKOFF_ALT": 60, "AIRSPEED_CRUISE": 22},
 }
-"""Written to a defaults file read at boot (ADS-B receivers are set up at boot)."""
+"""Written to a defaults file read at boot (ADS-B receivers are set up at boot). ``AUTO_OPTIONS 3``:
+a copter may arm in AUTO and take off without raising the throttle, as a plane does."""
 DEFAULT_SERVICE_ARGS = ("--set-guided-mode",)
 """An ArduPilot vehicle flying AUTO takes setpoints only in GUIDED: the service may switch it."""
 SIM_ADSB_PARAMS = {"SIM_ADSB_COUNT": 10, "SIM_ADSB_RADIUS": 1000}
@@ -243,16 +244,8 @@ class EncounterRun:
             ap.request_streams({"ADSB_VEHICLE": 10.0})
         ap.upload_mission(list(self.plan.items))
         ap.wait_for(lambda: ap.fix is not None and ap.fix.lat != 0, SETUP_TIMEOUT_S, "a GPS fix")
-        if c.vehicle == "copter":  # armed in GUIDED, then the mission from its NAV_TAKEOFF
-            ap.set_mode("GUIDED")
-            ap.arm(SETUP_TIMEOUT_S)
-            result = ap.command(300, 0, 0)  # MAV_CMD_MISSION_START: AUTO, and starts without throttle
-            if result != 0:
-                raise SitlError(f"mission start refused ({result_name(result)})")
-            ap.wait_for(lambda: ap.mode == "AUTO", 30.0, "mode AUTO")
-        else:
-            ap.set_mode("AUTO")
-            ap.arm(SETUP_TIMEOUT_S)
+        ap.set_mode("AUTO")  # armed in AUTO: the mission starts with its NAV_TAKEOFF
+        ap.arm(SETUP_TIMEOUT_S)
         self.log(f"t={ap.time_s:6.1f} s airborne in AUTO")
 
     # ---- the encounter ------------------------------------------------------------------

@@ -178,7 +178,7 @@ class Autopilot:
 
     # ---- commands -----------------------------------------------------------------------
 
-    def command(self, command: int, *params: float, wall_timeout_s: float = 5.0, tries: int = 3) -> int:
+    def command(self, command: int, *params: float, wall_timeout_s: float = 15.0, tries: int = 3) -> int:
         """COMMAND_LONG to the autopilot; its COMMAND_ACK result (retried on silence)."""
         values = [*params, *[0.0] * (7 - len(params))]
         for _ in range(tries):
@@ -227,23 +227,37 @@ class Autopilot:
             self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             self.pump(0.5)
 
-    def upload_mission(self, items: list[Waypoint], wall_timeout_s: float = 20.0) -> None:
+    def upload_mission(self, items: list[Waypoint], wall_timeout_s: float = 30.0, tries: int = 3) -> None:
         """The mission protocol: MISSION_COUNT, then each MISSION_ITEM_INT asked for, then MISSION_ACK.
 
-        Item 0 is home (ArduPilot overwrites it); ``items`` are 1…n.
+        Item 0 is home (ArduPilot overwrites it); ``items`` are 1…n. A slow autopilot asks again
+        for an item it is waiting for; requests older than the newest one are stale and skipped.
+        A refused upload is started again, ``tries`` times in all.
         """
+        for attempt in range(tries):
+            refusal = self._upload(items, wall_timeout_s)
+            if refusal is None:
+                return
+            if attempt == tries - 1:
+                raise SitlError(f"mission refused {tries} times (last: {refusal})")
+            self.pump(1.0)
+
+    def _upload(self, items: list[Waypoint], wall_timeout_s: float) -> str | None:
         everything = [Waypoint(0.0, 0.0, 0.0), *items]
         self._mission_requests.clear()
         self.conn.mav.mission_count_send(1, 1, len(everything), mavlink.MAV_MISSION_TYPE_MISSION)
-        end = time.monotonic() + wall_timeout_s
+        end, newest = time.monotonic() + wall_timeout_s, -1
         while time.monotonic() < end:
             self.pump(0.05)
             while self._mission_requests:
                 request = self._mission_requests.pop(0)
                 if request.get_type() == "MISSION_ACK":
                     if request.type != mavlink.MAV_MISSION_ACCEPTED:
-                        raise SitlError(f"mission refused ({enum_name('MAV_MISSION', request.type)})")
-                    return
+                        return enum_name("MAV_MISSION_RESULT", request.type)
+                    return None
+                if request.seq < newest:
+                    continue
+                newest = request.seq
                 item = everything[request.seq]
                 lat, lon = self.global_position(item.east_m, item.north_m)
                 self.conn.mav.mission_item_int_send(
