@@ -100,6 +100,8 @@ HARNESS_PARAMS = {
 }
 """Written to a defaults file read at boot (ADS-B receivers are set up at boot). ``AUTO_OPTIONS 3``:
 a copter may arm in AUTO and take off without raising the throttle, as a plane does."""
+SIM_ADSB_FLIGHT_S = 300.0
+"""Vehicle seconds a run with SITL's own traffic may take, from take-off to the leg's waypoint."""
 DEFAULT_SERVICE_ARGS = ("--set-guided-mode",)
 """An ArduPilot vehicle flying AUTO takes setpoints only in GUIDED: the service may switch it."""
 SIM_ADSB_PARAMS = {"SIM_ADSB_COUNT": 10, "SIM_ADSB_RADIUS": 1000}
@@ -263,10 +265,11 @@ class EncounterRun:
                 and ap.truth[3] > 0.8 * CRUISE_HEIGHT_M[c.vehicle]
             )
 
-        ap.wait_for(on_leg, 2 * SETUP_TIMEOUT_S, f"the vehicle on mission leg {plan.leg}")
+        if c.kind != SIM_ADSB:  # SITL's traffic is there from the take-off on: no leg to wait for
+            ap.wait_for(on_leg, 2 * SETUP_TIMEOUT_S, f"the vehicle on mission leg {plan.leg}")
         t0 = ap.time_s
         if c.kind == SIM_ADSB:
-            end_s = t0 + c.after_cpa_s
+            end_s = t0 + SIM_ADSB_FLIGHT_S
         else:
             t, east, north, up, v_east, v_north, v_up = ap.truth
             self.ownship_start = {
