@@ -44,6 +44,7 @@ from daa_service.decode import (
     MissionCurrent,
     OwnshipFix,
     ParamValue,
+    Pressure,
     TrafficReport,
     VfrHud,
 )
@@ -67,11 +68,15 @@ from daa_service.tracks import OwnshipEstimator, OwnshipState, Projection, Track
 HEARTBEAT_PERIOD_S = 1.0
 REBOOT_JUMP_S = 2.0
 CANNOT_COMMAND_PERIOD_S = 1.0
+NOT_GUIDED_GRACE_S = 2.0
+"""Engaged this long (wall) and the vehicle still not in GUIDED: the commands are being ignored."""
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
 _EPS = 1e-9
 NO_POLICY_DT_S = 1.0
+PRESSURE_STALE_S = 5.0
+"""The ownship's pressure altitude is used this long (wall time) after its last SCALED_PRESSURE."""
 
 
 class Service:
@@ -126,6 +131,7 @@ class Service:
         self._last_heartbeat_wall = -math.inf
         self._last_fix_wall: float | None = None
         self._last_cannot_command_wall = -math.inf
+        self._engaged_wall = -math.inf
         self._intended_course = 0.0
         self._intended_speed = 0.0
         self._commanded_heading = 0.0
@@ -133,6 +139,7 @@ class Service:
         self._commanded_altitude_m: float | None = None
         self._decision_step: int | None = None
         self._fallback: FallbackReason | None = None
+        self._pressure: tuple[float, float] | None = None  # ownship pressure altitude, wall time
         self._errors_logged: set[str] = set()
 
     @property
@@ -174,6 +181,8 @@ class Service:
             self.commander.on_mission_item(value.sequence)
         elif isinstance(value, ParamValue):
             self.commander.on_param(value)
+        elif isinstance(value, Pressure):
+            self._pressure = (value.pressure_altitude_m, self.clock())
 
     def _on_heartbeat(self, heartbeat: Heartbeat) -> None:
         if not heartbeat.is_vehicle:
@@ -201,6 +210,7 @@ class Service:
             self.log.info("ownship_fresh", vehicle_time_s=now)
             self._status(MAV_SEVERITY_INFO, "DAA: ownship state fresh, resuming")
         own = self.ownship.fix(fix)
+        self._choose_altitude_reference(fix)
         projection = self.tracks.project(own)
         if self.tracks.newly_flagged:
             flagged = self.tracks.newly_flagged
@@ -225,6 +235,24 @@ class Service:
             self._send_setpoint(self.commander.last_setpoint, own.time_s)
         for report in self.collisions.due(now, self.alerts):  # after the setpoint: it is the urgent one
             self._send(report, "collision_reports")
+
+    def _choose_altitude_reference(self, fix: OwnshipFix) -> None:
+        """ADS-B pressure altitudes are compared with the ownship's own pressure altitude when the
+        autopilot reports it (SCALED_PRESSURE, fresh); else with its GNSS altitude, as they are."""
+        pressure = self._pressure
+        fresh = (
+            self.settings.altitude_reference == "auto"
+            and pressure is not None
+            and self.clock() - pressure[1] <= PRESSURE_STALE_S
+        )
+        self.decoder.pressure_to_ownship_m = fix.alt_m - pressure[0] if fresh else None
+
+    @property
+    def altitude_reference(self) -> str:
+        """How ADS-B pressure altitudes are compared now (the decision log says it)."""
+        if self.decoder.pressure_to_ownship_m is None:
+            return "gnss"
+        return "pressure"
 
     # ---- engagement ---------------------------------------------------------------------
 
@@ -256,6 +284,7 @@ class Service:
             f"DAA engaged: {len(high)} threat, CPA {distance:.0f}m in {cpa_time:.0f}s",
         )
         self.commander.take_control(own.time_s)
+        self._engaged_wall = self.clock()
 
     def _resume_clear(self, projection: Projection) -> bool:
         """Is the intended course, at the intended speed, clear of every vertically close track?"""
@@ -342,6 +371,9 @@ class Service:
             record = decision_record(own, projection, alerts, decision, setpoint, self._intended_course)
             record["wall_s"] = round(self.clock() - self._start_wall, 4)
             record["phase"] = str(self.engagement.phase)
+            record["altitude_reference"] = self.altitude_reference
+            if self.decoder.pressure_to_ownship_m is not None:
+                record["pressure_to_ownship_m"] = round(self.decoder.pressure_to_ownship_m, 2)
             if alerts.worst is ThreatLevel.HIGH:
                 record["decided_by"] = "policy" if reason is None else "resolver"
                 if reason is not None:
@@ -426,6 +458,15 @@ class Service:
             self._last_cannot_command_wall = now
             self.counters["cannot_command"] += 1
             self._status(MAV_SEVERITY_CRITICAL, "DAA engaged, ownship stale: NOT commanding")
+        elif (
+            self.engagement.engaged
+            and not self.commander.in_guided
+            and now - self._engaged_wall >= NOT_GUIDED_GRACE_S
+            and now - self._last_cannot_command_wall >= CANNOT_COMMAND_PERIOD_S
+        ):  # the vehicle ignores setpoints outside GUIDED: say so every second
+            self._last_cannot_command_wall = now
+            self.counters["not_guided"] += 1
+            self._status(MAV_SEVERITY_CRITICAL, "DAA engaged, vehicle not in GUIDED: commands ignored")
         self.commander.poll(now)
 
     def run(self, should_stop: Callable[[], bool], poll_s: float = 0.05) -> None:
