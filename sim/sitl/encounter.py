@@ -46,7 +46,7 @@ from sim.sitl.vehicle import Autopilot, Waypoint, enum_name, result_name
 LOSS_M = 50.0
 NMAC_HORIZONTAL_M, NMAC_VERTICAL_M = 152.4, 30.5
 SETUP_TIMEOUT_S = 240.0
-"""Wall-clock limit of each set-up step (GPS, arming, take-off): generous, a loaded machine slows SITL."""
+"""Wall-clock limit of each set-up step (GPS, arming, mission start): generous, load slows SITL."""
 MAX_LISTED = 500
 """At most this many commands and log events are listed in a result."""
 HANDBACK_SLACK_S = 1.0
@@ -74,8 +74,13 @@ class Plan:
 
 PLANS = {
     "copter": Plan(
-        (Waypoint(0.0, 150.0, 50.0), Waypoint(0.0, 1000.0, 50.0), Waypoint(0.0, 1100.0, 50.0)),
-        leg=2,
+        (
+            Waypoint(0.0, 0.0, 50.0, command=22),  # MAV_CMD_NAV_TAKEOFF
+            Waypoint(0.0, 150.0, 50.0),
+            Waypoint(0.0, 1000.0, 50.0),
+            Waypoint(0.0, 1100.0, 50.0),
+        ),
+        leg=3,
         start_north_m=200.0,
     ),
     "plane": Plan(
@@ -90,10 +95,13 @@ PLANS = {
     ),
 }
 HARNESS_PARAMS = {
-    "copter": {"ADSB_TYPE": 1, "AVD_ENABLE": 0, "WPNAV_SPEED": 1000, "RTL_ALT": 5000},
+    "copter": {"ADSB_TYPE": 1, "AVD_ENABLE": 0, "WPNAV_SPEED": 1000, "RTL_ALT": 5000, "AUTO_OPTIONS": 3},
     "plane": {"ADSB_TYPE": 1, "AVD_ENABLE": 0, "TKOFF_ALT": 60, "AIRSPEED_CRUISE": 22},
 }
-"""Written to a defaults file read at boot (ADS-B receivers are set up at boot)."""
+"""Written to a defaults file read at boot (ADS-B receivers are set up at boot). ``AUTO_OPTIONS 3``:
+a copter may arm in AUTO and take off without raising the throttle, as a plane does."""
+SIM_ADSB_FLIGHT_S = 300.0
+"""Vehicle seconds a run with SITL's own traffic may take, from take-off to the leg's waypoint."""
 DEFAULT_SERVICE_ARGS = ("--set-guided-mode",)
 """An ArduPilot vehicle flying AUTO takes setpoints only in GUIDED: the service may switch it."""
 SIM_ADSB_PARAMS = {"SIM_ADSB_COUNT": 10, "SIM_ADSB_RADIUS": 1000}
@@ -238,17 +246,8 @@ class EncounterRun:
             ap.request_streams({"ADSB_VEHICLE": 10.0})
         ap.upload_mission(list(self.plan.items))
         ap.wait_for(lambda: ap.fix is not None and ap.fix.lat != 0, SETUP_TIMEOUT_S, "a GPS fix")
-        if c.vehicle == "copter":
-            ap.set_mode("GUIDED")
-            ap.arm(SETUP_TIMEOUT_S)
-            result = ap.command(22, 0, 0, 0, 0, 0, 0, CRUISE_HEIGHT_M["copter"])  # MAV_CMD_NAV_TAKEOFF
-            if result != 0:
-                raise SitlError(f"take-off refused ({result_name(result)})")
-            ap.wait_for(lambda: ap.truth and ap.truth[3] > 45.0, SETUP_TIMEOUT_S, "the take-off")
-            ap.set_mode("AUTO")
-        else:
-            ap.set_mode("AUTO")
-            ap.arm(SETUP_TIMEOUT_S)
+        ap.set_mode("AUTO")  # armed in AUTO: the mission starts with its NAV_TAKEOFF
+        ap.arm(SETUP_TIMEOUT_S)
         self.log(f"t={ap.time_s:6.1f} s airborne in AUTO")
 
     # ---- the encounter ------------------------------------------------------------------
@@ -266,10 +265,11 @@ class EncounterRun:
                 and ap.truth[3] > 0.8 * CRUISE_HEIGHT_M[c.vehicle]
             )
 
-        ap.wait_for(on_leg, 2 * SETUP_TIMEOUT_S, f"the vehicle on mission leg {plan.leg}")
+        if c.kind != SIM_ADSB:  # SITL's traffic is there from the take-off on: no leg to wait for
+            ap.wait_for(on_leg, 2 * SETUP_TIMEOUT_S, f"the vehicle on mission leg {plan.leg}")
         t0 = ap.time_s
         if c.kind == SIM_ADSB:
-            end_s = t0 + c.after_cpa_s
+            end_s = t0 + SIM_ADSB_FLIGHT_S
         else:
             t, east, north, up, v_east, v_north, v_up = ap.truth
             self.ownship_start = {
