@@ -9,9 +9,11 @@ intended speed, reaches a predicted closest approach inside the protected radius
 
 The resolver draws heading bands as DAIDALUS does: every ``step_deg`` around the circle, the
 smallest predicted separation to every intruder over the look-ahead; of the headings that keep
-every intruder beyond the protected radius it takes the one nearest the intended course (ties:
-the smaller turn from the current course, then the right turn); when none is clear, the one of
-the largest separation.
+every intruder beyond the protected radius it takes the one nearest the intended course on the
+side the avoidance already turns to (the commanded heading's, else the policy's proposal's; the
+other side only when this one has no clear heading), so that it never reverses a turn under way
+or turns against the policy it overrules (ties: the smaller turn from the current course, then the
+right turn); when none is clear, the one of the largest separation.
 """
 
 from __future__ import annotations
@@ -67,15 +69,20 @@ class HeadingBandsResolver:
         rows = np.arange(len(self.headings))
         return Bands(self.headings, miss[rows, worst], time[rows, worst])
 
-    def resolve(self, bands: Bands, intended_course_rad: float, course_rad: float) -> tuple[float, bool]:
-        """The heading to fly and whether it is clear."""
+    def resolve(
+        self, bands: Bands, intended_course_rad: float, course_rad: float, side: float = 0.0
+    ) -> tuple[float, bool]:
+        """The heading to fly and whether it is clear; ``side`` > 0 (right of the intended course) or
+        < 0 (left) is the side the avoidance already turns to, kept while a clear heading is there."""
         clear = bands.separation_m > self.protected_radius_m
         if not clear.any():
             return float(bands.heading_rad[int(np.argmax(bands.separation_m))]), False
-        off_course = np.round(np.abs(wrap_angle_rad(bands.heading_rad - intended_course_rad)), 9)
+        deviation = np.round(wrap_angle_rad(bands.heading_rad - intended_course_rad), 9)
+        other_side = deviation * np.sign(side) < 0
         turn = np.round(wrap_angle_rad(bands.heading_rad - course_rad), 9)
-        # nearest the intended course, then the smaller turn, then the right turn (lexsort: last key first)
-        order = np.lexsort((turn < 0, np.abs(turn), off_course, ~clear))
+        # the side kept, then nearest the intended course, then the smaller turn, then the right turn
+        # (lexsort: last key first)
+        order = np.lexsort((turn < 0, np.abs(turn), np.abs(deviation), other_side, ~clear))
         return float(bands.heading_rad[order[0]]), True
 
 

@@ -352,7 +352,10 @@ class Service:
             if reason is not None:
                 if bands is None:
                     bands = self.resolver.bands(self._intended_speed, position, velocity)
-                target, _ = self.resolver.resolve(bands, self._intended_course, own.course_rad)
+                side = float(wrap_angle_rad(self._commanded_heading - self._intended_course))
+                if not side and decision is not None:
+                    side = float(wrap_angle_rad(heading - self._intended_course))  # the policy's proposal
+                target, _ = self.resolver.resolve(bands, self._intended_course, own.course_rad, side)
                 step = float(wrap_angle_rad(target - self._commanded_heading))
                 heading = heading_command(own.course_rad, self._commanded_heading, step, lead)
             self._commanded_heading = heading

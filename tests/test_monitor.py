@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from daa_service.monitor import EnvelopeMonitor, FallbackReason, HeadingBandsResolver
+from daa_service.monitor import Bands, EnvelopeMonitor, FallbackReason, HeadingBandsResolver
 from daa_service.policy import Envelope, load_policy
 from tests.support.harness import HEAD_ON, Harness
-from tests.support.policies import fixed_action_policy
+from tests.support.policies import fixed_action_policy, shipped_policy
 
 ENVELOPE = Envelope(
     ownship_speed_mps=(10.0, 15.0),
@@ -49,6 +49,34 @@ def test_the_resolver_takes_the_clear_heading_nearest_the_intended_course():
     # mirror-symmetric encounter: the right turn wins the tie, every time
     assert math.degrees(heading) > 90.0
     assert resolver.resolve(bands, math.pi / 2, math.pi / 2) == (heading, True)
+
+
+def test_the_resolver_keeps_the_side_the_avoidance_turns_to():
+    """A head-on is clear on either side; once the avoidance turns left (or the policy it overrules
+    does), the resolver stays left instead of reversing into a right turn across the intruder."""
+    resolver = HeadingBandsResolver(horizon_s=60.0, protected_radius_m=50.0)
+    bands = resolver.bands(12.0, np.array([[500.0, 0.0]]), np.array([[-13.0, 0.0]]))
+    east = math.pi / 2
+    right, _ = resolver.resolve(bands, east, east)
+    left, clear = resolver.resolve(bands, east, east, side=-0.1)
+    assert clear and math.degrees(right) > 90.0 and math.degrees(left) < 90.0
+    assert left == pytest.approx(2 * east - right)  # the mirror image: still nearest the intended course
+    # already turned right of the course, the right side is kept even from a course left of it
+    assert resolver.resolve(bands, east, east - 0.2, side=0.3) == (right, True)
+    # a side with no clear heading is given up: only 100-140° (right of east) clear
+    clear_right = (bands.heading_rad > math.radians(99.0)) & (bands.heading_rad < math.radians(141.0))
+    blocked = Bands(bands.heading_rad, np.where(clear_right, 80.0, 10.0), bands.time_s)
+    assert resolver.resolve(blocked, east, east, side=-0.1) == (pytest.approx(math.radians(100.0)), True)
+
+
+def test_shipped_policies_declare_the_envelope_of_their_training_scenario():
+    """The paper's head-on-crossing policy was trained against two intruders, the crossing one from
+    9 m/s: both intruders HIGH is inside its envelope, not a reason to overrule it."""
+    envelope = load_policy(shipped_policy("head-on-crossing")).metadata.envelope
+    assert envelope.max_intruders == 2 and envelope.intruder_speed_mps == (9.0, 16.0)
+    assert load_policy(shipped_policy("head-on")).metadata.envelope.max_intruders == 1
+    general = load_policy(shipped_policy("general")).metadata.envelope
+    assert general.max_intruders == 3 and general.intruder_speed_mps == (5.0, 40.0)
 
 
 def test_no_clear_heading_takes_the_largest_separation():

@@ -55,17 +55,7 @@ def services(module_spawn, udp_port, tmp_path_factory):
     return started
 
 
-CROSSING_UNDER_LOSS = pytest.param(
-    "head-on-crossing",
-    marks=pytest.mark.xfail(
-        strict=False,
-        reason="known fault: under 20 % loss and 300 ms jitter the service keeps 48.5-49.2 m on seed 1 "
-        "(collision distance 50 m; 77.9 m without faults), at speedup 1 as at 20; see docs/reliability.md",
-    ),
-)
-
-
-@pytest.mark.parametrize("scenario", ["head-on", CROSSING_UNDER_LOSS])
+@pytest.mark.parametrize("scenario", ["head-on", "head-on-crossing"])
 def test_twenty_percent_loss_and_300_ms_jitter_both_ways_still_no_collision(services, scenario):
     port = services[scenario][0]
     faults = Faults(loss=0.2, jitter_s=JITTER_VEHICLE_S / LOSS_SPEEDUP)

@@ -28,6 +28,8 @@ from daa_service.policy.spec import NetworkSpec, NumpyNetwork, WeightsMismatch
 FORMAT_VERSION = 1
 METADATA_FILE = "policy.json"
 WEIGHTS_FILE = "weights.safetensors"
+INTRUDER_SPEED_KEYS = ("intruder_speed_mps", "crossing_speed_mps")
+"""The fields of a training scenario that hold an intruder speed range (m/s)."""
 
 
 class PolicyError(Exception):
@@ -50,19 +52,25 @@ class Envelope(BaseModel):
 
     @classmethod
     def from_scenario(
-        cls, scenario: dict[str, Any], protection: ProtectedVolume, dt_s: float
+        cls, scenario: dict[str, Any], observed_intruders: int, protection: ProtectedVolume, dt_s: float
     ) -> Envelope | None:
-        """The envelope of a training scenario as ``sim`` records it; None if it does not say."""
+        """The envelope of a training scenario as ``sim`` records it; None if it does not say.
+
+        Intruder speeds span every intruder speed range the scenario draws from (the paper's
+        crossing intruder has its own); the intruder count is the random scenario's
+        ``max_intruders_k``, else the ``observed_intruders`` the network sees (a fixed geometry
+        fills every slot)."""
         try:
+            ranges = [scenario[key] for key in INTRUDER_SPEED_KEYS if key in scenario]
             return cls(
                 ownship_speed_mps=tuple(scenario["ownship_speed_mps"]),
-                intruder_speed_mps=tuple(scenario["intruder_speed_mps"]),
-                max_intruders=int(scenario.get("max_intruders_k", 1)),
+                intruder_speed_mps=(min(r[0] for r in ranges), max(r[1] for r in ranges)),
+                max_intruders=int(scenario.get("max_intruders_k", observed_intruders)),
                 protected_radius_m=protection.horizontal_m,
                 vertical_limit_m=protection.vertical_m,
                 dt_s=dt_s,
             )
-        except (KeyError, TypeError, ValueError):
+        except (KeyError, TypeError, ValueError, IndexError):
             return None
 
 
@@ -90,7 +98,9 @@ class PolicyMetadata(BaseModel):
     @model_validator(mode="after")
     def _declare_envelope(self) -> PolicyMetadata:
         if self.envelope is None:
-            self.envelope = Envelope.from_scenario(self.scenario, self.protection, self.dt_s)
+            self.envelope = Envelope.from_scenario(
+                self.scenario, self.observation.max_intruders, self.protection, self.dt_s
+            )
         return self
 
 
