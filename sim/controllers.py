@@ -52,6 +52,7 @@ action set, so they are compared on equal terms.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
@@ -68,6 +69,25 @@ from sim.simulator import EncounterSimulator
 CONTROLLER_NAMES = ("policy", "straight", "geometric", "oracle", "oracle-replanning", "ap-avoidance")
 _DISTANCE_TIE_M = 1e-3
 _ANGLE_TIE_RAD = 1e-9
+
+
+@dataclass(frozen=True)
+class Situation:
+    """What a planner plans from: the encounters as they are now and the rules they are flown under."""
+
+    picture: TrafficPicture
+    actions: ActionSet
+    dt_s: float
+    protection: ProtectedVolume = PAPER
+    level_off_z: np.ndarray | None = None
+
+    @classmethod
+    def of(cls, sim: EncounterSimulator, rows: np.ndarray | None = None) -> Situation:
+        """The simulator's encounters now (only ``rows`` if given)."""
+        picture, level_off_z = sim.picture(), sim.level_off_z
+        if rows is not None:
+            picture, level_off_z = picture.take(rows), level_off_z[rows]
+        return cls(picture, sim.actions, sim.scenario.dt_s, sim.protection, level_off_z)
 
 
 class ControllerError(ValueError):
@@ -317,18 +337,14 @@ class OracleController:
         self._straight = 0
 
     def reset(self, sim: EncounterSimulator) -> None:
-        self.plan_from(sim.picture(), sim.actions, sim.scenario.dt_s, sim.protection, sim.level_off_z)
+        self.plan_from(Situation.of(sim))
 
-    def plan_from(
-        self,
-        picture: TrafficPicture,
-        actions: ActionSet,
-        dt_s: float,
-        protection: ProtectedVolume = PAPER,
-        level_off_z: np.ndarray | None = None,
-    ) -> None:
-        """Plan every encounter of ``picture`` from its current state (``self.plan``, row per encounter)."""
-        flight = _Flight.of(picture, level_off_z, dt_s, protection, actions.altitude_limits_m)
+    def plan_from(self, situation: Situation) -> None:
+        """Plan every encounter of the situation from its current state (``self.plan``, row per encounter)."""
+        picture, actions = situation.picture, situation.actions
+        flight = _Flight.of(
+            picture, situation.level_off_z, situation.dt_s, situation.protection, actions.altitude_limits_m
+        )
         self._straight = actions.no_turn_index
         plan, value = self._family(flight, actions)
         stuck = np.nonzero(value < self.clearance)[0]
@@ -509,26 +525,17 @@ class ReplanningOracle:
     def reset(self, sim: EncounterSimulator) -> None:
         pass
 
-    def actions_for(
-        self,
-        picture: TrafficPicture,
-        actions: ActionSet,
-        dt_s: float,
-        protection: ProtectedVolume = PAPER,
-        level_off_z: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """The first planned action (N,) of every encounter of ``picture``."""
-        if len(picture.own_position) == 0:
+    def actions_for(self, situation: Situation) -> np.ndarray:
+        """The first planned action (N,) of every encounter of the situation."""
+        if len(situation.picture.own_position) == 0:
             return np.zeros(0, dtype=np.int64)
-        self.planner.plan_from(picture, actions, dt_s, protection, level_off_z)
+        self.planner.plan_from(situation)
         return self.planner.plan[:, 0].copy()
 
     def act(self, sim: EncounterSimulator) -> np.ndarray:
         action = np.full(sim.num_encounters, sim.actions.no_turn_index, dtype=np.int64)
         live = np.nonzero(~sim.done)[0]
-        action[live] = self.actions_for(
-            sim.picture().take(live), sim.actions, sim.scenario.dt_s, sim.protection, sim.level_off_z[live]
-        )
+        action[live] = self.actions_for(Situation.of(sim, live))
         return action
 
 

@@ -26,6 +26,7 @@ from pydantic import (
     model_validator,
 )
 
+from daa_service.core.observation import fill_level_flight
 from daa_service.core.protection import ProtectedVolume
 from daa_service.core.validation import describe_validation_error, read_json_object
 
@@ -66,13 +67,9 @@ class Encounters:
     level_off_z: np.ndarray | None = None  # (n, K) where a climbing intruder levels off; NaN never
 
     def __post_init__(self) -> None:
-        n, k = self.present.shape
-        if self.own_vertical is None:
-            object.__setattr__(self, "own_vertical", np.zeros((n, 2)))
-        if self.intruder_vertical is None:
-            object.__setattr__(self, "intruder_vertical", np.zeros((n, k, 2)))
+        fill_level_flight(self)
         if self.level_off_z is None:
-            object.__setattr__(self, "level_off_z", np.full((n, k), np.nan))
+            object.__setattr__(self, "level_off_z", np.full(self.present.shape, np.nan))
 
     def __len__(self) -> int:
         return len(self.ownship)

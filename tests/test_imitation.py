@@ -8,7 +8,7 @@ import torch
 
 from daa_service.core.actions import ActionSet
 from daa_service.core.observation import HeadingBands, RelativeStateSpec, TrafficPicture
-from sim.controllers import PolicyController, ReplanningOracle, StraightController
+from sim.controllers import PolicyController, ReplanningOracle, Situation, StraightController
 from sim.evaluate import evaluate, rollout, sample_encounters
 from sim.scenarios import make_scenario
 from sim.simulator import RewardConfig
@@ -41,7 +41,8 @@ def test_replanning_teacher_flies_straight_on_course_without_a_threat():
     from daa_service.core.actions import ActionSet
 
     actions = ActionSet()
-    assert teacher.actions_for(picture, actions, sim_actions.dt_s).tolist() == [actions.no_turn_index]
+    labels = teacher.actions_for(Situation(picture, actions, sim_actions.dt_s))
+    assert labels.tolist() == [actions.no_turn_index]
 
 
 def test_labels_do_not_depend_on_how_the_encounters_are_split():

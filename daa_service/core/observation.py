@@ -48,6 +48,16 @@ OBSERVATION_CODE_VERSION = 1
 """Bumped whenever the code below changes what a spec computes; policy files record it."""
 
 
+def fill_level_flight(states) -> None:
+    """Give a frozen dataclass of encounter states (``present`` (N, K), ``own_vertical`` (N, 2),
+    ``intruder_vertical`` (N, K, 2), [z, ż]) level flight at height 0 where it left them out."""
+    n, k = states.present.shape
+    if states.own_vertical is None:
+        object.__setattr__(states, "own_vertical", np.zeros((n, 2)))
+    if states.intruder_vertical is None:
+        object.__setattr__(states, "intruder_vertical", np.zeros((n, k, 2)))
+
+
 @dataclass(frozen=True)
 class TrafficPicture:
     """A batch of ``N`` encounters with up to ``K`` intruders each, SI units, x east, y north, z up.
@@ -66,11 +76,7 @@ class TrafficPicture:
     intended_z: np.ndarray | None = None  # (N,) the ownship's intended height, m
 
     def __post_init__(self) -> None:
-        n, k = self.present.shape
-        if self.own_vertical is None:
-            object.__setattr__(self, "own_vertical", np.zeros((n, 2)))
-        if self.intruder_vertical is None:
-            object.__setattr__(self, "intruder_vertical", np.zeros((n, k, 2)))
+        fill_level_flight(self)
         if self.intended_z is None:
             object.__setattr__(self, "intended_z", self.own_vertical[:, 0].copy())
 

@@ -37,7 +37,7 @@ from daa_service.core.actions import ActionSet
 from daa_service.core.observation import ObservationSpec
 from daa_service.core.protection import ProtectedVolume
 from daa_service.policy.network import NetworkSpec, QNetwork
-from sim.controllers import ReplanningOracle
+from sim.controllers import ReplanningOracle, Situation
 from sim.evaluate import Outcomes, rollout
 from sim.scenarios import Encounters, Scenario
 from sim.simulator import EncounterSimulator, RewardConfig, default_protection
@@ -94,11 +94,9 @@ class _LabellingController:
 
     def act(self, sim: EncounterSimulator) -> np.ndarray:
         live = np.nonzero(~sim.done)[0]
-        picture = sim.picture().take(live)
-        observation = self.job.observation.build(picture)
-        label = self.teacher.actions_for(
-            picture, sim.actions, sim.scenario.dt_s, sim.protection, sim.level_off_z[live]
-        )
+        situation = Situation.of(sim, live)
+        observation = self.job.observation.build(situation.picture)
+        label = self.teacher.actions_for(situation)
         self.observations.append(observation)
         self.labels.append(label)
         action = np.full(sim.num_encounters, sim.actions.no_turn_index, dtype=np.int64)

@@ -60,25 +60,14 @@ class ScriptedVehicle:
         return message.pack(self.autopilot)
 
     def adsb(
-        self,
-        icao: int,
-        lat_deg: float,
-        lon_deg: float,
-        alt_m: float,
-        v_east_mps: float,
-        v_north_mps: float,
-        tslc_s: int = 1,
-        flags: int = ADSB_ALL_VALID,
+        self, icao: int, *place_and_velocity: float, tslc_s: int = 1, flags: int = ADSB_ALL_VALID
     ) -> bytes:
-        """ADSB_VEHICLE as ArduPilot's simulated receiver sends it (QNH altitude, squawk 1200)."""
+        """ADSB_VEHICLE as ArduPilot's simulated receiver sends it (QNH altitude, squawk 1200):
+        ``place_and_velocity`` is lat_deg, lon_deg, alt_m, v_east_mps, v_north_mps."""
         message = units.encode_adsb_vehicle(
             self.receiver,
             icao,
-            lat_deg,
-            lon_deg,
-            alt_m,
-            v_east_mps,
-            v_north_mps,
+            *place_and_velocity,
             f"T{icao & 0xFFFF:04X}".encode(),
             mavlink2.ADSB_EMITTER_TYPE_UAV,
             tslc_s,
