@@ -129,7 +129,7 @@ def loss_sweep(policies: dict[str, Path], losses: list[float], seeds: int) -> li
             faults = Faults(loss=loss, jitter_s=JITTER_VEHICLE_S / SPEEDUP)
             result, log, relay = fly(
                 services[name][0], scenario, select_encounter(scenario, seed), faults, seed,
-                speedup=SPEEDUP, lockstep_timeout_s=0.0, decision_grace_s=0.0,
+                speedup=SPEEDUP, lockstep_timeout_s=0.0,
             )  # fmt: skip
             results.setdefault((name, loss), []).append((result, engagement_delay_s(log), relay.stats()))
         for (name, loss), group in results.items():

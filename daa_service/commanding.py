@@ -6,6 +6,9 @@
   plane's lateral acceleration from the setting or the autopilot's own roll limit;
 * taking control: the mode held before is remembered; with ``set_guided_mode`` the vehicle is
   switched to GUIDED (PX4: OFFBOARD once setpoints have streamed for a second);
+* the pilot taking over: once the vehicle has been in GUIDED during an engagement, a HEARTBEAT in
+  any other mode is the pilot's (or the GCS's) choice: from then on nothing is commanded until the
+  engagement ends, and the hand-back leaves the mode to the pilot (:attr:`Commander.pilot_mode`);
 * setpoints, velocity ones repeated every ``setpoint_period_s`` while engaged or handing back;
 * the hand-back (:mod:`daa_service.handback`);
 * every COMMAND_ACK: counted by command and result, refusals logged and told to the operator.
@@ -46,6 +49,7 @@ STREAMS_HZ = {
     "SCALED_PRESSURE": (29, 2.0),
     "MISSION_CURRENT": (42, 1.0),
     "ADSB_VEHICLE": (246, 10.0),
+    "EXTENDED_SYS_STATE": (245, 2.0),
 }
 """What the service reads, by MAVLink id and the rate it asks for."""
 STREAM_RETRY_S = 3.0
@@ -90,6 +94,10 @@ class Commander:
         self.handback: HandBack | None = None
         self.last_setpoint: Setpoint | None = None
         self.last_setpoint_time_s = -math.inf
+        self.pilot_mode: Mode | None = None
+        """The mode the pilot switched to during this engagement; None: the service has control."""
+        self._in_control = False
+        self._guided_seen = False
         self._mode_before: Mode | None = None
         self._mission_item_before: int | None = None
         self._guided_due_s: float | None = None
@@ -104,11 +112,29 @@ class Commander:
         self.heartbeat = heartbeat
         self.target_system = heartbeat.system_id
         self.autopilot = autopilot_for(heartbeat)
+        if self._in_control and self.pilot_mode is None:
+            self._watch_for_pilot(heartbeat)
         if first:
             self._request_streams(now_wall_s)
             if heartbeat.is_fixed_wing:
                 for name in ROLL_LIMIT_PARAMS:
                     self._send(param_request(self.target_system, name), "param_requests")
+
+    def _watch_for_pilot(self, heartbeat: Heartbeat) -> None:
+        """Leaving GUIDED while engaged is the pilot's (or the GCS's) doing: the service does not fight it."""
+        autopilot = self.autopilot
+        if autopilot.is_guided(heartbeat.custom_mode):
+            self._guided_seen = True
+            return
+        if not self._guided_seen:
+            return  # not in GUIDED yet: the service's own switch may still be under way
+        self.pilot_mode = autopilot.mode(heartbeat.custom_mode)
+        self._guided_due_s = None
+        self.counters["pilot_override"] += 1
+        self.log.warning("pilot_override", mode=self.pilot_mode.name)
+        self._record({"event": "pilot_override", "mode": self.pilot_mode.name})
+        name = self.pilot_mode.name
+        self._status(MAV_SEVERITY_WARNING, f"DAA: pilot took control ({name}), not commanding")
 
     def on_param(self, param: ParamValue) -> None:
         scale = ROLL_LIMIT_PARAMS.get(param.name)
@@ -186,6 +212,8 @@ class Commander:
         )
         self._mission_item_before = self.mission_item
         self._guided_due_s = None
+        self._in_control, self.pilot_mode = True, None
+        self._guided_seen = hb is not None and autopilot is not None and autopilot.is_guided(hb.custom_mode)
         if not self.settings.set_guided_mode or autopilot is None or hb is None:
             return
         if autopilot.is_guided(hb.custom_mode):
@@ -224,10 +252,16 @@ class Commander:
     def hand_back(self, now_wall_s: float, at_once: bool = False) -> None:
         """Start giving control back (see :mod:`daa_service.handback`); ``at_once``: every step now,
         without waiting for answers (the service is stopping)."""
+        self._in_control = False
+        self._guided_due_s = None
+        if self.pilot_mode is not None:  # the pilot flies: no mode is restored, no mission resumed
+            self.counters["handback.pilot"] += 1
+            self._record({"event": "handback", "outcome": "left to the pilot", "mode": self.pilot_mode.name})
+            self.pilot_mode = None
+            return
         fallback = (
             None if self.settings.handback_fallback_mode == "none" else self.settings.handback_fallback_mode
         )
-        self._guided_due_s = None
         self.handback = HandBack(
             self.actuator, self.autopilot, self._mode_before, self._mission_item_before, fallback
         )
@@ -260,6 +294,7 @@ class Commander:
         self._abandon_handback()
         self.last_setpoint = None
         self._guided_due_s = None
+        self._in_control, self.pilot_mode = False, None
         self._streams.clear()
         self.heartbeat = None
 

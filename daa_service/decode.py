@@ -43,6 +43,8 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_IN_PROGRESS = 5
+MAV_LANDED_STATE_ON_GROUND = 1
+MAV_LANDED_STATE_TAKEOFF = 3
 NON_VEHICLE_TYPES = frozenset({6, 18, 26, 27})  # GCS, onboard controller, gimbal, ADS-B
 FIXED_WING_TYPES = frozenset({1, 19, 20, 21, 22, 23, 24, 25})  # fixed wing and VTOL planes
 
@@ -158,6 +160,25 @@ class AutopilotText:
 
 
 @dataclass(frozen=True, slots=True)
+class LandedState:
+    """EXTENDED_SYS_STATE of the autopilot: on the ground, taking off, in the air, landing."""
+
+    state: int
+
+    @property
+    def taking_off(self) -> bool:
+        """On the ground (armed, about to go) or climbing out: not a time to take the vehicle over."""
+        return self.state in (MAV_LANDED_STATE_ON_GROUND, MAV_LANDED_STATE_TAKEOFF)
+
+
+@dataclass(frozen=True, slots=True)
+class TimeSyncRequest:
+    """A TIMESYNC request (``tc1`` 0): a MAVLink component answers it with its own time."""
+
+    request_ns: int
+
+
+@dataclass(frozen=True, slots=True)
 class MissionCurrent:
     """The mission item the autopilot is flying to."""
 
@@ -171,7 +192,9 @@ class ParamValue:
 
 
 Decoded = (
-    TrafficReport
+    LandedState
+    | TimeSyncRequest
+    | TrafficReport
     | OwnshipFix
     | Attitude
     | VfrHud
@@ -222,6 +245,8 @@ class Decoder:
             "MISSION_CURRENT": self._mission_current,
             "PARAM_VALUE": self._param_value,
             "SCALED_PRESSURE": self._scaled_pressure,
+            "TIMESYNC": self._timesync,
+            "EXTENDED_SYS_STATE": self._extended_sys_state,
         }
 
     def decode(self, message: Any, vehicle_time_s: float | None) -> Decoded | None:
@@ -335,6 +360,14 @@ class Decoder:
         if not (math.isfinite(m.press_abs) and MIN_PRESSURE_HPA <= m.press_abs <= MAX_PRESSURE_HPA):
             raise Rejected("pressure_range")
         return Pressure(hpa_to_pressure_altitude_m(m.press_abs))
+
+    def _extended_sys_state(self, m: Any, _now_s: float | None) -> LandedState:
+        self._require_autopilot(m)
+        return LandedState(int(m.landed_state))
+
+    def _timesync(self, m: Any, _now_s: float | None) -> TimeSyncRequest | None:
+        self._require_autopilot(m)
+        return TimeSyncRequest(int(m.ts1)) if m.tc1 == 0 else None  # tc1 set: an answer to someone
 
     def _statustext(self, m: Any, _now_s: float | None) -> AutopilotText:
         self._require_autopilot(m)

@@ -41,10 +41,12 @@ from daa_service.decode import (
     CommandAck,
     Decoder,
     Heartbeat,
+    LandedState,
     MissionCurrent,
     OwnshipFix,
     ParamValue,
     Pressure,
+    TimeSyncRequest,
     TrafficReport,
     VfrHud,
 )
@@ -140,6 +142,8 @@ class Service:
         self._decision_step: int | None = None
         self._fallback: FallbackReason | None = None
         self._pressure: tuple[float, float] | None = None  # ownship pressure altitude, wall time
+        self._landed: LandedState | None = None  # None: the autopilot does not say
+        self._takeoff_told = False
         self._errors_logged: set[str] = set()
 
     @property
@@ -183,6 +187,11 @@ class Service:
             self.commander.on_param(value)
         elif isinstance(value, Pressure):
             self._pressure = (value.pressure_altitude_m, self.clock())
+        elif isinstance(value, LandedState):
+            self._landed = value
+        elif isinstance(value, TimeSyncRequest):  # answered after all that came before it is handled
+            now_ns = max(1, round(self.clock() * 1e9))  # tc1 0 would be a request
+            self._send(mavlink2.MAVLink_timesync_message(now_ns, value.request_ns), "timesync_answers")
 
     def _on_heartbeat(self, heartbeat: Heartbeat) -> None:
         if not heartbeat.is_vehicle:
@@ -219,6 +228,11 @@ class Service:
             )
         self.alerts = self.alerter.update(now, projection)
         flying = self.heartbeat is None or self.heartbeat.armed  # a disarmed vehicle is not commanded
+        if flying and self._taking_off():  # alerts only: the take-off is the pilot's
+            flying = False
+            self._tell_takeoff(now)
+        elif self._takeoff_told and not self._taking_off():
+            self._takeoff_told = False
         level = self.alerts.worst if flying else ThreatLevel.NONE
         event = self.engagement.update(now, level, lambda: not flying or self._resume_clear(projection))
         if event is EngagementEvent.ENGAGE:
@@ -235,6 +249,26 @@ class Service:
             self._send_setpoint(self.commander.last_setpoint, own.time_s)
         for report in self.collisions.due(now, self.alerts):  # after the setpoint: it is the urgent one
             self._send(report, "collision_reports")
+
+    def _taking_off(self) -> bool:
+        """On the ground or climbing out (EXTENDED_SYS_STATE), or in a take-off mode: not engaged
+        then, as TCAS gives no resolution near the ground, so that the take-off is not cut short."""
+        if self.settings.engage_during_takeoff or self.engagement.engaged:
+            return False
+        if self._landed is not None and self._landed.taking_off:
+            return True
+        hb, autopilot = self.heartbeat, self.commander.autopilot
+        return hb is not None and autopilot is not None and autopilot.is_takeoff(hb.custom_mode)
+
+    def _tell_takeoff(self, now_s: float) -> None:
+        """Once per take-off, when a threat is HIGH: alerts only, no avoidance."""
+        if self._takeoff_told or self.alerts.worst is not ThreatLevel.HIGH:
+            return
+        self._takeoff_told = True
+        self.counters["engagement_inhibited"] += 1
+        self.log.warning("engagement_inhibited", vehicle_time_s=now_s, reason="take-off")
+        self._log_event({"event": "engagement_inhibited", "reason": "take-off"})
+        self._status(MAV_SEVERITY_WARNING, "DAA: threat during take-off, alerting only")
 
     def _choose_altitude_reference(self, fix: OwnshipFix) -> None:
         """ADS-B pressure altitudes are compared with the ownship's own pressure altitude when the
@@ -301,6 +335,12 @@ class Service:
     def _release(self, own: OwnshipState | None, reason: str) -> None:
         """Resume the course held before avoidance (``release = resume``), then hand control back."""
         self.engagement.reset()
+        pilot = self.commander.pilot_mode
+        if pilot is not None:
+            self.log.info("released", reason=reason, release="pilot", mode=pilot.name)
+            self._status(MAV_SEVERITY_INFO, f"DAA released ({reason}): pilot has control ({pilot.name})")
+            self.commander.hand_back(self.clock())
+            return
         resume = self.settings.release == "resume"
         if resume and own is not None:
             self._send_setpoint(
@@ -313,6 +353,8 @@ class Service:
         self.commander.hand_back(self.clock(), at_once=reason == "shutdown")
 
     def _fly(self, own: OwnshipState, projection: Projection) -> None:
+        if self.commander.pilot_mode is not None:
+            return  # the pilot has taken over: nothing is commanded until the engagement ends
         step = math.floor(own.time_s / self.dt_s + _EPS)
         if self._decision_step is None or step > self._decision_step:
             self._decision_step = step
@@ -463,6 +505,7 @@ class Service:
             self._status(MAV_SEVERITY_CRITICAL, "DAA engaged, ownship stale: NOT commanding")
         elif (
             self.engagement.engaged
+            and self.commander.pilot_mode is None
             and not self.commander.in_guided
             and now - self._engaged_wall >= NOT_GUIDED_GRACE_S
             and now - self._last_cannot_command_wall >= CANNOT_COMMAND_PERIOD_S

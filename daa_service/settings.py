@@ -94,6 +94,11 @@ class ServiceSettings(BaseSettings):
         description="Switch the autopilot to GUIDED (PX4: OFFBOARD) on engaging; the mode held before "
         "is restored on release.",
     )
+    engage_during_takeoff: bool = Field(
+        default=False,
+        description="Engage while the autopilot reports the vehicle on the ground or taking off "
+        "(EXTENDED_SYS_STATE, or a take-off mode); by default it only alerts then.",
+    )
     handback_fallback_mode: Literal["loiter", "rtl", "none"] = Field(
         default="loiter",
         description="After release, when the vehicle was already in GUIDED and its override cannot be "

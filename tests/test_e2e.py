@@ -33,9 +33,9 @@ torch.set_num_threads(1)  # the in-process reference rollouts
 SEEDS = {"copter": (0, 1), "plane": (2, 3)}
 MODE = {"copter": "velocity", "plane": "change_heading"}
 SPEEDUP = 20.0
-SPEEDUP_TOLERANCE_M = 2.0
-"""Largest allowed difference of the minimum separation between two speedups. Lockstep makes the runs
-identical (0.000 m measured); a first setpoint one tick late, under extreme load, costs ~1.3 m."""
+PATIENT_LOCKSTEP_S = 30.0
+"""The speedup test's bound on the wait for the service's answer to a tick: far beyond any load, so
+that the run is paced by the service's answers alone (the pytest timeout still bounds the test)."""
 
 
 def _service(spawn, port: int, policy_dir, *settings: str) -> subprocess.Popen:
@@ -98,16 +98,19 @@ def test_paper_scenarios_avoid_match_in_process_and_collide_without_service(
 
 
 def test_outcome_is_the_same_at_speedup_2_and_20(service_port):
+    """Lockstep waits for the service's answer to every tick (an event, not a wall-clock grace), so
+    the flight in vehicle time is the same whatever the pace and the machine's load: identical."""
     port = service_port("head-on")
-    slow = _fly(port, "head-on", 5, "copter", speedup=2.0)
-    fast = _fly(port, "head-on", 5, "copter", speedup=20.0)
+    slow = _fly(port, "head-on", 5, "copter", speedup=2.0, lockstep_timeout_s=PATIENT_LOCKSTEP_S)
+    fast = _fly(port, "head-on", 5, "copter", speedup=20.0, lockstep_timeout_s=PATIENT_LOCKSTEP_S)
     assert slow["outcome"] == fast["outcome"] == "safe"
+    assert slow["lockstep_timeouts"] == fast["lockstep_timeouts"] == 0
     # --speedup is an upper bound on the pace (a tick never starts before its wall time): a lower
     # bound on wall time that no load can break. How fast it really runs is bench material.
     for run, speedup in ((slow, 2.0), (fast, 20.0)):
         assert run["wall_s"] >= (run["duration_s"] - 0.2) / speedup, run
-    assert abs(fast["min_separation_m"] - slow["min_separation_m"]) <= SPEEDUP_TOLERANCE_M
-    assert abs(fast["path_stretch"] - slow["path_stretch"]) <= 0.01
+    for figure in ("min_separation_m", "path_stretch", "duration_s", "setpoints", "max_course_change_deg"):
+        assert fast[figure] == slow[figure], figure
 
 
 def test_through_mavproxy_the_encounter_still_ends_safe(service_port, udp_port, spawn, tmp_path):

@@ -160,7 +160,9 @@ class ScriptedPeer:
                 self.conn.mav.heartbeat_send(18, 8, 0, 0, 4)
                 self._last_heartbeat = time.monotonic()
             msg = self.conn.recv_match(blocking=True, timeout=0.05)
-            if msg is not None and msg.get_type() != "BAD_DATA":
+            if msg is not None and msg.get_type() == "TIMESYNC" and msg.tc1 == 0:
+                self.conn.mav.timesync_send(1, msg.ts1)  # as the service: all before it is handled
+            elif msg is not None and msg.get_type() != "BAD_DATA":
                 yield msg
             elif run.done() if isinstance(run, Future) else run.poll() is not None:
                 return

@@ -6,7 +6,7 @@ and :class:`sim.loopback.relay.Relay` sits between them on 127.0.0.1 in a thread
 
 Jitter in vehicle time. The requirement is 300 ms of jitter as the vehicle sees it. daa-sim's
 lockstep (waiting at each decision instant for the answer) would hide any delay the relay adds,
-so the loss runs fly without it (``lockstep_timeout_s = decision_grace_s = 0``) at speedup S
+so the loss runs fly without it (``lockstep_timeout_s = 0``) at speedup S
 with 300/S ms of wall jitter: every wall delay is S times as long in vehicle time, and so is
 any scheduling noise of this machine (which only makes the test harder). The outage tests
 keep lockstep and measure vehicle time from the GLOBAL_POSITION_INT the relay delivered.
@@ -63,7 +63,7 @@ def test_twenty_percent_loss_and_300_ms_jitter_both_ways_still_no_collision(serv
     for seed in LOSS_SEEDS:
         with Relay(("127.0.0.1", 0), ("127.0.0.1", port), faults, seed=seed) as relay:
             flight = Flight(relay.address[1], encounters, select_encounter(encounters, seed),
-                            speedup=LOSS_SPEEDUP, lockstep_timeout_s=0.0, decision_grace_s=0.0)  # fmt: skip
+                            speedup=LOSS_SPEEDUP, lockstep_timeout_s=0.0)  # fmt: skip
             flight.start()
             result = flight.result()
             counts = relay.stats()
@@ -79,7 +79,7 @@ def test_duplicated_and_reordered_datagrams_on_top_of_the_loss_still_no_collisio
     encounters = make_scenario("head-on")
     with Relay(("127.0.0.1", 0), ("127.0.0.1", services["head-on"][0]), faults, seed=11) as relay:
         flight = Flight(relay.address[1], encounters, select_encounter(encounters, 3),
-                        speedup=LOSS_SPEEDUP, lockstep_timeout_s=0.0, decision_grace_s=0.0)  # fmt: skip
+                        speedup=LOSS_SPEEDUP, lockstep_timeout_s=0.0)  # fmt: skip
         flight.start()
         result = flight.result()
         counts = relay.stats()
@@ -95,7 +95,8 @@ def test_ownship_feed_cut_for_3_s_mid_avoidance_stops_commanding_says_so_and_res
         flight = Flight(relay.address[1], scenario, encounter, speedup=5.0)
         flight.start()
         first = wait_for(lambda: setpoints(log), 30.0, "the first setpoint")[0][0]
-        time.sleep(max(0.0, first + 0.6 - time.monotonic()))  # 3 s of vehicle time into the avoidance
+        wait_for(lambda: log.vehicle_time_s(time.monotonic()) - log.vehicle_time_s(first) >= 3.0, 60.0,
+                 "3 vehicle seconds of avoidance")  # fmt: skip
         outage = relay.cut("to_service")  # everything the vehicle sends
         time.sleep(3.0)
         relay.restore(outage)
@@ -128,7 +129,8 @@ def test_adsb_lost_beyond_the_stale_limit_drops_the_track_and_reacquires_it(serv
         flight = Flight(relay.address[1], scenario, encounter, speedup=8.0)
         flight.start()
         first = wait_for(lambda: setpoints(log), 30.0, "the first setpoint")[0][0]
-        time.sleep(max(0.0, first + 0.4 - time.monotonic()))  # 3 s of vehicle time into the avoidance
+        wait_for(lambda: log.vehicle_time_s(time.monotonic()) - log.vehicle_time_s(first) >= 3.0, 60.0,
+                 "3 vehicle seconds of avoidance")  # fmt: skip
         outage = relay.cut("to_service", ["ADSB_VEHICLE"])
         cut_s = log.vehicle_time_s(outage.start)
         lost_for = TRACK_STALE_S + 3.0  # vehicle seconds

@@ -47,7 +47,8 @@ def test_kill_9_mid_avoidance_then_restart_re_engages_within_2_s_and_ends_safe(s
         flight = Flight(relay.address[1], scenario, encounter, speedup=SPEEDUP)
         flight.start()
         engaged = wait_for(lambda: setpoints(log), 30.0, "the first setpoint")[0][0]
-        time.sleep(max(0.0, engaged + 3.0 / SPEEDUP - time.monotonic()))  # 3 vehicle seconds into it
+        into_avoidance_s = lambda: log.vehicle_time_s(time.monotonic()) - log.vehicle_time_s(engaged)  # noqa: E731
+        wait_for(lambda: into_avoidance_s() >= 3.0, 60.0, "3 vehicle seconds of avoidance")
         os.killpg(first.pid, signal.SIGKILL)
         assert first.wait(5) == -signal.SIGKILL
         killed = time.monotonic()

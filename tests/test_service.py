@@ -272,3 +272,22 @@ def test_runtime_imports_no_gymnasium_and_no_sim():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert int(result.stdout) > 100  # the whole runtime was imported
+
+
+def test_a_timesync_request_is_answered_after_everything_sent_before_it(right_turner):
+    """daa-sim's lockstep rests on this: the answer to a TIMESYNC request sent after a report comes
+    after every setpoint answering that report. Requests from other systems and answers are ignored."""
+    h = Harness(right_turner, HEAD_ON)
+    h.run(2.0)  # engaged, setpoints flowing
+    vehicle = h.vehicle
+    h.new_messages()
+    h.send(vehicle.position(h.time_s, *h.lat_lon(h.own), ALT, *h.own_velocity))  # a decision instant
+    h.send(vehicle.autopilot.timesync_encode(0, 123_456_789).pack(vehicle.autopilot))
+    kinds = [m.get_type() for m in h.new_messages()]
+    assert "SET_POSITION_TARGET_LOCAL_NED" in kinds and kinds[-1] == "TIMESYNC", kinds
+    answer = h.sent("TIMESYNC")[-1]
+    assert answer.ts1 == 123_456_789 and answer.tc1 > 0
+    stranger = mavlink2.MAVLink(None, srcSystem=77, srcComponent=1)
+    h.send(stranger.timesync_encode(0, 1).pack(stranger))  # not our autopilot
+    h.send(vehicle.autopilot.timesync_encode(5, 2).pack(vehicle.autopilot))  # an answer, not a request
+    assert len(h.sent("TIMESYNC")) == 1

@@ -1,5 +1,6 @@
 """The service takes control and gives it back, per vehicle, with the autopilot answering (memory link)."""
 
+import json
 import math
 
 import numpy as np
@@ -156,3 +157,75 @@ def test_in_guided_no_such_warning(policy):
     h = Harness(policy, HEAD_ON)
     h.run(6.0)
     assert not [m for m in h.sent("STATUSTEXT") if "not in GUIDED" in m.text]
+
+
+def test_a_pilot_switching_modes_mid_avoidance_is_not_fought(policy, tmp_path):
+    """The vehicle is taken from AUTO to GUIDED; the pilot then selects LOITER. The service sees it in
+    the HEARTBEAT, stops commanding, says so, never switches back to GUIDED, and on release neither
+    restores AUTO nor resumes the mission: the mode is the pilot's."""
+    log = tmp_path / "decisions.jsonl"
+    h = Harness(policy, HEAD_ON, set_guided_mode=True, decision_log=log)
+    h.vehicle_mode = COPTER_AUTO
+    h.send(h.vehicle.heartbeat(COPTER_AUTO))
+    mission_current(h, 7)
+    for _ in range(300):
+        h.step()
+        if h.vehicle_mode == (2, 4) and len(h.sent("SET_POSITION_TARGET_LOCAL_NED")) >= 6:
+            break
+    assert h.vehicle_mode == (2, 4) and h.service.engagement.engaged  # GUIDED, avoiding
+    h.vehicle_mode = (2, 5)  # the pilot: LOITER
+    h.run(1.0)  # the next HEARTBEAT tells
+    texts = [m.text for m in h.sent("STATUSTEXT")]
+    assert "DAA: pilot took control (loiter), not commanding" in texts
+    setpoints, collisions = len(h.sent("SET_POSITION_TARGET_LOCAL_NED")), len(h.sent("COLLISION"))
+    h.run(60.0)
+    assert len(h.sent("SET_POSITION_TARGET_LOCAL_NED")) == setpoints  # nothing commanded any more
+    assert len(h.sent("COLLISION")) > collisions  # still alerting
+    assert [int(m.param2) for m in h.sent("COMMAND_LONG") if m.command == 176] == [4]  # never again
+    assert not h.sent("MISSION_SET_CURRENT") and h.vehicle_mode == (2, 5)
+    assert not h.service.engagement.engaged
+    texts = [m.text for m in h.sent("STATUSTEXT")]
+    assert any(t.startswith("DAA released (clear): pilot has control (loiter)") for t in texts), texts
+    assert "DAA engaged, vehicle not in GUIDED: commands ignored" not in texts
+    events = [json.loads(line) for line in log.read_text().splitlines()]
+    assert {"event": "pilot_override", "mode": "loiter"} in [
+        {k: e[k] for k in ("event", "mode")} for e in events if e["event"] == "pilot_override"
+    ]
+    assert [e["outcome"] for e in events if e["event"] == "handback"] == ["left to the pilot"]
+    assert h.service.counters["pilot_override"] == 1
+
+
+def test_no_engagement_during_take_off_alerts_only_then_engages_in_the_air(policy, tmp_path):
+    """EXTENDED_SYS_STATE says TAKEOFF: a HIGH threat is alerted (COLLISION, one STATUSTEXT, the
+    decision log) but the vehicle is not taken over; once IN_AIR, the service engages as ever."""
+    log = tmp_path / "decisions.jsonl"
+    h = Harness(policy, [((700.0, 0.0), (-13.0, 0.0))], set_guided_mode=True, decision_log=log)
+    h.vehicle_mode = COPTER_AUTO
+    h.send(h.vehicle.heartbeat(COPTER_AUTO))
+
+    def landed_state(state):
+        h.send(h.vehicle.autopilot.extended_sys_state_encode(0, state).pack(h.vehicle.autopilot))
+
+    landed_state(3)  # MAV_LANDED_STATE_TAKEOFF
+    h.run(8.0)
+    assert h.sent("COLLISION") and not h.sent("SET_POSITION_TARGET_LOCAL_NED")
+    assert not [m for m in h.sent("COMMAND_LONG") if m.command == 176]  # still in AUTO
+    assert [m.text for m in h.sent("STATUSTEXT")].count("DAA: threat during take-off, alerting only") == 1
+    landed_state(2)  # MAV_LANDED_STATE_IN_AIR
+    h.run(2.0)
+    assert h.service.engagement.engaged and h.sent("SET_POSITION_TARGET_LOCAL_NED")
+    events = [json.loads(line)["event"] for line in log.read_text().splitlines()]
+    assert events.count("engagement_inhibited") == 1
+    # with the setting, a take-off is no exception
+    h = Harness(policy, HEAD_ON, engage_during_takeoff=True)
+    h.send(h.vehicle.autopilot.extended_sys_state_encode(0, 3).pack(h.vehicle.autopilot))
+    h.run(5.0)
+    assert h.service.engagement.engaged
+
+
+def test_a_plane_in_takeoff_mode_is_not_taken_over(policy):
+    h = Harness(policy, HEAD_ON, setpoint_mode="plane", set_guided_mode=True)
+    h.vehicle_mode = (1, 13)  # ArduPlane TAKEOFF
+    h.send(h.vehicle.heartbeat(h.vehicle_mode))
+    h.run(5.0)
+    assert h.sent("COLLISION") and not h.service.engagement.engaged and not h.sent("COMMAND_INT")

@@ -14,7 +14,9 @@ COPTER_MODES = {
     "land": 9,
     "brake": 17,
 }
-PLANE_MODES = {"manual": 0, "fbwa": 5, "cruise": 7, "auto": 10, "rtl": 11, "loiter": 12, "guided": 15}
+PLANE_MODES = {
+    "manual": 0, "fbwa": 5, "cruise": 7, "auto": 10, "rtl": 11, "loiter": 12, "takeoff": 13, "guided": 15,
+}  # fmt: skip
 
 
 class ArduPilot(Autopilot):

@@ -46,6 +46,10 @@ class Autopilot(ABC):
     def is_guided(self, custom_mode: int) -> bool:
         return self.mode(custom_mode) == self.named("guided")
 
+    def is_takeoff(self, custom_mode: int) -> bool:
+        """A take-off mode (ArduPlane TAKEOFF, PX4 AUTO.TAKEOFF; ArduCopter has none)."""
+        return self.mode(custom_mode).name == "takeoff"
+
     def is_mission(self, mode: Mode) -> bool:
         """The mode that flies the mission (resumed at MISSION_SET_CURRENT's item)."""
         return mode == self.named("auto")

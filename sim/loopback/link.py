@@ -118,7 +118,15 @@ class ServiceHeartbeat:
     component_id: int
 
 
-Event = CourseCommand | AltitudeCommand | CancelOverride | Alert | ServiceHeartbeat
+@dataclass(frozen=True)
+class TimeSyncAnswer:
+    """The service's TIMESYNC answer to the request stamped ``request_ns``: it has handled everything
+    the vehicle sent before that request."""
+
+    request_ns: int
+
+
+Event = CourseCommand | AltitudeCommand | CancelOverride | Alert | ServiceHeartbeat | TimeSyncAnswer
 
 
 class VehicleLink:
@@ -150,6 +158,10 @@ class VehicleLink:
     def _lat_lon_e7(self, east_m, north_m) -> tuple[int, int]:
         lat, lon = offset_to_lat_lon(self.origin_lat, self.origin_lon, east_m, north_m)
         return units.deg_to_deg_e7(float(lat)), units.deg_to_deg_e7(float(lon))
+
+    def send_timesync(self, request_ns: int) -> None:
+        """A TIMESYNC request (``tc1`` 0) stamped ``request_ns``; a MAVLink component answers it."""
+        self.conn.mav.timesync_send(0, request_ns)
 
     def send_heartbeat(self) -> None:
         self.conn.mav.heartbeat_send(
@@ -245,6 +257,8 @@ class VehicleLink:
             return self._position_target(msg) if self._addressed_to_me(msg) else None
         if kind in ("COMMAND_INT", "COMMAND_LONG"):
             return self._command(msg) if self._addressed_to_me(msg) else None
+        if kind == "TIMESYNC":
+            return TimeSyncAnswer(msg.ts1) if msg.tc1 != 0 else None
         if kind == "COLLISION":
             return Alert("collision", icao=msg.id, threat_level=msg.threat_level)
         if kind == "STATUSTEXT":

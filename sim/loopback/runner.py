@@ -15,18 +15,21 @@ times whatever the wall clock does. ``speedup`` only sets how much wall time a t
    as on a real autopilot. With ``adsb_sensor`` the reports go through the sensor model that
    ``daa-eval`` flies (:mod:`sim.encounter_model.sensor`: its latency and ``tslc``, NACp/NACv
    errors, dropouts); then GLOBAL_POSITION_INT and ATTITUDE of this tick;
-2. *lockstep*: on the service's decision instants (vehicle time a multiple of its decision
-   period) the loop waits for the setpoint that answers the report: up to ``lockstep_timeout_s``
-   of wall time while the service is commanding (a setpoint within the last 1.5 periods), and up
-   to ``decision_grace_s`` while it is only heard, so that an engagement's first setpoint (and
-   the policy's first, slowest, inference) lands on time too;
+2. *lockstep*: while the service answers, after each tick's reports the loop sends a TIMESYNC
+   request and waits for the service's answer to it. The service handles its input in order and
+   answers a TIMESYNC request once it has handled all that came before, so the answer says that
+   every setpoint answering this tick's report has been sent (and, on 127.0.0.1, arrived before
+   it). The wait is on that event, not on a wall-clock grace period, so a loaded machine slows the
+   run but does not change it; ``lockstep_timeout_s`` only bounds the wait for a service that
+   has stopped answering (counted in ``lockstep_timeouts``; the loop waits again once an answer
+   comes back), and 0 turns lockstep off;
 3. everything that arrives until the tick's wall deadline is applied, then the world moves one
    tick (the vehicle turns within its rate limit).
 
 So a setpoint answering the report of vehicle time t acts from t on, as a heading change of the
 encounter simulator does, at speedup 1 or 100; without lockstep a slow answer would act one or
 more ticks later, and more often the faster the simulation runs. ``speedup`` is therefore an upper
-bound: every decision instant without an answer costs up to ``decision_grace_s`` of wall time.
+bound on the pace: a tick lasts at least its wall time and at least the service's answer.
 
 The encounter starts one tick early with a report of where the ownship was then, so that the
 first ADS-B reports can be stamped and the service can decide at t = 0 as the simulator's policy
@@ -50,6 +53,7 @@ from sim.loopback.link import (
     CancelOverride,
     CourseCommand,
     ServiceHeartbeat,
+    TimeSyncAnswer,
     VehicleLink,
 )
 from sim.loopback.vehicle import VehicleLimits
@@ -58,6 +62,7 @@ from sim.scenarios import Encounters, Scenario
 
 TICK_S = 0.1
 """Integration step and report period of the autopilot: 10 Hz of vehicle time."""
+NS_PER_MS = 1_000_000
 ARDUPILOT_SITL_HOME = (-35.363261, 149.165230, 584.0)
 """ArduPilot SITL's default home (lat, lon deg, alt m MSL): the default origin of the local plane."""
 
@@ -81,12 +86,8 @@ class LoopbackConfig:
     """Vehicle time (time since boot) at the start of the encounter; a whole number of seconds."""
     wait_for_service_s: float = 5.0
     """Wall time to wait for the service's heartbeat before starting (0: start at once)."""
-    lockstep_timeout_s: float = 0.25
-    """Longest wall wait for the setpoint answering a decision instant while the service commands."""
-    decision_grace_s: float = 0.1
-    """Longest wall wait for an answer at a decision instant while the service is heard but not commanding."""
-    decision_period_s: float | None = None
-    """Period of the service's decisions; the scenario's ``dt_s`` when unset."""
+    lockstep_timeout_s: float = 1.0
+    """Longest wall wait for the service's TIMESYNC answer after a tick's reports (0: no lockstep)."""
     signing_key: bytes | None = None
     """MAVLink 2 signing key (32 bytes): sign everything sent, refuse unsigned input."""
     adsb_age_s: float = 0.5
@@ -115,7 +116,6 @@ class _Tally:
     )
     first_setpoint_s: float | None = None
     last_setpoint_s: float | None = None
-    commanding: bool = False
     collision_reports: int = 0
     max_threat_level: int = 0
     statustext: list[dict] = field(default_factory=list)
@@ -138,9 +138,11 @@ class LoopbackRun:
         self.world = LoopbackWorld(scenario, encounter, config.limits, TICK_S, config.protection)
         self.tally = _Tally()
         self.log = log
-        self._decision_ms = round(1000 * (config.decision_period_s or scenario.dt_s))
         self._report_wall = 0.0
         self._answered = True
+        self._synced_ms = -1
+        """The vehicle time (ms) of the latest TIMESYNC request the service has answered."""
+        self._in_lockstep = True
         self._max_deviation_rad = 0.0
         self.link: VehicleLink | None = None
         self._sensor_rng = np.random.default_rng(config.adsb_sensor_seed)
@@ -206,8 +208,8 @@ class LoopbackRun:
             )
             self._report_wall = time.monotonic()
             self._answered = False
-            if self.tally.service_heard and vehicle_ms % self._decision_ms == 0:
-                self._lockstep(world.time_s)
+            if self.tally.service_heard and self.config.lockstep_timeout_s > 0:
+                self._lockstep(vehicle_ms)
             deadline = max(deadline + tick_wall, time.monotonic())
             self._receive_until(deadline)
             outcome = world.advance()
@@ -240,27 +242,31 @@ class LoopbackRun:
                 int(j), position[:2], velocity[:2], int(reports.tslc_s[j]), position[2], velocity[2]
             )
 
-    def _lockstep(self, now_s: float) -> None:
-        commanding = self.tally.commanding
-        wait = self.config.lockstep_timeout_s if commanding else self.config.decision_grace_s
-        self._receive_until(time.monotonic() + wait, stop_when_answered=True)
-        if commanding and not self._answered:
+    def _lockstep(self, vehicle_ms: int) -> None:
+        """Until the service has handled this tick's reports (its answer to a TIMESYNC sent after them);
+        not while it has stopped answering."""
+        self.link.send_timesync(vehicle_ms * NS_PER_MS)
+        if not self._in_lockstep:
+            return
+        self._receive_until(time.monotonic() + self.config.lockstep_timeout_s, until_synced_ms=vehicle_ms)
+        if self._synced_ms < vehicle_ms:
             self.tally.lockstep_timeouts += 1
-            self.tally.commanding = bool(
-                self.tally.last_setpoint_s is not None
-                and now_s - self.tally.last_setpoint_s <= 1.5 * self._decision_ms / 1000
-            )
+            self._in_lockstep = False
 
-    def _receive_until(self, deadline: float, stop_when_answered: bool = False) -> None:
+    def _receive_until(self, deadline: float, until_synced_ms: int | None = None) -> None:
         while (event := self.link.receive(deadline)) is not None:
             self._handle(event)
-            if stop_when_answered and self._answered:
+            if until_synced_ms is not None and self._synced_ms >= until_synced_ms:
                 return
 
     def _handle(self, event) -> None:
         tally, vehicle, now = self.tally, self.world.vehicle, self.world.time_s
         if isinstance(event, ServiceHeartbeat):
             tally.service_heard = True
+            return
+        if isinstance(event, TimeSyncAnswer):
+            self._synced_ms = max(self._synced_ms, event.request_ns // NS_PER_MS)
+            self._in_lockstep = True
             return
         if isinstance(event, Alert):
             if event.kind == "collision":
@@ -283,14 +289,12 @@ class LoopbackRun:
             if event.vertical_speed_mps is not None:
                 vehicle.climb(event.vertical_speed_mps)
             tally.setpoints[event.source] += 1
-            tally.commanding = True
         elif isinstance(event, AltitudeCommand):
             vehicle.climb_to(event.altitude_m - self.config.origin[2], event.rate_mps)
             tally.setpoints[event.source] += 1
         elif isinstance(event, CancelOverride):
             vehicle.cancel_override()
             tally.setpoints["cancel"] += 1
-            tally.commanding = False
         if tally.first_setpoint_s is None:
             self.log(f"t={now:6.1f} s first setpoint ({type(event).__name__})")
             tally.first_setpoint_s = round(now, 1)
