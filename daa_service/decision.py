@@ -7,6 +7,7 @@ at the origin of the picture; its intended course is the course it held when avo
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,14 +32,35 @@ def traffic_picture(
     intruder_position: np.ndarray,
     intruder_velocity: np.ndarray,
     intended_course_rad: float,
+    altitude_delta_m: np.ndarray | None = None,
+    vertical_rate_delta_mps: np.ndarray | None = None,
+    intended_height_m: float | None = None,
 ) -> TrafficPicture:
-    """One encounter: the ownship at the origin, intruders at their relative east/north positions."""
-    return TrafficPicture.single(
+    """One encounter: the ownship at the origin, intruders at their relative east/north positions.
+
+    With the intruders' altitude above the ownship and vertical rate relative to it, the picture is
+    3-D: the ownship at its height above home (above ground) and vertical speed, an intruder of
+    unknown altitude at the ownship's height and vertical speed (unknown counts as close), the
+    intended height ``intended_height_m`` (default: the current one).
+    """
+    picture = TrafficPicture.single(
         own_position=np.zeros(2),
         own_velocity=ownship.velocity,
         intruder_position=intruder_position,
         intruder_velocity=intruder_velocity,
         intended_course_rad=intended_course_rad,
+    )
+    if altitude_delta_m is None:
+        return picture
+    height = 0.0 if ownship.height_m is None else ownship.height_m
+    delta = np.nan_to_num(np.asarray(altitude_delta_m, dtype=np.float64), nan=0.0)
+    rate = np.nan_to_num(np.asarray(vertical_rate_delta_mps, dtype=np.float64), nan=0.0)
+    intruder_vertical = np.stack([height + delta, ownship.v_up_mps + rate], axis=-1)[None]
+    return dataclasses.replace(
+        picture,
+        own_vertical=np.array([[height, ownship.v_up_mps]]),
+        intruder_vertical=intruder_vertical,
+        intended_z=np.array([height if intended_height_m is None else intended_height_m]),
     )
 
 

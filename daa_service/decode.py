@@ -94,6 +94,7 @@ class OwnshipFix:
     v_north_mps: float
     v_up_mps: float
     heading_rad: float | None  # None: the autopilot did not report it
+    height_m: float | None = None  # above home (relative_alt), taken as height above ground
 
 
 @dataclass(frozen=True, slots=True)
@@ -298,7 +299,8 @@ class Decoder:
             raise Rejected("hdg_range")
         v_north, v_east, v_up = cm_to_m(m.vx), cm_to_m(m.vy), -cm_to_m(m.vz)
         if system == self.autopilot_system:
-            return OwnshipFix(ms_to_s(m.time_boot_ms), lat, lon, alt, v_east, v_north, v_up, heading)
+            height = None if m.relative_alt == INT32_MAX else mm_to_m(m.relative_alt)
+            return OwnshipFix(ms_to_s(m.time_boot_ms), lat, lon, alt, v_east, v_north, v_up, heading, height)
         if not self.cooperative_traffic or system == self.own_system:
             raise Rejected("other_system")
         if now_s is None:

@@ -134,6 +134,7 @@ class Service:
         self._engaged_wall = -math.inf
         self._intended_course = 0.0
         self._intended_speed = 0.0
+        self._intended_height_m: float | None = None
         self._commanded_heading = 0.0
         self._commanded_climb_mps = 0.0
         self._commanded_altitude_m: float | None = None
@@ -259,6 +260,7 @@ class Service:
     def _engage(self, own: OwnshipState) -> None:
         self._intended_course = self._commanded_heading = own.course_rad
         self._intended_speed = own.ground_speed_mps
+        self._intended_height_m = own.height_m
         self._commanded_climb_mps, self._commanded_altitude_m = 0.0, None
         self._decision_step = None
         self._fallback = None
@@ -335,7 +337,11 @@ class Service:
                 reason = FallbackReason.NO_POLICY
             if reason is None:
                 try:
-                    picture = traffic_picture(own, position, velocity, self._intended_course)
+                    picture = traffic_picture(
+                        own, position, velocity, self._intended_course,
+                        projection.altitude_delta_m[close], projection.vertical_rate_delta_mps[close],
+                        self._intended_height_m,
+                    )  # fmt: skip
                     decision = self.decider.decide(picture)
                 except Exception as error:  # a policy that raises is replaced, never fatal
                     self._log_once("policy_failed", error)

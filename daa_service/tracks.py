@@ -53,6 +53,7 @@ class OwnshipState:
     velocity: np.ndarray  # (2,) east, north
     v_up_mps: float
     course_rad: float
+    height_m: float | None = None  # above home (taken as above ground); None: not reported
 
     @property
     def ground_speed_mps(self) -> float:
@@ -94,7 +95,7 @@ class OwnshipEstimator:
                 speed = self._vfr_hud.groundspeed_mps
                 velocity = speed * np.array([math.sin(course), math.cos(course)])
         self.state = OwnshipState(
-            fix.time_s, fix.lat_deg, fix.lon_deg, fix.alt_m, velocity, fix.v_up_mps, course
+            fix.time_s, fix.lat_deg, fix.lon_deg, fix.alt_m, velocity, fix.v_up_mps, course, fix.height_m
         )
         return self.state
 

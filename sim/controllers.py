@@ -25,7 +25,7 @@ action set, so they are compared on equal terms.
     future. Its search, for each encounter:
 
     1. exhaustive over the family "hold one action for m steps, then fly straight for ever", for
-       every action and every m from 0 up to a full 360° turn;
+       every action and every m from 0 up to a full 360° turn (compiled: :mod:`sim.planning`);
     2. if no plan of that family stays clear, a beam search over arbitrary action sequences of
        length ``horizon_s / dt`` (beam width ``beam_width``), each prefix scored by completing it
        with straight flight.
@@ -42,6 +42,11 @@ action set, so they are compared on equal terms.
     The same planner run afresh from the current state at every step, keeping a wider clearance
     (80 m): the teacher the general policy imitates (``sim.train.imitation``). Slower than
     ``oracle`` (a plan per step), but its actions depend only on the current state.
+``oracle-teacher``
+    The replanning oracle's decision without its beam search, compiled (:mod:`sim.planning`):
+    every step, the least manoeuvre among "hold an action for m steps, then straight" that keeps
+    its clearance (1.6 volumes), and the turn back when straight flight does. The teacher of the
+    3-D policies: on the same encounters its NMAC rate equals the oracle's (docs/protection.md).
 ``ap-avoidance``
     ArduPilot AP_Avoidance's documented behaviour, copter defaults (:mod:`sim.ap_avoidance`).
 ``policy``
@@ -63,9 +68,18 @@ from daa_service.core.observation import TrafficPicture
 from daa_service.core.protection import PAPER, ProtectedVolume
 from daa_service.policy import Policy, load_policy
 from sim.ap_avoidance import ApAvoidanceController
+from sim.planning import PlanState, hold_values, return_values, tail_values
 from sim.simulator import EncounterSimulator
 
-CONTROLLER_NAMES = ("policy", "straight", "geometric", "oracle", "oracle-replanning", "ap-avoidance")
+CONTROLLER_NAMES = (
+    "policy",
+    "straight",
+    "geometric",
+    "oracle",
+    "oracle-replanning",
+    "oracle-teacher",
+    "ap-avoidance",
+)
 _DISTANCE_TIE_M = 1e-3
 _ANGLE_TIE_RAD = 1e-9
 
@@ -186,14 +200,6 @@ class GeometricController:
         return _first_preferred(candidates, _preference_order(sim.actions))
 
 
-def _tail_candidates(p: np.ndarray, v: np.ndarray) -> list[np.ndarray]:
-    """Integer steps k >= 1 around the continuous minimiser of ``|p + k v|`` (floor and ceiling)."""
-    speed_sq = np.sum(v * v, axis=-1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        k_star = np.where(speed_sq > 1e-18, -np.sum(p * v, axis=-1) / speed_sq, 0.0)
-    return [np.maximum(np.floor(k_star), 1.0), np.maximum(np.ceil(k_star), 1.0)]
-
-
 class _Flight:
     """Ownship and intruder states of a set of candidate plans, stepped like the simulator.
 
@@ -247,57 +253,11 @@ class _Flight:
         return self._separation(rel, a["intr_z"] - a["own_z"][..., None])
 
     def straight_tail(self, climb_mps: float) -> np.ndarray:
-        """Nearest separation (...) over the future if the ownship now flies straight at ``climb_mps``.
-
-        The normalised separation of two constant velocities, ``max(|p + k v| / R, |z + k w| / H)``,
-        is convex in the step count k, so its minimum over the integers k >= 1 is at the floor or
-        ceiling of the continuous minimiser: the minimiser of one term where it dominates, or where
-        the terms are equal (a quadratic). An intruder that levels off moves in two such pieces,
-        before and after its level-off step; the candidates of both and that step are evaluated
-        with the true motion, so the result is the exact minimum over all future steps.
-        """
-        a, dt = self.a, self.dt_s
-        rel_pos = a["intr_pos"] - a["own_pos"][..., None, :]
-        rel_vel = (a["intr_vel"] - a["own_vel"][..., None, :]) * dt
-        own_vz = a["own_vz"] if np.isnan(climb_mps) else np.full(a["own_z"].shape, climb_mps)
-        candidates = _tail_candidates(rel_pos, rel_vel)
-        if self.volume.vertical_m is not None:
-            own_step = own_vz[..., None] * dt
-            dz = a["intr_z"] - a["own_z"][..., None]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                level_k = (a["level_z"] - a["intr_z"]) / (a["intr_vz"] * dt)
-            levels = np.isfinite(level_k) & (level_k > 0)
-            after_dz = np.where(levels, a["level_z"] - a["own_z"][..., None], dz)
-            for z0, w in ((dz, a["intr_vz"] * dt - own_step), (after_dz, -own_step)):
-                candidates += _tail_candidates(z0[..., None], w[..., None])
-                candidates += self._crossings(rel_pos, rel_vel, z0, w)
-            level_k = np.where(levels, level_k, 1.0)
-            candidates += [np.maximum(np.floor(level_k), 1.0), np.ceil(level_k)]
-        best = np.full(a["present"].shape, np.inf)
-        for k in candidates:
-            miss = rel_pos + k[..., None] * rel_vel
-            intr_z = a["intr_z"] + a["intr_vz"] * k * dt
-            passed = (intr_z - a["level_z"]) * a["intr_vz"] >= 0.0
-            intr_z = np.where(passed, a["level_z"], intr_z)
-            own_z = _clamped_height(a["own_z"][..., None], own_vz[..., None], k * dt, self.limits)
-            sep = _normalised(np.hypot(miss[..., 0], miss[..., 1]), intr_z - own_z, self.volume)
-            best = np.minimum(best, sep)
-        return np.where(a["present"], best, np.inf).min(axis=-1)
-
-    def _crossings(self, p: np.ndarray, v: np.ndarray, z0: np.ndarray, w: np.ndarray) -> list[np.ndarray]:
-        """Floor and ceiling (>= 1) of the steps k where ``|p + k v| / R = |z0 + k w| / H``."""
-        r2, h2 = self.volume.horizontal_m**2, self.volume.half_height_m**2
-        qa = np.sum(v * v, axis=-1) / r2 - w * w / h2
-        qb = 2.0 * (np.sum(p * v, axis=-1) / r2 - z0 * w / h2)
-        qc = np.sum(p * p, axis=-1) / r2 - z0 * z0 / h2
-        with np.errstate(divide="ignore", invalid="ignore"):
-            root = np.sqrt(np.maximum(qb * qb - 4.0 * qa * qc, 0.0))
-            roots = [(-qb + root) / (2.0 * qa), (-qb - root) / (2.0 * qa), -qc / qb]
-        out = []
-        for k in roots:
-            k = np.where(np.isfinite(k) & (k > 0) & (k < 1e7), k, 1.0)
-            out += [np.maximum(np.floor(k), 1.0), np.maximum(np.ceil(k), 1.0)]
-        return out
+        """Nearest separation (...) over the future if the ownship now flies straight at ``climb_mps``
+        (NaN: at its vertical speed): exact, :func:`sim.planning.tail_values`."""
+        shape = self.a["own_z"].shape
+        flat = self.map(lambda x: x.reshape(-1, *x.shape[len(shape) :]))
+        return tail_values(PlanState(**flat.a), climb_mps, self.dt_s, self.volume).reshape(shape)
 
 
 class OracleController:
@@ -378,12 +338,9 @@ class OracleController:
         turns = np.deg2rad(np.asarray(actions.heading_changes_deg))
         climbs = np.nan_to_num(np.asarray(actions.vertical.speeds_mps if actions.vertical else (0.0,)))
         v_count = actions.vertical_count
-        max_turn, max_climb = np.abs(turns).max(), np.abs(climbs).max()
-        back_steps = math.ceil(math.pi / max_turn) + 1 if max_turn > 0 else 1
-        if max_climb > 0:
-            offset_z = np.abs(flight.a["own_z"] - intended_z).max(initial=0.0)
-            back_steps = max(back_steps, math.ceil(offset_z / (max_climb * flight.dt_s)) + 2)
-            back_steps = max(back_steps, math.ceil(self.horizon_s / flight.dt_s))
+        back_steps = _return_steps(
+            actions, flight.dt_s, self.horizon_s, np.abs(flight.a["own_z"] - intended_z)
+        )
         turn_of, climb_of = np.deg2rad(actions.turns_deg), actions.climbs_mps
         tail_climb = self._tail_climb(actions)
         own = plan[rows]
@@ -425,37 +382,16 @@ class OracleController:
 
     def _family(self, flight: _Flight, actions: ActionSet) -> tuple[np.ndarray, np.ndarray]:
         """Best plan (N, L) of "hold action a for m steps, then straight" and its minimum separation (N,)."""
-        n = len(flight.a["own_pos"])
-        tail_climb = self._tail_climb(actions)
-        candidates: list[tuple[float, int, bool, float, int, int]] = [(0.0, 0, False, 0.0, self._straight, 0)]
-        values = [flight.straight_tail(tail_climb)]
-        climbs = np.nan_to_num(actions.climbs_mps)
-        for a, change in enumerate(actions.turns_deg):
-            if a == self._straight:
-                continue
-            climb = climbs[a]
-            turns_for = math.ceil(360.0 / abs(change)) if change else 0
-            holds = max(turns_for, math.ceil(self.horizon_s / flight.dt_s) if climb else 0)
-            turning = flight.copy()
-            prefix = np.full(n, np.inf)
-            for m in range(1, holds + 1):
-                prefix = np.minimum(
-                    prefix, turning.step(np.full(n, math.radians(change)), np.full(n, actions.climbs_mps[a]))
-                )
-                values.append(np.minimum(prefix, turning.straight_tail(tail_climb)))
-                cost = abs(change) * m + self.CLIMB_COST_DEG_PER_M * abs(climb) * flight.dt_s * m
-                candidates.append((cost, m, change < 0, climb, a, m))
-        value = np.stack(values, axis=1)  # (N, C)
-        order = sorted(range(len(candidates)), key=lambda c: candidates[c][:4])
-        clear = value[:, order] >= self.clearance
-        pick = np.where(
-            clear.any(axis=1), np.array(order)[np.argmax(clear, axis=1)], np.argmax(value, axis=1)
+        candidates, holds = hold_candidates(actions, flight.dt_s, self.horizon_s)
+        value = hold_values(
+            PlanState(**flight.a), actions, holds, self._tail_climb(actions), flight.dt_s, flight.volume
         )
+        pick = pick_hold(value, candidates, self.clearance)
         length = max(m for *_, m in candidates)
         table = np.full((len(candidates), length), self._straight, dtype=np.int64)
-        for c, (*_, a, m) in enumerate(candidates):
+        for c, (_, a, m) in enumerate(candidates):
             table[c, :m] = a
-        return table[pick], value[np.arange(n), pick]
+        return table[pick], value[np.arange(len(value)), pick]
 
     def _beam(self, flight: _Flight, actions: ActionSet, depth: int) -> tuple[np.ndarray, np.ndarray]:
         """Beam search over action sequences of length ``depth``; best plan (n, depth) and its value."""
@@ -491,6 +427,52 @@ class OracleController:
         return best_plan, best_value
 
 
+def _return_steps(actions: ActionSet, dt_s: float, horizon_s: float, height_offset_m: np.ndarray) -> int:
+    """Steps a turn back to the course (and height) is flown before straight flight: a half turn at
+    the largest rate, and with vertical actions the largest height offset and the look-ahead."""
+    turns = np.deg2rad(np.asarray(actions.heading_changes_deg))
+    climbs = np.nan_to_num(np.asarray(actions.vertical.speeds_mps if actions.vertical else (0.0,)))
+    max_turn, max_climb = np.abs(turns).max(), np.abs(climbs).max()
+    steps = math.ceil(math.pi / max_turn) + 1 if max_turn > 0 else 1
+    if max_climb > 0:
+        steps = max(steps, math.ceil(height_offset_m.max(initial=0.0) / (max_climb * dt_s)) + 2)
+        steps = max(steps, math.ceil(horizon_s / dt_s))
+    return steps
+
+
+def hold_candidates(
+    actions: ActionSet, dt_s: float, horizon_s: float
+) -> tuple[list[tuple[tuple[float, int, bool, float], int, int]], np.ndarray]:
+    """The plans "hold action a for m steps, then straight", in the columns of ``hold_values``.
+
+    Each is (preference key, action, m): the key orders them by total manoeuvre (degrees of
+    heading change, plus ``CLIMB_COST_DEG_PER_M`` per metre of height change), then fewer steps,
+    right before left, descending before climbing. Also the holds per action: up to a full turn,
+    and at least the look-ahead for a climbing or descending action.
+    """
+    straight = actions.no_turn_index
+    climbs = np.nan_to_num(actions.climbs_mps)
+    holds = np.zeros(actions.size, dtype=np.int64)
+    candidates = [((0.0, 0, False, 0.0), straight, 0)]
+    for a, change in enumerate(actions.turns_deg):
+        if a == straight:
+            continue
+        turns_for = math.ceil(360.0 / abs(change)) if change else 0
+        holds[a] = max(turns_for, math.ceil(horizon_s / dt_s) if climbs[a] else 0)
+        for m in range(1, holds[a] + 1):
+            cost = abs(change) * m + OracleController.CLIMB_COST_DEG_PER_M * abs(climbs[a]) * dt_s * m
+            candidates.append(((cost, m, bool(change < 0), float(climbs[a])), a, m))
+    return candidates, holds
+
+
+def pick_hold(value: np.ndarray, candidates: list, clearance: float) -> np.ndarray:
+    """Column (N,) of the most preferred plan whose minimum separation keeps ``clearance``; where
+    none does, of the largest minimum separation."""
+    order = np.array(sorted(range(len(candidates)), key=lambda c: candidates[c][0]))
+    clear = value[:, order] >= clearance
+    return np.where(clear.any(axis=1), order[np.argmax(clear, axis=1)], np.argmax(value, axis=1))
+
+
 class ReplanningOracle:
     """The oracle planning afresh from the current state at every step, with a wider clearance.
 
@@ -520,6 +502,9 @@ class ReplanningOracle:
         """The first planned action (N,) of every encounter of ``picture``."""
         if len(picture.own_position) == 0:
             return np.zeros(0, dtype=np.int64)
+        return self._decide(picture, actions, dt_s, protection, level_off_z)
+
+    def _decide(self, picture: TrafficPicture, actions: ActionSet, dt_s: float, protection, level_off_z):
         self.planner.plan_from(picture, actions, dt_s, protection, level_off_z)
         return self.planner.plan[:, 0].copy()
 
@@ -529,6 +514,46 @@ class ReplanningOracle:
         action[live] = self.actions_for(
             sim.picture().take(live), sim.actions, sim.scenario.dt_s, sim.protection, sim.level_off_z[live]
         )
+        return action
+
+
+class TeacherOracle(ReplanningOracle):
+    """The replanning oracle's decision without its beam search, compiled: the teacher of the 3-D policies.
+
+    From the state it is shown: every plan "hold an action for m steps, then fly straight" scored by
+    its exact minimum separation over the future (:func:`sim.planning.hold_values`, the oracle's
+    first search), the most preferred plan that keeps ``clearance`` taken, or, where none does,
+    the one of largest minimum separation; when that is straight flight, the first step of the turn
+    back to the intended course and height (:func:`sim.planning.return_values`) if the whole return
+    keeps ``clearance``. Where a hold keeps clear this is the replanning oracle's first action; it
+    leaves out the oracle's beam search over arbitrary sequences, which only runs where none does.
+    """
+
+    name = "oracle-teacher"
+
+    def __init__(self, clearance: float = 1.6, horizon_s: float = 60.0) -> None:
+        self.clearance = clearance
+        self.horizon_s = horizon_s
+
+    def _decide(self, picture: TrafficPicture, actions: ActionSet, dt_s: float, protection, level_off_z):
+        n = len(picture.own_position)
+        flight = _Flight.of(picture, level_off_z, dt_s, protection, actions.altitude_limits_m)
+        tail_climb = float(actions.climbs_mps[actions.no_turn_index])
+        candidates, holds = hold_candidates(actions, dt_s, self.horizon_s)
+        value = hold_values(PlanState(**flight.a), actions, holds, tail_climb, dt_s, protection)
+        pick = pick_hold(value, candidates, self.clearance)
+        action = np.array([candidates[c][1] for c in range(len(candidates))])[pick]
+        straight = np.nonzero((pick == 0) & (value[np.arange(n), 0] >= self.clearance))[0]
+        if len(straight):
+            rows = flight.map(lambda x: x[straight])
+            state = PlanState(
+                **rows.a,
+                course=picture.intended_course_rad[straight],
+                intended_z=picture.intended_z[straight],
+            )
+            steps = _return_steps(actions, dt_s, self.horizon_s, np.abs(rows.a["own_z"] - state.intended_z))
+            back, first = return_values(state, actions, steps, tail_climb, dt_s, protection)
+            action[straight] = np.where(back >= self.clearance, first, action[straight])
         return action
 
 
@@ -589,6 +614,8 @@ def make_controller(name: str, policy: Policy | str | Path | None = None) -> Con
         return OracleController()
     if name == "oracle-replanning":
         return ReplanningOracle()
+    if name == "oracle-teacher":
+        return TeacherOracle()
     if name == "ap-avoidance":
         return ApAvoidanceController()
     raise ControllerError(f"unknown controller {name!r} (choose from {', '.join(CONTROLLER_NAMES)})")

@@ -173,7 +173,15 @@ def _step_encounters(
             if abs(dz) < nmac_half_height_m and range_sq < nmac_radius_m * nmac_radius_m:
                 nmac = True
             horizontally_clear = closure > 0.0 and range_sq > radius_m * radius_m
-            vertically_clear = not vertically_inside and dz * dvz >= 0.0
+            # Vertically clear of the current and of the intended height, closing on neither: an
+            # intruder the ownship has climbed or descended away from is not passed yet.
+            dz_intended = iz - intended_z[i]
+            vertically_clear = (
+                not vertically_inside
+                and dz * dvz >= 0.0
+                and abs(dz_intended) >= half_height_m
+                and dz_intended * intruder_vertical[i, j, 1] >= 0.0
+            )
             if not (horizontally_clear or vertically_clear):
                 all_clear = False
 

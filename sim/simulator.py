@@ -9,7 +9,8 @@ scenario's collision distance with no vertical limit, the paper's rule):
   (``paper``, ``nmac``), entering the volume; for a well-clear volume (``f3442``, ``do365``), an
   NMAC: a loss of well clear is not the end of the flight, it costs ``violation`` per step;
 * safe: every intruder is clear (horizontally opening and outside the radius, or vertically
-  outside the half-height and not closing) → terminated, reward ``safe`` (+1); with
+  outside the half-height of both the ownship's height and its intended height and closing on
+  neither) → terminated, reward ``safe`` (+1); with
   ``RewardConfig.safe_on_course_deg`` (and ``safe_on_altitude_m``) set, the heading (and height)
   must also be back on the intended course (and height);
 * otherwise reward ``step`` (0) less the optional course, altitude and manoeuvre costs;

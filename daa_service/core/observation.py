@@ -4,7 +4,7 @@ An observation spec is data (a pydantic model) so that a policy file can record 
 trained with. Both specs build their vector from a :class:`TrafficPicture`, a batch of encounters
 in SI units; the service builds a picture of one encounter from its live tracks.
 
-Two specs exist:
+Three specs exist:
 
 ``relative_position`` (the paper's)
     For each of ``max_intruders`` slots: ``(x_rel, y_rel) / position_scale_m``, intruder minus
@@ -27,6 +27,10 @@ Two specs exist:
     present intruder within ``horizon_s`` if the ownship flew that heading at its speed, capped at
     ``bands.range_cap_m`` and divided by it. The candidates are the current heading plus each of
     ``bands.offsets_deg``, then (``bands.course``) the intended course.
+
+``volume_state`` (the 3-D policies')
+    The relative state with heights and vertical speeds, in units of the protected volume, with
+    bands over headings and vertical speeds (:class:`VolumeStateSpec`).
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ from daa_service.core.geometry import (
     velocity_heading_rad,
     wrap_angle_rad,
 )
+from daa_service.core.separation import min_normalised_separation
 
 OBSERVATION_CODE_VERSION = 1
 """Bumped whenever the code below changes what a spec computes; policy files record it."""
@@ -219,7 +224,146 @@ class RelativeStateSpec(_SpecBase):
         return np.concatenate(parts, axis=1).astype(np.float32)
 
 
-ObservationSpec = Annotated[RelativePositionSpec | RelativeStateSpec, Field(discriminator="kind")]
+class VolumeBands(BaseModel):
+    """Predicted-separation features of candidate headings and vertical speeds (``volume_state``)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    offsets_deg: tuple[float, ...] = Field(
+        default=tuple(float(d) for d in range(-90, 91, 10)),
+        min_length=1,
+        description="Candidate headings relative to the current one, degrees clockwise.",
+    )
+    course: bool = Field(default=True, description="Also the intended course as a candidate.")
+    climbs_mps: tuple[float, ...] = Field(
+        default=(-2.5, 0.0, 2.5), min_length=1, description="Candidate vertical speeds, m/s, up positive."
+    )
+    cap: float = Field(default=3.0, gt=0, description="Predicted separations are capped here, volumes.")
+
+    @property
+    def size(self) -> int:
+        return (len(self.offsets_deg) + int(self.course)) * len(self.climbs_mps)
+
+
+class VolumeStateSpec(_SpecBase):
+    """The 3-D observation in units of the protected volume (radius ``R``, half-height ``H``).
+
+    For each of ``max_intruders`` slots, most threatening first (smallest predicted normalised
+    separation within ``horizon_s`` under constant velocities, then nearest), in the ownship's
+    heading frame: relative position / (``range_scale`` R), relative velocity /
+    ``velocity_scale_mps``, relative height / H (clipped to ±``range_scale``), relative vertical
+    speed / ``climb_scale_mps``, the predicted normalised separation (capped at ``bands.cap``,
+    divided by it) and a presence flag (padding slots are all zeros). Then the ownship: heading
+    offset from the intended course / 180°, ground speed / ``velocity_scale_mps``, vertical speed
+    / ``climb_scale_mps``, height above the intended one / H, and its height above the floor and
+    below the ceiling / H (each clipped to [0, ``range_scale``]). Then the bands: for every
+    candidate heading (the current one plus each offset, then the intended course) and every
+    candidate vertical speed, heading major, the predicted normalised separation to the nearest
+    intruder within ``horizon_s`` if the ownship flew that way at its speed (stopping at the floor
+    and ceiling), capped and divided by the cap. ``horizontal_unit_m``, ``vertical_unit_m``,
+    ``floor_m`` and ``ceiling_m`` are the volume and the altitude band the policy was trained for
+    (``daa-train`` fills them from its configuration).
+    """
+
+    kind: Literal["volume_state"] = "volume_state"
+    max_intruders: int = Field(default=3, ge=1, le=16, description="Intruder slots in the vector.")
+    horizontal_unit_m: float | None = Field(default=None, gt=0, description="R: the volume's radius, m.")
+    vertical_unit_m: float | None = Field(default=None, gt=0, description="H: the volume's half-height, m.")
+    floor_m: float | None = Field(default=None, description="Altitude floor, m above ground.")
+    ceiling_m: float | None = Field(default=None, description="Altitude ceiling, m above ground.")
+    range_scale: float = Field(default=20.0, gt=0, description="Volumes per unit of relative position.")
+    velocity_scale_mps: float = Field(default=50.0, gt=0, description="m/s per unit of horizontal speed.")
+    climb_scale_mps: float = Field(default=10.0, gt=0, description="m/s per unit of vertical speed.")
+    horizon_s: float = Field(default=60.0, gt=0, description="Look-ahead of the predictions.")
+    bands: VolumeBands = Field(default_factory=VolumeBands, description="The band features.")
+
+    @property
+    def size(self) -> int:
+        return 8 * self.max_intruders + 6 + self.bands.size
+
+    def fitted(self, volume, actions) -> VolumeStateSpec:
+        """This spec with its unset units and altitude band taken from ``volume`` and ``actions``."""
+        if volume.vertical_m is None or actions.vertical is None:
+            raise ValueError("volume_state needs a volume with a vertical limit and vertical actions")
+        given = {
+            "horizontal_unit_m": volume.horizontal_m,
+            "vertical_unit_m": volume.vertical_m,
+            "floor_m": actions.vertical.floor_m,
+            "ceiling_m": actions.vertical.ceiling_m,
+        }
+        return self.model_copy(update={k: v for k, v in given.items() if getattr(self, k) is None})
+
+    def _units(self) -> tuple[float, float, tuple[float, float]]:
+        if None in (self.horizontal_unit_m, self.vertical_unit_m, self.floor_m, self.ceiling_m):
+            raise ValueError("volume_state needs its volume and altitude band (horizontal_unit_m, ...)")
+        return self.horizontal_unit_m, self.vertical_unit_m, (self.floor_m, self.ceiling_m)
+
+    def build(self, picture: TrafficPicture) -> np.ndarray:
+        radius, half_height, limits = self._units()
+        own_z, own_vz = picture.own_vertical[:, 0], picture.own_vertical[:, 1]
+        rel_pos = picture.intruder_position - picture.own_position[:, None, :]
+        rel_vel = picture.intruder_velocity - picture.own_velocity[:, None, :]
+        rel_z = picture.intruder_vertical[..., 0] - own_z[:, None]
+        intr_vz = picture.intruder_vertical[..., 1]
+        cap = self.bands.cap
+
+        def predicted(own_velocity: np.ndarray, own_climb: np.ndarray) -> np.ndarray:
+            """(N, ..., K) predicted separation, own velocity (N, ..., 2) and climb (N, ...)."""
+            extra = own_climb.ndim - 1
+            at = (slice(None),) + (None,) * extra
+            sep = min_normalised_separation(
+                rel_pos[at], picture.intruder_velocity[at] - own_velocity[..., None, :],
+                rel_z[at], intr_vz[at], own_z[at][..., None], own_climb[..., None],
+                self.horizon_s, radius, half_height, limits,
+            )  # fmt: skip
+            return np.where(picture.present[at], np.minimum(sep, cap), np.inf)
+
+        now = predicted(picture.own_velocity, own_vz)  # (N, K)
+        key = now + 1e-9 * np.hypot(rel_pos[..., 0], rel_pos[..., 1])
+        chosen, present = _slot_indices(np.where(picture.present, key, np.inf), self.max_intruders)
+        heading = velocity_heading_rad(picture.own_velocity)[:, None]
+
+        def slot(values: np.ndarray) -> np.ndarray:
+            return np.take_along_axis(values, chosen[..., None] if values.ndim == 3 else chosen, axis=1)
+
+        frame_pos = rotate_clockwise(slot(rel_pos), -heading) / (self.range_scale * radius)
+        frame_vel = rotate_clockwise(slot(rel_vel), -heading) / self.velocity_scale_mps
+        height = np.clip(slot(rel_z) / half_height, -self.range_scale, self.range_scale)
+        climb = slot(intr_vz - own_vz[:, None]) / self.climb_scale_mps
+        slots = np.concatenate(
+            [frame_pos, frame_vel, height[..., None], climb[..., None], slot(now)[..., None] / cap,
+             present[..., None]], axis=-1,
+        )  # fmt: skip
+        slots[~present] = 0.0
+        own = np.stack(
+            [
+                wrap_angle_rad(heading[:, 0] - picture.intended_course_rad) / np.pi,
+                np.hypot(picture.own_velocity[:, 0], picture.own_velocity[:, 1]) / self.velocity_scale_mps,
+                own_vz / self.climb_scale_mps,
+                (own_z - picture.intended_z) / half_height,
+                np.clip((own_z - limits[0]) / half_height, 0.0, self.range_scale),
+                np.clip((limits[1] - own_z) / half_height, 0.0, self.range_scale),
+            ],
+            axis=1,
+        )
+        offsets = np.broadcast_to(
+            np.deg2rad(self.bands.offsets_deg), (len(heading), len(self.bands.offsets_deg))
+        )
+        if self.bands.course:
+            offsets = np.concatenate(
+                [offsets, wrap_angle_rad(picture.intended_course_rad[:, None] - heading)], 1
+            )
+        velocity = rotate_clockwise(picture.own_velocity[:, None, :], offsets)  # (N, B, 2)
+        climbs = np.asarray(self.bands.climbs_mps, dtype=np.float64)
+        velocity = np.repeat(velocity[:, :, None], len(climbs), axis=2)  # (N, B, V, 2)
+        bands = predicted(velocity, np.broadcast_to(climbs, velocity.shape[:3])).min(axis=-1, initial=cap)
+        parts = [slots.reshape(len(slots), -1), own, bands.reshape(len(bands), -1) / cap]
+        return np.concatenate(parts, axis=1).astype(np.float32)
+
+
+ObservationSpec = Annotated[
+    RelativePositionSpec | RelativeStateSpec | VolumeStateSpec, Field(discriminator="kind")
+]
 
 
 def _slot_indices(key: np.ndarray, slots: int) -> tuple[np.ndarray, np.ndarray]:

@@ -13,7 +13,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from daa_service.core.actions import ActionSet
-from daa_service.core.observation import ObservationSpec
+from daa_service.core.observation import ObservationSpec, VolumeStateSpec
 from daa_service.core.protection import ProtectedVolume, resolve_protection
 from daa_service.core.validation import describe_validation_error
 from daa_service.policy.network import PAPER_HIDDEN_LAYERS
@@ -32,8 +32,14 @@ class ImitationConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
+    teacher: Literal["oracle-replanning", "oracle-teacher"] = Field(
+        default="oracle-replanning",
+        description="The planner that labels every state (oracle-teacher: compiled, no beam search).",
+    )
     clearance_m: float = Field(
-        default=80.0, gt=0, description="Range the teacher's plans keep from every intruder, metres."
+        default=80.0,
+        gt=0,
+        description="Range the teacher's plans keep from every intruder, metres (the volume scaled alike).",
     )
     teacher_episodes: int = Field(
         default=1, ge=0, description="First episodes flown by the teacher; the network flies the rest."
@@ -188,6 +194,8 @@ class TrainConfig(BaseModel):
     def _consistent(self) -> TrainConfig:
         # The random scenario draws its conflicts inside the volume (the config is frozen).
         object.__setattr__(self, "scenario", for_protection(self.scenario, self.volume))
+        if isinstance(self.observation, VolumeStateSpec):  # in units of this volume, in this band
+            object.__setattr__(self, "observation", self.observation.fitted(self.volume, self.actions))
         if self.epsilon_end > self.epsilon_start:
             raise ValueError("epsilon_end must not exceed epsilon_start")
         if self.imitation is not None:

@@ -1,8 +1,10 @@
 """Learning to avoid by imitating a planner: DAgger (Ross, Gordon and Bagnell, 2011).
 
-The teacher is :class:`~sim.controllers.ReplanningOracle`: it knows that the intruders fly
-straight, plans the smallest deviation that keeps ``clearance_m`` from all of them and the earliest
-turn back to the intended course, and replans from whatever state it is shown. Each episode:
+The teacher is :class:`~sim.controllers.ReplanningOracle` (or, with ``teacher =
+"oracle-teacher"``, its compiled decision without the beam search,
+:class:`~sim.controllers.TeacherOracle`): it knows that the intruders fly straight, plans the
+smallest deviation that keeps ``clearance_m`` from all of them and the earliest turn back to the
+intended course, and replans from whatever state it is shown. Each episode:
 
 1. fly ``simulations_per_episode`` fresh encounters, plus ``recovery_s`` after each is resolved
    (as ``daa-eval`` does, so the turn back is learnt too); the first ``teacher_episodes`` are
@@ -37,7 +39,7 @@ from daa_service.core.actions import ActionSet
 from daa_service.core.observation import ObservationSpec
 from daa_service.core.protection import ProtectedVolume
 from daa_service.policy.network import NetworkSpec, QNetwork
-from sim.controllers import ReplanningOracle
+from sim.controllers import ReplanningOracle, TeacherOracle
 from sim.evaluate import Outcomes, rollout
 from sim.scenarios import Encounters, Scenario
 from sim.simulator import EncounterSimulator, RewardConfig, default_protection
@@ -80,7 +82,8 @@ class _LabellingController:
     def __init__(self, job: _Job) -> None:
         self.job = job
         volume = job.protection or default_protection(job.scenario)
-        self.teacher = ReplanningOracle(job.imitation.clearance_m / volume.horizontal_m)
+        teacher = TeacherOracle if job.imitation.teacher == "oracle-teacher" else ReplanningOracle
+        self.teacher = teacher(job.imitation.clearance_m / volume.horizontal_m)
         self.network = None
         if job.network is not None:
             self.network = QNetwork(job.network)
