@@ -59,7 +59,9 @@ def measure(policy: Policy, tracks: int, decisions: int, seed: int) -> dict[str,
     rng = np.random.default_rng(seed)
     clock = [0.0]
     link = TimedLink()
-    settings = ServiceSettings(max_tracks=max(tracks, 1), setpoint_mode="velocity")
+    # The geometry restarts every 20 s: each restart is a jump the trust rules flag; the tracks stay in
+    # the picture (untrusted_tracks=use) so that every decision sees them all.
+    settings = ServiceSettings(max_tracks=max(tracks, 1), setpoint_mode="velocity", untrusted_tracks="use")
     service = Service(settings, policy, link, clock=lambda: clock[0])
     vehicle = ScriptedVehicle()
     # Every intruder closes on the ownship to a closest approach 22-28 s after each 20 s cycle
@@ -110,6 +112,7 @@ def measure(policy: Policy, tracks: int, decisions: int, seed: int) -> dict[str,
         "max_ms": round(float(wall.max()), 4),
         "cpu_p50_ms": round(float(np.percentile(cpu, 50)), 4),
         "cpu_p99_ms": round(float(np.percentile(cpu, 99)), 4),
+        "decided_by_resolver": f"{service.counters['fallback_decisions']}/{service.counters['decisions']}",
     }
 
 

@@ -49,14 +49,17 @@ class Decider:
         self.policy = policy
         self.spec = policy.observation
         self.dt_s = policy.metadata.dt_s
+        actions = policy.actions
+        self._heading_change_rad = actions.heading_change_rad(np.arange(actions.size)).tolist()
+        self._climb_mps = np.nan_to_num(actions.climbs_mps).tolist()
 
     def decide(self, picture: TrafficPicture) -> Decision:
         observation = self.spec.build(picture)
         q_values = self.policy.q_values(observation)[0]
         action = int(np.argmax(q_values))
-        change = float(self.policy.actions.heading_change_rad(action))
-        climb = float(np.nan_to_num(self.policy.actions.climb_mps(action)))
-        return Decision(observation[0], q_values, action, change, climb)
+        return Decision(
+            observation[0], q_values, action, self._heading_change_rad[action], self._climb_mps[action]
+        )
 
 
 def turned(heading_rad: float, change_rad: float) -> float:

@@ -74,4 +74,9 @@ def wrap_lon_deg(delta_deg: Degrees) -> Degrees:
 
 
 def _float_arrays(*values: Degrees | Metres) -> list[np.ndarray]:
-    return np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in values))
+    arrays = [np.asarray(v, dtype=np.float64) for v in values]
+    shape = np.broadcast_shapes(*(a.shape for a in arrays))
+    return [
+        a if a.shape == shape else np.full(shape, a) if not a.ndim else np.broadcast_to(a, shape)
+        for a in arrays
+    ]

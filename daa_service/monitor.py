@@ -21,7 +21,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from daa_service.core.geometry import closest_approach, heading_to_unit, wrap_angle_rad
+from daa_service.core.geometry import closest_approach, heading_to_unit, nearest_approach_xy, wrap_angle_rad
 from daa_service.policy import Envelope
 
 SPEED_MARGIN = 0.1
@@ -61,11 +61,14 @@ class HeadingBandsResolver:
             zeros = np.zeros(len(self.headings))
             return Bands(self.headings, np.full(len(self.headings), np.inf), zeros)
         own = speed_mps * self._units  # (H, 2)
-        relative_velocity = intruder_velocity[None, :, :] - own[:, None, :]  # (H, K, 2)
-        time, miss = closest_approach(relative_position[None, :, :], relative_velocity, self.horizon_s)
-        worst = np.argmin(miss, axis=1)
-        rows = np.arange(len(self.headings))
-        return Bands(self.headings, miss[rows, worst], time[rows, worst])
+        time, miss = nearest_approach_xy(
+            relative_position[:, 0],
+            relative_position[:, 1],
+            intruder_velocity[:, 0] - own[:, 0:1],
+            intruder_velocity[:, 1] - own[:, 1:2],
+            self.horizon_s,
+        )
+        return Bands(self.headings, miss, time)
 
     def resolve(self, bands: Bands, intended_course_rad: float, course_rad: float) -> tuple[float, bool]:
         """The heading to fly and whether it is clear."""

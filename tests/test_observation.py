@@ -2,8 +2,12 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pydantic import TypeAdapter, ValidationError
 
+from daa_service.core import geometry
+from daa_service.core.geometry import rotate_clockwise, velocity_heading_rad, wrap_angle_rad
 from daa_service.core.observation import (
     HeadingBands,
     ObservationSpec,
@@ -91,3 +95,96 @@ def test_spec_is_data_that_round_trips():
         assert adapter.validate_json(spec.model_dump_json()) == spec
     with pytest.raises(ValidationError):
         adapter.validate_python({"kind": "polar"})
+
+
+# The fast kernels against the direct formulas: closest approach of every (candidate, intruder) pair
+# as (..., 2) vectors, the candidates turned by rotate_clockwise, then min / argmin. The observation
+# must be bit for bit what these give (shipped policies were trained on it).
+
+
+def _direct_bands(spec: RelativeStateSpec, pic: TrafficPicture) -> np.ndarray:
+    bands = spec.bands
+    heading = velocity_heading_rad(pic.own_velocity)
+    offsets = np.broadcast_to(np.deg2rad(bands.offsets_deg), (len(heading), len(bands.offsets_deg)))
+    offsets = np.concatenate([offsets, wrap_angle_rad(pic.intended_course_rad - heading)[:, None]], 1)
+    velocity = rotate_clockwise(pic.own_velocity[:, None, :], offsets)
+    rel_pos = (pic.intruder_position - pic.own_position[:, None, :])[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        _, miss = _direct_closest_approach(
+            rel_pos, pic.intruder_velocity[:, None] - velocity[:, :, None], spec.horizon_s
+        )
+    nearest = np.where(pic.present[:, None, :], miss, np.inf).min(axis=2, initial=np.inf)
+    return (np.minimum(nearest, bands.range_cap_m) / bands.range_cap_m).astype(np.float32)
+
+
+def _direct_closest_approach(p, v, horizon_s):
+    speed_sq = np.sum(v * v, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.clip(np.where(speed_sq > 1e-12, -np.sum(p * v, axis=-1) / speed_sq, 0.0), 0.0, horizon_s)
+    miss = p + v * t[..., None]
+    return t, np.hypot(miss[..., 0], miss[..., 1])
+
+
+def _random_picture(rng: np.random.Generator, n: int, k: int, grid_m: float) -> TrafficPicture:
+    position = rng.normal(0, 1500, (n, k, 2))
+    if grid_m:  # equal distances: ties between intruders
+        position = np.round(position / grid_m) * grid_m
+    velocity = rng.normal(0, 25, (n, k, 2))
+    own_velocity = rng.normal(0, 15, (n, 2))
+    if k:  # one intruder flying with the ownship: zero relative speed for the current heading
+        velocity[:, 0] = own_velocity
+    return TrafficPicture(
+        rng.normal(0, 100, (n, 2)), own_velocity, rng.uniform(0, 2 * np.pi, n),
+        position, velocity, rng.random((n, k)) < 0.8,
+    )  # fmt: skip
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 6),
+    k=st.integers(1, 120),
+    grid_m=st.sampled_from([0.0, 100.0]),
+    hypot_everywhere=st.sampled_from([0, geometry.HYPOT_EVERYWHERE]),
+)
+def test_heading_bands_are_bit_identical_to_the_direct_computation(seed, n, k, grid_m, hypot_everywhere):
+    spec = RelativeStateSpec(ownship_speed=True, bands=HeadingBands())
+    pic = _random_picture(np.random.default_rng(seed), n, k, grid_m)
+    with pytest.MonkeyPatch.context() as patch:  # both paths of nearest_approach_xy
+        patch.setattr(geometry, "HYPOT_EVERYWHERE", hypot_everywhere)
+        observation = spec.build(pic)
+    np.testing.assert_array_equal(observation[:, -spec.bands.size :], _direct_bands(spec, pic))
+    _, range_now = _direct_closest_approach(
+        pic.intruder_position - pic.own_position[:, None],
+        pic.intruder_velocity - pic.own_velocity[:, None],
+        60.0,
+    )
+    _, fast = geometry.closest_approach(
+        pic.intruder_position - pic.own_position[:, None],
+        pic.intruder_velocity - pic.own_velocity[:, None],
+        60.0,
+    )
+    np.testing.assert_array_equal(fast, range_now)
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), candidates=st.integers(1, 80), k=st.integers(0, 60))
+def test_nearest_approach_is_the_argmin_of_every_pair(seed, candidates, k):
+    rng = np.random.default_rng(seed)
+    position, velocity = rng.normal(0, 1000, (k, 2)), rng.normal(0, 20, (k, 2))
+    own = rng.normal(0, 20, (candidates, 2))
+    present = rng.random(k) < 0.8
+    pairs = velocity[None] - own[:, None]
+    t, miss = _direct_closest_approach(position[None], pairs, 60.0)
+    miss = np.where(present, miss, np.inf)
+    for everywhere in (0, 10**9):
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(geometry, "HYPOT_EVERYWHERE", everywhere)
+            time, nearest = geometry.nearest_approach_xy(
+                position[:, 0], position[:, 1], pairs[..., 0], pairs[..., 1], 60.0, present
+            )
+        np.testing.assert_array_equal(nearest, miss.min(axis=1, initial=np.inf))
+        expected_time = (
+            t[np.arange(candidates), miss.argmin(axis=1)] if present.any() else np.zeros(candidates)
+        )
+        np.testing.assert_array_equal(time, expected_time)

@@ -11,6 +11,7 @@ level off); the ownship never goes below ``floor_m`` nor above ``ceiling_m`` (he
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -91,6 +92,10 @@ class ActionSet(BaseModel):
         return np.repeat(np.asarray(self.heading_changes_deg, dtype=np.float64), self.vertical_count)
 
     @property
+    def _turns_rad(self) -> np.ndarray:
+        return _turns_rad(self.heading_changes_deg, self.vertical_count)
+
+    @property
     def climbs_mps(self) -> np.ndarray:
         """Commanded vertical speed of every action index; NaN (keep the current one) for a 2-D set."""
         if self.vertical is None:
@@ -112,8 +117,16 @@ class ActionSet(BaseModel):
 
     def heading_change_rad(self, action_index: np.ndarray | int) -> np.ndarray:
         """Heading change (rad) of action indices."""
-        return np.deg2rad(self.turns_deg)[np.asarray(action_index)]
+        return self._turns_rad[np.asarray(action_index)]
 
     def climb_mps(self, action_index: np.ndarray | int) -> np.ndarray:
         """Commanded vertical speed (m/s; NaN: keep) of action indices."""
         return self.climbs_mps[np.asarray(action_index)]
+
+
+@lru_cache(maxsize=64)
+def _turns_rad(heading_changes_deg: tuple[float, ...], vertical_count: int) -> np.ndarray:
+    """Heading change (rad) of every action index, computed once per action set (read-only)."""
+    turns = np.deg2rad(np.repeat(np.asarray(heading_changes_deg, dtype=np.float64), vertical_count))
+    turns.setflags(write=False)
+    return turns

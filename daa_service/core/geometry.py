@@ -46,9 +46,85 @@ def closest_approach(
     """
     p = np.asarray(relative_position, dtype=np.float64)
     v = np.asarray(relative_velocity, dtype=np.float64)
-    speed_sq = np.sum(v * v, axis=-1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(speed_sq > 1e-12, -np.sum(p * v, axis=-1) / speed_sq, 0.0)
-    t = np.clip(t, 0.0, horizon_s)
-    miss = p + v * t[..., None]
-    return t, np.hypot(miss[..., 0], miss[..., 1])
+    return closest_approach_xy(p[..., 0], p[..., 1], v[..., 0], v[..., 1], horizon_s)
+
+
+def closest_approach_xy(
+    east_m: np.ndarray,
+    north_m: np.ndarray,
+    v_east_mps: np.ndarray,
+    v_north_mps: np.ndarray,
+    horizon_s: float = np.inf,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`closest_approach` of components (float64 arrays that broadcast): the same arithmetic,
+    without the pairs' last axis, so that candidate velocities × intruders are one broadcast."""
+    t, east, north = _closest_offsets(east_m, north_m, v_east_mps, v_north_mps, horizon_s)
+    return t, np.hypot(east, north)
+
+
+def nearest_approach_xy(
+    east_m: np.ndarray,
+    north_m: np.ndarray,
+    v_east_mps: np.ndarray,
+    v_north_mps: np.ndarray,
+    horizon_s: float,
+    present: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Along the last axis (intruders), the closest approach (:func:`closest_approach_xy`) of the one
+    that comes nearest: its time and miss distance per row ((R,), leading axes flattened; time 0
+    and miss inf where none is ``present``; ties to the first). The same values as ``min`` and
+    ``argmin`` of the full miss array; on large arrays the (slow) ``np.hypot`` runs only where the
+    squared miss is within a relative 1e-9 of its row's smallest, which holds that minimum."""
+    t, east, north = _closest_offsets(east_m, north_m, v_east_mps, v_north_mps, horizon_s)
+    width = t.shape[-1]
+    if not width:  # no intruder
+        rows = int(np.prod(t.shape[:-1]))
+        return np.zeros(rows), np.full(rows, np.inf)
+    t, east, north = t.reshape(-1, width), east.reshape(-1, width), north.reshape(-1, width)
+    absent = None
+    if present is not None and not present.all():
+        absent = ~np.broadcast_to(present, _shape(east_m, v_east_mps)).reshape(-1, width)
+    if t.size <= HYPOT_EVERYWHERE:
+        rows = np.arange(len(t))
+        miss = np.hypot(east, north)
+        if absent is not None:
+            miss[absent] = np.inf
+        first = miss.argmin(axis=1)
+        nearest = miss[rows, first]
+        return np.where(nearest < np.inf, t[rows, first], 0.0), nearest
+    miss_sq = east * east + north * north
+    if absent is not None:
+        miss_sq[absent] = np.inf
+    least = miss_sq.min(axis=1, keepdims=True)
+    near_rows, cols = np.nonzero((miss_sq <= least * (1.0 + 1e-9) + 1e-200) & (miss_sq < np.inf))
+    miss = np.hypot(east[near_rows, cols], north[near_rows, cols])
+    nearest = np.full(len(t), np.inf)
+    np.minimum.at(nearest, near_rows, miss)
+    hit = miss == nearest[near_rows]  # nonzero lists each row's columns in order: the first hit
+    near_rows, cols = near_rows[hit], cols[hit]
+    first = np.ones(len(near_rows), dtype=bool)
+    first[1:] = near_rows[1:] != near_rows[:-1]
+    time = np.zeros(len(t))
+    time[near_rows[first]] = t[near_rows[first], cols[first]]
+    return time, nearest
+
+
+HYPOT_EVERYWHERE = 2048
+"""Up to this many candidate × intruder pairs :func:`nearest_approach_xy` takes every hypot."""
+
+
+def _shape(*arrays: np.ndarray) -> tuple[int, ...]:
+    return np.broadcast_shapes(*(np.shape(a) for a in arrays))
+
+
+def _closest_offsets(
+    east_m: np.ndarray, north_m: np.ndarray, v_east_mps: np.ndarray, v_north_mps: np.ndarray, horizon_s: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Time of closest approach in [0, horizon_s] and the offsets then (:func:`closest_approach`)."""
+    speed_sq = v_east_mps * v_east_mps + v_north_mps * v_north_mps
+    moving = np.asarray(speed_sq > 1e-12)
+    t = np.asarray(-(east_m * v_east_mps + north_m * v_north_mps))
+    np.divide(t, speed_sq, out=t, where=moving)
+    t[~moving] = 0.0
+    np.minimum(np.maximum(t, 0.0, out=t), horizon_s, out=t)
+    return t, east_m + v_east_mps * t, north_m + v_north_mps * t

@@ -32,6 +32,7 @@ Two specs exist:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Annotated, Literal
 
 import numpy as np
@@ -39,7 +40,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from daa_service.core.geometry import (
     closest_approach,
-    rotate_clockwise,
+    nearest_approach_xy,
     velocity_heading_rad,
     wrap_angle_rad,
 )
@@ -165,17 +166,29 @@ class HeadingBands(BaseModel):
     def build(self, picture: TrafficPicture, horizon_s: float) -> np.ndarray:
         """The (N, size) band values of ``picture``."""
         heading = velocity_heading_rad(picture.own_velocity)
-        offsets = np.broadcast_to(np.deg2rad(self.offsets_deg), (len(heading), len(self.offsets_deg)))
+        offsets = np.empty((len(heading), self.size))
+        offsets[:, : len(self.offsets_deg)] = self._offsets_rad
         if self.course:
-            offsets = np.concatenate(
-                [offsets, wrap_angle_rad(picture.intended_course_rad - heading)[:, None]], 1
-            )
-        velocity = rotate_clockwise(picture.own_velocity[:, None, :], offsets)  # (N, B, 2)
-        rel_pos = (picture.intruder_position - picture.own_position[:, None, :])[:, None]  # (N, 1, K, 2)
-        rel_vel = picture.intruder_velocity[:, None] - velocity[:, :, None]  # (N, B, K, 2)
-        _, miss = closest_approach(rel_pos, rel_vel, horizon_s=horizon_s)
-        nearest = np.where(picture.present[:, None, :], miss, np.inf).min(axis=2, initial=np.inf)
+            offsets[:, -1] = wrap_angle_rad(picture.intended_course_rad - heading)
+        cos, sin = np.cos(offsets), np.sin(offsets)  # the candidates: the velocity turned clockwise
+        east, north = picture.own_velocity[:, 0:1], picture.own_velocity[:, 1:2]
+        v_east, v_north = east * cos + north * sin, north * cos - east * sin  # (N, B)
+        rel = picture.intruder_position - picture.own_position[:, None, :]
+        velocity = picture.intruder_velocity
+        _, nearest = nearest_approach_xy(
+            rel[:, None, :, 0],
+            rel[:, None, :, 1],
+            velocity[:, None, :, 0] - v_east[:, :, None],
+            velocity[:, None, :, 1] - v_north[:, :, None],
+            horizon_s,
+            picture.present[:, None, :],
+        )  # the nearest intruder's miss for each of the N × B candidates
+        nearest = nearest.reshape(v_east.shape)
         return np.minimum(nearest, self.range_cap_m) / self.range_cap_m
+
+    @property
+    def _offsets_rad(self) -> np.ndarray:
+        return _radians(self.offsets_deg)
 
 
 class RelativeStateSpec(_SpecBase):
@@ -195,28 +208,35 @@ class RelativeStateSpec(_SpecBase):
         return 5 * self.max_intruders + 1 + int(self.ownship_speed) + bands
 
     def build(self, picture: TrafficPicture) -> np.ndarray:
+        n, slots = len(picture.present), self.max_intruders
         rel_pos = picture.intruder_position - picture.own_position[:, None, :]
         rel_vel = picture.intruder_velocity - picture.own_velocity[:, None, :]
         _, min_range = closest_approach(rel_pos, rel_vel, horizon_s=self.horizon_s)
-        chosen, present = _slot_indices(np.where(picture.present, min_range, np.inf), self.max_intruders)
+        chosen, present = _slot_indices(np.where(picture.present, min_range, np.inf), slots)
 
-        heading = velocity_heading_rad(picture.own_velocity)[:, None]
-        # Rotating by -heading puts the ownship's velocity on +north: (right, forward).
-        pos = rotate_clockwise(np.take_along_axis(rel_pos, chosen[..., None], axis=1), -heading)
-        vel = rotate_clockwise(np.take_along_axis(rel_vel, chosen[..., None], axis=1), -heading)
-        slots = np.concatenate(
-            [pos / self.position_scale_m, vel / self.velocity_scale_mps, present[..., None]],
-            axis=-1,
-        )
-        slots[~present] = 0.0
-        offset = wrap_angle_rad(heading[:, 0] - picture.intended_course_rad) / np.pi
-        parts = [slots.reshape(len(slots), -1), offset[:, None]]
+        heading = velocity_heading_rad(picture.own_velocity)
+        # Rotating clockwise by -heading puts the ownship's velocity on +north: (right, forward).
+        cos, sin = np.cos(-heading)[:, None], np.sin(-heading)[:, None]
+        rows = np.arange(n)[:, None]
+        pos, vel = rel_pos[rows, chosen], rel_vel[rows, chosen]  # (N, slots, 2)
+        values = np.empty((n, slots, 5))
+        values[..., 0] = (pos[..., 0] * cos + pos[..., 1] * sin) / self.position_scale_m
+        values[..., 1] = (pos[..., 1] * cos - pos[..., 0] * sin) / self.position_scale_m
+        values[..., 2] = (vel[..., 0] * cos + vel[..., 1] * sin) / self.velocity_scale_mps
+        values[..., 3] = (vel[..., 1] * cos - vel[..., 0] * sin) / self.velocity_scale_mps
+        values[..., 4] = present
+        values[~present] = 0.0
+        observation = np.empty((n, self.size), dtype=np.float32)
+        observation[:, : 5 * slots] = values.reshape(n, -1)
+        observation[:, 5 * slots] = wrap_angle_rad(heading - picture.intended_course_rad) / np.pi
+        column = 5 * slots + 1
         if self.ownship_speed:
             speed = np.hypot(picture.own_velocity[:, 0], picture.own_velocity[:, 1])
-            parts.append(speed[:, None] / self.velocity_scale_mps)
+            observation[:, column] = speed / self.velocity_scale_mps
+            column += 1
         if self.bands is not None:
-            parts.append(self.bands.build(picture, self.horizon_s))
-        return np.concatenate(parts, axis=1).astype(np.float32)
+            observation[:, column:] = self.bands.build(picture, self.horizon_s)
+        return observation
 
 
 ObservationSpec = Annotated[RelativePositionSpec | RelativeStateSpec, Field(discriminator="kind")]
@@ -233,3 +253,11 @@ def _slot_indices(key: np.ndarray, slots: int) -> tuple[np.ndarray, np.ndarray]:
     filled = np.isfinite(np.take_along_axis(key, order, axis=1))
     filled &= np.arange(slots)[None, :] < key.shape[1]
     return np.where(filled, order, 0), filled
+
+
+@lru_cache(maxsize=64)
+def _radians(degrees: tuple[float, ...]) -> np.ndarray:
+    """``degrees`` in radians, computed once per tuple (read-only)."""
+    radians = np.deg2rad(degrees)
+    radians.setflags(write=False)
+    return radians
