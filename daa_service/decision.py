@@ -20,7 +20,8 @@ from daa_service.tracks import OwnshipState
 @dataclass(frozen=True)
 class Decision:
     observation: np.ndarray  # (size,) float32
-    q_values: np.ndarray  # (actions,)
+    scores: np.ndarray  # (actions,) the network's outputs
+    outputs: str  # what they are (the policy's ``outputs``: "q_values" or "logits")
     action: int
     heading_change_rad: float
     climb_mps: float = 0.0  # commanded vertical speed, up positive (0 for a heading-only policy)
@@ -52,11 +53,11 @@ class Decider:
 
     def decide(self, picture: TrafficPicture) -> Decision:
         observation = self.spec.build(picture)
-        q_values = self.policy.q_values(observation)[0]
-        action = int(np.argmax(q_values))
+        scores = self.policy.scores(observation)[0]
+        action = int(np.argmax(scores))
         change = float(self.policy.actions.heading_change_rad(action))
         climb = float(np.nan_to_num(self.policy.actions.climb_mps(action)))
-        return Decision(observation[0], q_values, action, change, climb)
+        return Decision(observation[0], scores, self.policy.metadata.outputs, action, change, climb)
 
 
 def turned(heading_rad: float, change_rad: float) -> float:

@@ -135,7 +135,7 @@ def decision_record(
     if decision is not None:
         record |= {
             "observation": [round(float(v), 6) for v in decision.observation],
-            "q_values": [round(float(v), 6) for v in decision.q_values],
+            decision.outputs: [round(float(v), 6) for v in decision.scores],
             "action": decision.action,
             "heading_change_deg": round(math.degrees(decision.heading_change_rad), 3),
         }

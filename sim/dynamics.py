@@ -80,6 +80,8 @@ def _step_encounters(
     course_cost_per_rad,
     altitude_cost_per_m,
     manoeuvre_cost,
+    margin_cost,  # cost per step at the edge of the volume, falling linearly to 0 at margin
+    margin,  # normalised separation (1: the volume's edge) from which the margin costs nothing
     safe_course_tolerance_rad,  # safe also needs |heading - course| <= this (inf: the paper's rule)
     safe_altitude_tolerance_m,  # ... and |z - intended z| <= this
     intended_z,  # (N,) the ownship's intended altitude
@@ -217,6 +219,7 @@ def _step_encounters(
                 - course_cost_per_rad * abs(offset)
                 - altitude_cost_per_m * altitude_offset
                 - manoeuvre_cost * manoeuvred
+                - margin_cost * min(1.0, max(0.0, (margin - np.sqrt(closest)) / (margin - 1.0)))
             )
             if violated:
                 reward[i] += reward_violation

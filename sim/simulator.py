@@ -12,7 +12,7 @@ scenario's collision distance with no vertical limit, the paper's rule):
   outside the half-height and not closing) → terminated, reward ``safe`` (+1); with
   ``RewardConfig.safe_on_course_deg`` (and ``safe_on_altitude_m``) set, the heading (and height)
   must also be back on the intended course (and height);
-* otherwise reward ``step`` (0) less the optional course, altitude and manoeuvre costs;
+* otherwise reward ``step`` (0) less the optional course, altitude, manoeuvre and margin costs;
 * truncated (not a success): the step limit, or the ownship leaving the area it started in.
 """
 
@@ -44,6 +44,15 @@ class RewardConfig(BaseModel):
         default=0.0, ge=0, description="Cost per step per radian off the intended course."
     )
     manoeuvre_cost: float = Field(default=0.0, ge=0, description="Cost of each non-zero turn or climb.")
+    margin_cost: float = Field(
+        default=0.0,
+        ge=0,
+        description="Cost per step of the nearest intruder's normalised separation s (1: the protected "
+        "volume's edge) below margin: margin_cost · (margin - s) / (margin - 1), at most margin_cost.",
+    )
+    margin: float = Field(
+        default=1.6, gt=1, description="Normalised separation from which the margin costs nothing."
+    )
     altitude_cost_per_m: float = Field(
         default=0.0, ge=0, description="Cost per step per metre off the intended height."
     )
@@ -215,7 +224,8 @@ class EncounterSimulator:
             NMAC.horizontal_m, NMAC.half_height_m, *self.actions.altitude_limits_m,
             scenario.max_steps, *scenario.area_m, self.inside_area,
             cfg.collision, cfg.safe, cfg.step, cfg.violation, cfg.course_cost_per_rad,
-            cfg.altitude_cost_per_m, cfg.manoeuvre_cost, cfg.safe_course_tolerance_rad,
+            cfg.altitude_cost_per_m, cfg.manoeuvre_cost, cfg.margin_cost, cfg.margin,
+            cfg.safe_course_tolerance_rad,
             cfg.safe_altitude_tolerance_m, self.intended_z,
             self.heading_offset_rad, self.steps, self.min_separation_m, self.min_normalised,
             self.cpa_horizontal_m, self.cpa_vertical_m, self.ever_violated, self.ever_nmac,

@@ -18,6 +18,7 @@ from sim.train.dqn import Batch, DQNLearner
 from sim.train.nstep import NStepReturns
 from sim.train.report import as_policy
 from sim.train.shaping import ShapingConfig, shaping_term, threat_potential
+from tests.support.policies import shipped_policy
 
 SPEC = RelativeStateSpec(max_intruders=2)
 SHAPING = ShapingConfig(weight=10.0, distance_m=100.0, horizon_s=60.0)
@@ -117,6 +118,20 @@ def test_demonstrator_flies_only_its_share_of_the_slots():
 
 
 DQN_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "general-dqn.toml"
+
+
+@pytest.mark.parametrize("name", ["general", "head-on", "head-on-crossing"])
+def test_a_policy_records_its_algorithm_and_names_its_outputs_by_it(name):
+    """A DQN's outputs are Q-values and DAgger's are logits; the shipped files say which, and how they
+    were trained, as the trainer writes them."""
+    metadata = load_policy(shipped_policy(name)).metadata
+    config = build_config(metadata.training["config"])
+    assert metadata.training["algorithm"] == config.algorithm
+    assert metadata.outputs == {"dqn": "q_values", "dagger": "logits"}[config.algorithm]
+    assert metadata.training["seeds"]["training"] == config.seed
+    assert metadata.training["data"]["encounters"] == config.encounters
+    network = QNetwork(metadata.network)
+    assert as_policy(network, metadata.observation, config).metadata.outputs == metadata.outputs
 
 
 def test_init_policy_starts_from_the_policy_weights_and_refuses_another_network(tmp_path):

@@ -70,17 +70,15 @@ def test_numpy_q_values_match_torch(name):
     for batch in (observations, wide):
         with torch.inference_mode():
             expected = network(torch.from_numpy(batch)).numpy()
-        got = policy.q_values(batch)
+        got = policy.scores(batch)
         scale = 1.0 + np.abs(expected).max(axis=1, keepdims=True)
         # float32 sums in another order: a few ulps of the largest |Q| (measured ≤ 1.2e-5)
         assert (np.abs(got - expected) / scale).max() < 5e-5
     decider = Decider(policy)
     for picture in _pictures(rng, 100):
         decision = decider.decide(picture)
-        assert decision.action == int(np.argmax(decision.q_values))
-        np.testing.assert_array_equal(
-            decision.q_values, policy.q_values(metadata.observation.build(picture))[0]
-        )
+        assert decision.action == int(np.argmax(decision.scores))
+        np.testing.assert_array_equal(decision.scores, policy.scores(metadata.observation.build(picture))[0])
 
 
 def test_the_numpy_network_refuses_weights_of_another_shape():

@@ -28,7 +28,7 @@ def test_round_trip_gives_the_same_q_values(tmp_path, dueling):
     obs = np.random.default_rng(0).normal(size=(7, RelativeStateSpec().size)).astype(np.float32)
     with torch.no_grad():
         expected = network(torch.from_numpy(obs)).numpy()
-    np.testing.assert_allclose(policy.q_values(obs), expected, rtol=1e-5, atol=1e-7)  # numpy vs torch sums
+    np.testing.assert_allclose(policy.scores(obs), expected, rtol=1e-5, atol=1e-7)  # numpy vs torch sums
     assert policy.act(obs).tolist() == expected.argmax(axis=1).tolist()
     assert policy.metadata.weights_sha256 and policy.observation == RelativeStateSpec()
 

@@ -67,6 +67,19 @@ def test_engage_setpoints_release(right_turner, tmp_path):
     assert all(float(r["vehicle_time_s"]).is_integer() for r in records)  # decisions on multiples of dt
 
 
+@pytest.mark.parametrize("outputs", ["q_values", "logits"])
+def test_decision_log_names_the_policy_outputs_as_the_policy_does(tmp_path, outputs):
+    """A DQN's outputs are Q-values, an imitation's are logits: the log says which it recorded."""
+    policy = fixed_action_policy(tmp_path / "p", outputs=outputs)
+    log = tmp_path / "decisions.jsonl"
+    Harness(policy, HEAD_ON, decision_log=log).run(30.0)
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    decided = [r for r in records if r["event"] == "decision" and "action" in r]
+    other = {"q_values": "logits", "logits": "q_values"}[outputs]
+    assert decided and all(len(r[outputs]) == 5 and other not in r for r in decided)
+    assert all(r[outputs][RIGHT_TURN] == 1.0 for r in decided)  # the bias that decides
+
+
 def test_decisions_do_not_depend_on_the_wall_clock(tmp_path):
     """Vehicle time drives decisions: at 10x and 0.5x real time the service sends the same commands."""
     policy = fixed_action_policy(tmp_path / "p", action=1)  # -5°

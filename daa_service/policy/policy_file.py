@@ -12,7 +12,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -26,6 +26,8 @@ from daa_service.core.validation import describe_validation_error, read_json_obj
 from daa_service.policy.spec import NetworkSpec, NumpyNetwork, WeightsMismatch
 
 FORMAT_VERSION = 1
+PolicyOutputs = Literal["q_values", "logits"]
+"""What a network outputs: Q-values (a DQN's) or action logits (an imitation's); both flown greedily."""
 METADATA_FILE = "policy.json"
 WEIGHTS_FILE = "weights.safetensors"
 
@@ -79,8 +81,13 @@ class PolicyMetadata(BaseModel):
         default=PAPER, description="The protected volume the policy was trained to keep clear of."
     )
     network: NetworkSpec
+    outputs: PolicyOutputs = Field(
+        default="q_values", description="What the network outputs: q_values (DQN) or logits (imitation)."
+    )
     scenario: dict[str, Any] = Field(default_factory=dict, description="Training scenario.")
-    training: dict[str, Any] = Field(default_factory=dict, description="Training configuration.")
+    training: dict[str, Any] = Field(
+        default_factory=dict, description="How it was trained: algorithm, configuration, data, seeds."
+    )
     evaluation: dict[str, Any] = Field(default_factory=dict, description="Figures at save time.")
     envelope: Envelope | None = Field(
         default=None, description="What the policy was trained for; default: from the training scenario."
@@ -95,7 +102,7 @@ class PolicyMetadata(BaseModel):
 
 
 class Policy:
-    """A Q-network's weights with their metadata; Q-values and greedy actions for batches of observations."""
+    """A network's weights with their metadata; its outputs and greedy actions for batches of observations."""
 
     def __init__(self, weights: Mapping[str, np.ndarray], metadata: PolicyMetadata) -> None:
         self.metadata = metadata
@@ -115,13 +122,13 @@ class Policy:
     def actions(self) -> ActionSet:
         return self.metadata.actions
 
-    def q_values(self, observations: np.ndarray) -> np.ndarray:
-        """Q-values (N, actions) for observations (N, size)."""
+    def scores(self, observations: np.ndarray) -> np.ndarray:
+        """The network's outputs (N, actions) for observations (N, size): ``metadata.outputs`` says what."""
         return self.forward(observations)
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         """Greedy action indices (N,)."""
-        return np.argmax(self.q_values(observations), axis=1)
+        return np.argmax(self.scores(observations), axis=1)
 
 
 def save_policy(path: str | Path, network: Any, metadata: PolicyMetadata) -> Path:

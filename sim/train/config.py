@@ -199,6 +199,22 @@ class TrainConfig(BaseModel):
         return self
 
     @property
+    def algorithm(self) -> Literal["dqn", "dagger"]:
+        """The algorithm the configuration names: DAgger with an ``[imitation]`` table, else the DQN."""
+        return "dqn" if self.imitation is None else "dagger"
+
+    @property
+    def outputs(self) -> Literal["q_values", "logits"]:
+        """What the trained network outputs: Q-values (DQN) or action logits (DAgger)."""
+        return "q_values" if self.imitation is None else "logits"
+
+    @property
+    def encounters(self) -> int:
+        """Training encounters the run flies (the DQN's demonstrations before the first episode included)."""
+        demonstrated = self.demonstrations.pretrain_encounters if self.demonstrations else 0
+        return self.episodes * self.simulations_per_episode + demonstrated
+
+    @property
     def volume(self) -> ProtectedVolume:
         """The protected volume ``protection`` names."""
         return resolve_protection(self.protection)

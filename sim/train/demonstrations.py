@@ -1,10 +1,12 @@
 """Learning from demonstrations (DQfD, Hester et al. 2018) for the general policy.
 
-A fraction of each episode's simulations is flown by a demonstrator (``oracle`` by default: it
-knows the intruders' futures and avoids nearly every encounter, see :mod:`sim.controllers`)
-instead of the ε-greedy network. Their transitions go to a replay memory of their own; every
-gradient step then draws part of its minibatch from it and adds, on those transitions, the large-
-margin loss
+A demonstrator (``oracle``: it knows the intruders' futures and avoids nearly every encounter;
+``oracle-replanning``: the same planner replanning from every state for a wider clearance, the
+DAgger teacher; see :mod:`sim.controllers`) flies ``pretrain_encounters`` before training and a
+fraction of each episode's simulations instead of the ε-greedy network. Its transitions go to a
+replay memory of their own; ``pretrain_updates`` gradient steps learn from it alone before the
+first episode (DQfD's pre-training phase), and every later step draws part of its minibatch from
+it and adds, on those transitions, the large-margin loss
 
     J_E = mean over demonstrations of  max_a [Q(s, a) + margin · (a ≠ a_E)] - Q(s, a_E),
 
@@ -21,7 +23,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from sim.controllers import make_controller
+from sim.controllers import ReplanningOracle, make_controller
 from sim.simulator import EncounterSimulator
 
 
@@ -30,15 +32,26 @@ class DemonstrationConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    controller: Literal["oracle", "geometric"] = Field(default="oracle", description="The demonstrator.")
+    controller: Literal["oracle", "oracle-replanning", "geometric"] = Field(
+        default="oracle", description="The demonstrator."
+    )
+    clearance_m: float = Field(
+        default=80.0, gt=0, description="Range oracle-replanning's plans keep from every intruder, metres."
+    )
     fraction: float = Field(
-        default=0.25, gt=0, lt=1, description="Share of each episode's simulations it flies."
+        default=0.25, ge=0, lt=1, description="Share of each episode's simulations it flies."
     )
     batch_fraction: float = Field(
         default=0.25, gt=0, lt=1, description="Share of each minibatch drawn from its transitions."
     )
     margin: float = Field(default=5.0, gt=0, description="Large-margin l(a_E, a) for a ≠ a_E.")
     loss_weight: float = Field(default=1.0, gt=0, description="Weight of J_E next to the TD loss.")
+    pretrain_encounters: int = Field(
+        default=0, ge=0, description="Encounters it flies into its memory before the first episode."
+    )
+    pretrain_updates: int = Field(
+        default=0, ge=0, description="Gradient steps on its transitions alone before the first episode."
+    )
 
 
 def large_margin_loss(q: torch.Tensor, expert_action: torch.Tensor, margin: float) -> torch.Tensor:
@@ -50,21 +63,33 @@ def large_margin_loss(q: torch.Tensor, expert_action: torch.Tensor, margin: floa
 
 
 class Demonstrator:
-    """Flies the first ``fraction`` of a simulator's slots with the demonstrating controller."""
+    """Flies the first ``fraction`` of a simulator's slots (all of them with ``everyone``) with the
+    demonstrating controller."""
 
-    def __init__(self, config: DemonstrationConfig, slots: int) -> None:
+    def __init__(self, config: DemonstrationConfig, slots: int, everyone: bool = False) -> None:
         self.config = config
         self.controller = make_controller(config.controller)
-        self.slots = np.arange(slots) < max(1, round(config.fraction * slots))
+        shown = slots if everyone else round(config.fraction * slots)
+        self.slots = np.arange(slots) < shown
         self._sim: EncounterSimulator | None = None
 
     def begin(self, sim: EncounterSimulator) -> None:
         """Plan for the encounters just loaded into ``sim``."""
         self._sim = sim
+        if isinstance(self.controller, ReplanningOracle):  # its clearance in the volume's units
+            self.controller = ReplanningOracle(self.config.clearance_m / sim.protection.horizontal_m)
         self.controller.reset(sim)
 
     def override(self, action: np.ndarray) -> np.ndarray:
         """``action`` with the demonstrator's choice in its slots."""
-        if self._sim is None:
+        sim = self._sim
+        if sim is None:
             raise RuntimeError("Demonstrator.begin(sim) must come before override")
-        return np.where(self.slots, self.controller.act(self._sim), action)
+        if not isinstance(self.controller, ReplanningOracle):
+            return np.where(self.slots, self.controller.act(sim), action)
+        shown = np.nonzero(self.slots & ~sim.done)[0]  # it plans afresh each step: only where it flies
+        chosen = action.copy()
+        chosen[shown] = self.controller.actions_for(
+            sim.picture().take(shown), sim.actions, sim.scenario.dt_s, sim.protection, sim.level_off_z[shown]
+        )
+        return chosen

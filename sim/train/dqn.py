@@ -148,7 +148,7 @@ class DQNLearner:
 
     def update(
         self,
-        batch: Batch,
+        batch: Batch | None,
         demonstrations: Batch | None = None,
         margin: float = 0.0,
         margin_weight: float = 0.0,
@@ -156,9 +156,14 @@ class DQNLearner:
         """One gradient step on ``batch``; updates the target network every period. Returns the loss.
 
         ``demonstrations`` join the TD loss and add ``margin_weight`` times the large-margin loss
-        (:func:`sim.train.demonstrations.large_margin_loss`) towards their actions.
+        (:func:`sim.train.demonstrations.large_margin_loss`) towards their actions; ``batch`` may be
+        None then (learning from demonstrations alone).
         """
-        if demonstrations is not None:
+        if batch is None:
+            if demonstrations is None:
+                raise ValueError("an update needs a batch or demonstrations")
+            batch = demonstrations
+        elif demonstrations is not None:
             batch = Batch(
                 *(torch.cat([getattr(batch, f.name), getattr(demonstrations, f.name)]) for f in fields(Batch))
             )

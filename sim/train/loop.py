@@ -17,7 +17,7 @@ from tqdm import tqdm
 from daa_service.core.observation import ObservationSpec
 from daa_service.policy.network import QNetwork
 from daa_service.policy.policy_file import PolicyError, load_policy
-from sim.scenarios import Encounters
+from sim.scenarios import Encounters, Scenario
 from sim.simulator import EncounterSimulator, StepResult
 from sim.train.config import ConfigError, TrainConfig
 from sim.train.demonstrations import Demonstrator
@@ -57,9 +57,10 @@ class _Agent:
         self.rng = rng
         self.observation = observation
         self.n_step = NStepReturns(config.n_step, config.gamma, slots, observation.size)
-        self.demonstrator = None
+        self.demonstrator = None  # flies its share of each episode's simulations
         if config.demonstrations is not None:
-            self.demonstrator = Demonstrator(config.demonstrations, slots)
+            if config.demonstrations.fraction > 0:
+                self.demonstrator = Demonstrator(config.demonstrations, slots)
             self.demo_buffer = ReplayBuffer(config.replay_capacity, observation.size, rng)
             self.demo_n_step = NStepReturns(config.n_step, config.gamma, slots, observation.size)
         self.epsilon = config.epsilon_start
@@ -83,20 +84,50 @@ class _Agent:
             ended = result.terminated | result.truncated
             buffer.add(*n_step.push(live, obs, action, reward, next_obs, ended, result.terminated))
 
+    def _reward(self, obs, next_obs, result: StepResult) -> np.ndarray:
+        """The step's reward, plus the shaping term if configured."""
+        config = self.config
+        if config.shaping is None:
+            return result.reward
+        return result.reward + shaping_term(
+            config.shaping, self.observation, obs, next_obs, result.terminated, config.gamma
+        )
+
+    def pretrain(self, scenario: Scenario) -> None:
+        """DQfD's pre-training: the demonstrator flies ``pretrain_encounters`` into its memory, then
+        ``pretrain_updates`` gradient steps learn from that memory alone."""
+        config, demo = self.config, self.config.demonstrations
+        if demo is None or demo.pretrain_encounters == 0:
+            return
+        count = demo.pretrain_encounters
+        sim = EncounterSimulator(scenario, count, config.actions, config.reward, config.volume)
+        sim.load(scenario.sample(self.rng, count))
+        demonstrator = Demonstrator(demo, count, everyone=True)
+        demonstrator.begin(sim)
+        n_step = NStepReturns(config.n_step, config.gamma, count, self.observation.size)
+        obs = self.observation.build(sim.picture())
+        while not sim.done.all():
+            live = ~sim.done
+            action = demonstrator.override(np.full(count, config.actions.no_turn_index, dtype=np.int64))
+            result = sim.step(action)
+            next_obs = self.observation.build(sim.picture())
+            reward = self._reward(obs, next_obs, result)
+            self._store(self.demo_buffer, n_step, live, obs, action, reward, next_obs, result)
+            obs = next_obs
+        for _ in range(demo.pretrain_updates):
+            shown = self.demo_buffer.sample(config.batch_size)
+            self.losses.append(self.learner.update(None, shown, demo.margin, demo.loss_weight))
+
     def observe(self, live, obs, action, result: StepResult, next_obs) -> None:
         """Store the live slots' transitions (live, obs, action, result, next_obs are per slot);
         train every ``train_frequency`` simulator steps."""
         config = self.config
-        reward = result.reward
-        if config.shaping is not None:
-            reward = reward + shaping_term(
-                config.shaping, self.observation, obs, next_obs, result.terminated, config.gamma
-            )
+        reward = self._reward(obs, next_obs, result)
         demo = config.demonstrations
         if demo is None:
             self._store(self.buffer, self.n_step, live, obs, action, reward, next_obs, result)
         else:
-            shown = self.demonstrator.slots
+            shown = self.demonstrator.slots if self.demonstrator else np.zeros_like(live)
             self._store(self.buffer, self.n_step, live & ~shown, obs, action, reward, next_obs, result)
             self._store(
                 self.demo_buffer, self.demo_n_step, live & shown, obs, action, reward, next_obs, result
@@ -191,6 +222,7 @@ def train_dqn(
     record = RunRecord(
         begun, config, default_track_episodes(config) if track_episodes is None else track_episodes
     )
+    agent.pretrain(scenario)
     env_steps = 0
 
     bar = tqdm(range(config.episodes), desc="daa-train", unit="ep", disable=not progress)

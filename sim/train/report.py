@@ -24,7 +24,7 @@ from matplotlib.figure import Figure
 
 from daa_service.core.observation import ObservationSpec
 from daa_service.policy.network import NetworkSpec, QNetwork
-from daa_service.policy.policy_file import Policy, PolicyMetadata, save_policy
+from daa_service.policy.policy_file import Policy, PolicyMetadata, load_policy, save_policy
 from sim.controllers import PolicyController
 from sim.envs import default_observation
 from sim.evaluate import EvaluationReport, evaluate
@@ -120,6 +120,7 @@ def as_policy(
         dt_s=config.scenario.dt_s,
         protection=config.volume,
         network=network.spec,
+        outputs=config.outputs,
         scenario=config.scenario.model_dump(mode="json"),
         training=training or {},
         evaluation=evaluation or {},
@@ -283,6 +284,23 @@ def save_track_plots(path: Path, result: TrainResult, per_episode: int = 2) -> P
     return save_tracks_figure(path, panels)
 
 
+def training_data(config: TrainConfig, env_steps: int) -> dict[str, Any]:
+    """What the network learnt from: encounters, steps, teacher or demonstrator, starting weights."""
+    data: dict[str, Any] = {
+        "scenario": config.scenario.name,
+        "encounters": config.encounters,
+        "encounter_steps": env_steps,
+    }
+    if config.imitation is not None:
+        data["teacher"] = f"oracle-replanning, clearance {config.imitation.clearance_m:g} m"
+    if config.demonstrations is not None:
+        data["demonstrator"] = config.demonstrations.controller
+    if config.init_policy is not None:
+        start = load_policy(config.init_policy).metadata
+        data["init_policy"] = {"path": str(config.init_policy), "weights_sha256": start.weights_sha256}
+    return data
+
+
 def write_outputs(result: TrainResult, evaluation: dict[str, Any]) -> dict[str, Any]:
     """Write everything into the output directory and the policy; return the run summary."""
     config = result.config
@@ -308,7 +326,17 @@ def write_outputs(result: TrainResult, evaluation: dict[str, Any]) -> dict[str, 
     save_curve(out / "q_value.png", episodes, q, "average max Q", f"{scenario}: Q-value per episode")
     if result.tracks:
         save_track_plots(out / "tracks.png", result)
-    training = {"config": config.model_dump(mode="json", exclude={"out", "policy_dir"}), **summary}
+    training = {
+        "algorithm": config.algorithm,
+        "config": config.model_dump(mode="json", exclude={"out", "policy_dir"}),
+        "data": training_data(config, result.env_steps),
+        "seeds": {
+            "training": config.seed,
+            "checkpoints": config.eval_seed + 1,
+            "evaluation": config.eval_seed,
+        },
+        **summary,
+    }
     policy = as_policy(result.network, result.observation, config, evaluation, training)
     save_policy(config.policy_path, result.network, policy.metadata)
     report = {"summary": summary, "evaluation": evaluation, "config": config.model_dump(mode="json")}

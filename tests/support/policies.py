@@ -12,6 +12,7 @@ from daa_service.core.observation import RelativePositionSpec
 from daa_service.core.protection import PAPER
 from daa_service.policy import Policy, PolicyMetadata, load_policy, save_policy
 from daa_service.policy.network import NetworkSpec, QNetwork
+from daa_service.policy.policy_file import PolicyOutputs
 
 POLICIES = Path(__file__).resolve().parents[2] / "policies"
 SHIPPED = ("general", "head-on", "head-on-crossing")
@@ -27,9 +28,15 @@ def shipped_policy(name: str) -> Path:
 
 
 def fixed_action_policy(
-    directory: Path, action: int = RIGHT_TURN, spec=None, actions: ActionSet | None = None, protection=PAPER
+    directory: Path,
+    action: int = RIGHT_TURN,
+    spec=None,
+    actions: ActionSet | None = None,
+    protection=PAPER,
+    outputs: PolicyOutputs = "q_values",
 ) -> Policy:
-    """A policy whose Q-values always prefer ``action``: every weight zero, the bias decides."""
+    """A policy whose outputs (``outputs`` says what they are) always prefer ``action``: every
+    weight zero, the bias decides."""
     spec, actions = spec or RelativePositionSpec(), actions or ActionSet()
     network = QNetwork(NetworkSpec(input_size=spec.size, output_size=actions.size, hidden_layers=(8,)))
     with torch.no_grad():
@@ -37,7 +44,12 @@ def fixed_action_policy(
             parameter.zero_()
         network.head.bias[action] = 1.0
     metadata = PolicyMetadata(
-        observation=spec, actions=actions, dt_s=1.0, protection=protection, network=network.spec
+        observation=spec,
+        actions=actions,
+        dt_s=1.0,
+        protection=protection,
+        network=network.spec,
+        outputs=outputs,
     )
     save_policy(directory, network, metadata)
     return load_policy(directory)
