@@ -21,7 +21,8 @@ from daa_service.tracks import OwnshipState
 @dataclass(frozen=True)
 class Decision:
     observation: np.ndarray  # (size,) float32
-    q_values: np.ndarray  # (actions,)
+    scores: np.ndarray  # (actions,) the network's outputs
+    outputs: str  # what they are (the policy's ``outputs``: "q_values" or "logits")
     action: int
     heading_change_rad: float
     climb_mps: float = 0.0  # commanded vertical speed, up positive (0 for a heading-only policy)
@@ -71,14 +72,22 @@ class Decider:
         self.policy = policy
         self.spec = policy.observation
         self.dt_s = policy.metadata.dt_s
+        actions = policy.actions
+        self._heading_change_rad = actions.heading_change_rad(np.arange(actions.size)).tolist()
+        self._climb_mps = np.nan_to_num(actions.climbs_mps).tolist()
 
     def decide(self, picture: TrafficPicture) -> Decision:
         observation = self.spec.build(picture)
-        q_values = self.policy.q_values(observation)[0]
-        action = int(np.argmax(q_values))
-        change = float(self.policy.actions.heading_change_rad(action))
-        climb = float(np.nan_to_num(self.policy.actions.climb_mps(action)))
-        return Decision(observation[0], q_values, action, change, climb)
+        scores = self.policy.scores(observation)[0]
+        action = int(np.argmax(scores))
+        return Decision(
+            observation[0],
+            scores,
+            self.policy.metadata.outputs,
+            action,
+            self._heading_change_rad[action],
+            self._climb_mps[action],
+        )
 
 
 def turned(heading_rad: float, change_rad: float) -> float:
