@@ -45,6 +45,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from daa_service.core.geometry import (
     closest_approach,
     nearest_approach_xy,
+    rotate_clockwise,
     velocity_heading_rad,
     wrap_angle_rad,
 )
