@@ -80,6 +80,8 @@ def _step_encounters(
     course_cost_per_rad,
     altitude_cost_per_m,
     manoeuvre_cost,
+    margin_cost,  # cost per step at the edge of the volume, falling linearly to 0 at margin
+    margin,  # normalised separation (1: the volume's edge) from which the margin costs nothing
     safe_course_tolerance_rad,  # safe also needs |heading - course| <= this (inf: the paper's rule)
     safe_altitude_tolerance_m,  # ... and |z - intended z| <= this
     intended_z,  # (N,) the ownship's intended altitude
@@ -173,7 +175,15 @@ def _step_encounters(
             if abs(dz) < nmac_half_height_m and range_sq < nmac_radius_m * nmac_radius_m:
                 nmac = True
             horizontally_clear = closure > 0.0 and range_sq > radius_m * radius_m
-            vertically_clear = not vertically_inside and dz * dvz >= 0.0
+            # Vertically clear of the current and of the intended height, closing on neither: an
+            # intruder the ownship has climbed or descended away from is not passed yet.
+            dz_intended = iz - intended_z[i]
+            vertically_clear = (
+                not vertically_inside
+                and dz * dvz >= 0.0
+                and abs(dz_intended) >= half_height_m
+                and dz_intended * intruder_vertical[i, j, 1] >= 0.0
+            )
             if not (horizontally_clear or vertically_clear):
                 all_clear = False
 
@@ -217,6 +227,7 @@ def _step_encounters(
                 - course_cost_per_rad * abs(offset)
                 - altitude_cost_per_m * altitude_offset
                 - manoeuvre_cost * manoeuvred
+                - margin_cost * min(1.0, max(0.0, (margin - np.sqrt(closest)) / (margin - 1.0)))
             )
             if violated:
                 reward[i] += reward_violation
