@@ -4,10 +4,12 @@
 
 **Throughput** (``--throughput N``): the same run of N ``fwse`` encounters (``nmac`` volume, ADS-B
 sensor, controllers straight, ap-avoidance, geometric) single-process, then on a local Ray with 1
-and 2 workers. Each figure is wall time from the call to the table (Ray's start-up included),
-``encounters_per_s`` = N × controllers / wall seconds, and ``identical`` says whether the table
-equals the single-process one. The policy controller's own speed, ``policy_encounters_per_s``, is
-N / its flying seconds in the single-process run (1 thread: per core).
+and 2 workers. ``seconds`` is wall time from starting Ray to the table (Ray's start, its workers
+starting, importing and loading included); ``steady_seconds`` the same run again on the same
+workers (what a long run sees); ``encounters_per_s`` = N × controllers / wall seconds, and
+``identical`` says whether both tables equal the single-process one. The policy controller's own
+speed, ``policy_encounters_per_s``, is N / its flying seconds in the single-process run (1 thread:
+per core).
 
 **Targets** (``--targets N``): N encounters for each model (fwse, rotorcraft) and volume (nmac,
 f3442), every controller, and the issue's checks: policy risk ratio ≤ 0.05 and ≤ half of
@@ -30,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench._machine import machine_info
 from daa_service.core.protection import NMAC, PRESETS
-from sim.encounter_model.distributed import RayUnavailable, run_blocks_on_ray
+from sim.encounter_model.distributed import RayUnavailable, ray_session, run_blocks_on_ray
 from sim.encounter_model.run import BlockFlyer, ModelRun, combine, run_blocks_here
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -45,12 +47,10 @@ def _cpu_s() -> float:
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
-def _timed(run: ModelRun, flyer: BlockFlyer, workers: int | None) -> tuple[float, list[dict]]:
+def _timed(run: ModelRun, flyer: BlockFlyer, on_ray: bool = False) -> tuple[float, list[dict]]:
+    """Wall seconds of ``run`` here (or on the Ray this process runs), and its table."""
     began = time.perf_counter()
-    if workers is None:
-        results = run_blocks_here(run, flyer)
-    else:
-        results = run_blocks_on_ray(run, flyer, workers=workers)
+    results = run_blocks_on_ray(run, flyer) if on_ray else run_blocks_here(run, flyer)
     _, figures = combine(run, results)
     return time.perf_counter() - began, [f.model_dump(exclude={"seconds"}) for f in figures]
 
@@ -62,21 +62,33 @@ def throughput(encounters: int, workers: list[int], block_size: int) -> dict:
     flyer = BlockFlyer(NMAC, PRESETS["f3442"], NMAC)
     # Warm-up (model tables, compiled kernels) so the single-process figure is not charged for it.
     run_blocks_here(run.model_copy(update={"encounters": 50, "block_size": 50}), flyer)
-    rows = []
-    single_s, reference = _timed(run, flyer, None)
-    rows.append({"workers": "single process", "seconds": single_s, "identical": True})
+    single_s, reference = _timed(run, flyer)
+    rows = [{"workers": "single process", "seconds": single_s, "identical": True}]
     for n in workers:
         try:
-            seconds, table = _timed(run, flyer, n)
+            began = time.perf_counter()
+            with ray_session(workers=n):
+                start_s = time.perf_counter() - began
+                first_s, first = _timed(run, flyer, on_ray=True)  # workers start, import, load
+                steady_s, steady = _timed(run, flyer, on_ray=True)  # the same workers again
         except RayUnavailable as error:
             rows.append({"workers": n, "error": str(error)})
             continue
-        rows.append({"workers": n, "seconds": seconds, "identical": table == reference})
+        rows.append(
+            {
+                "workers": n,
+                "ray_start_seconds": start_s,
+                "seconds": start_s + first_s,
+                "steady_seconds": steady_s,
+                "identical": first == reference and steady == reference,
+            }
+        )
     work = encounters * len(THROUGHPUT_CONTROLLERS)
     for row in rows:
-        if "seconds" in row:
-            row["encounters_per_s"] = work / row["seconds"]
-            row["speedup_vs_single"] = single_s / row["seconds"]
+        for key, prefix in (("seconds", ""), ("steady_seconds", "steady_")):
+            if key in row:
+                row[f"{prefix}encounters_per_s"] = work / row[key]
+                row[f"{prefix}speedup_vs_single"] = single_s / row[key]
     policy_run = ModelRun(
         model="fwse", encounters=min(encounters, 2000), seed=0, block_size=block_size,
         controllers=("policy",), policy=str(POLICY),

@@ -117,6 +117,29 @@ def _direct_bands(spec: RelativeStateSpec, pic: TrafficPicture) -> np.ndarray:
     return (np.minimum(nearest, bands.range_cap_m) / bands.range_cap_m).astype(np.float32)
 
 
+def _direct_relative_state(spec: RelativeStateSpec, pic: TrafficPicture) -> np.ndarray:
+    """The slots, course offset and speed: intruders ranked by closest approach, turned by -heading."""
+    rel_pos = pic.intruder_position - pic.own_position[:, None, :]
+    rel_vel = pic.intruder_velocity - pic.own_velocity[:, None, :]
+    _, min_range = _direct_closest_approach(rel_pos, rel_vel, spec.horizon_s)
+    key = np.where(pic.present, min_range, np.inf)
+    order = np.argsort(key, axis=1, kind="stable")[:, : spec.max_intruders]
+    order = np.pad(order, ((0, 0), (0, spec.max_intruders - order.shape[1])))
+    present = np.isfinite(np.take_along_axis(key, order, axis=1))
+    present &= np.arange(spec.max_intruders) < key.shape[1]
+    chosen = np.where(present, order, 0)[..., None]
+    heading = velocity_heading_rad(pic.own_velocity)[:, None]
+    pos = rotate_clockwise(np.take_along_axis(rel_pos, chosen, axis=1), -heading) / spec.position_scale_m
+    vel = rotate_clockwise(np.take_along_axis(rel_vel, chosen, axis=1), -heading) / spec.velocity_scale_mps
+    slots = np.concatenate([pos, vel, present[..., None]], axis=-1)
+    slots[~present] = 0.0
+    offset = wrap_angle_rad(heading[:, 0] - pic.intended_course_rad) / np.pi
+    speed = np.hypot(pic.own_velocity[:, 0], pic.own_velocity[:, 1]) / spec.velocity_scale_mps
+    return np.concatenate([slots.reshape(len(slots), -1), offset[:, None], speed[:, None]], 1).astype(
+        np.float32
+    )
+
+
 def _direct_closest_approach(p, v, horizon_s):
     speed_sq = np.sum(v * v, axis=-1)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -147,13 +170,15 @@ def _random_picture(rng: np.random.Generator, n: int, k: int, grid_m: float) -> 
     grid_m=st.sampled_from([0.0, 100.0]),
     hypot_everywhere=st.sampled_from([0, geometry.HYPOT_EVERYWHERE]),
 )
-def test_heading_bands_are_bit_identical_to_the_direct_computation(seed, n, k, grid_m, hypot_everywhere):
+def test_the_observation_is_bit_identical_to_the_direct_computation(seed, n, k, grid_m, hypot_everywhere):
     spec = RelativeStateSpec(ownship_speed=True, bands=HeadingBands())
     pic = _random_picture(np.random.default_rng(seed), n, k, grid_m)
     with pytest.MonkeyPatch.context() as patch:  # both paths of nearest_approach_xy
         patch.setattr(geometry, "HYPOT_EVERYWHERE", hypot_everywhere)
+        patch.setattr(geometry, "SELECT_FROM", 0 if hypot_everywhere == 0 else geometry.SELECT_FROM)
         observation = spec.build(pic)
     np.testing.assert_array_equal(observation[:, -spec.bands.size :], _direct_bands(spec, pic))
+    np.testing.assert_array_equal(observation[:, : -spec.bands.size], _direct_relative_state(spec, pic))
     _, range_now = _direct_closest_approach(
         pic.intruder_position - pic.own_position[:, None],
         pic.intruder_velocity - pic.own_velocity[:, None],
@@ -180,6 +205,7 @@ def test_nearest_approach_is_the_argmin_of_every_pair(seed, candidates, k):
     for everywhere in (0, 10**9):
         with pytest.MonkeyPatch.context() as patch:
             patch.setattr(geometry, "HYPOT_EVERYWHERE", everywhere)
+            patch.setattr(geometry, "SELECT_FROM", 0)
             time, nearest = geometry.nearest_approach_xy(
                 position[:, 0], position[:, 1], pairs[..., 0], pairs[..., 1], 60.0, present
             )

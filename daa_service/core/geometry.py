@@ -73,7 +73,7 @@ def nearest_approach_xy(
     """Along the last axis (intruders), the closest approach (:func:`closest_approach_xy`) of the one
     that comes nearest: its time and miss distance per row ((R,), leading axes flattened; time 0
     and miss inf where none is ``present``; ties to the first). The same values as ``min`` and
-    ``argmin`` of the full miss array; on large arrays the (slow) ``np.hypot`` runs only where the
+    ``argmin`` of the full miss array; with many intruders per row the (slow) ``np.hypot`` runs only where the
     squared miss is within a relative 1e-9 of its row's smallest, which holds that minimum."""
     t, east, north = _closest_offsets(east_m, north_m, v_east_mps, v_north_mps, horizon_s)
     width = t.shape[-1]
@@ -84,7 +84,7 @@ def nearest_approach_xy(
     absent = None
     if present is not None and not present.all():
         absent = ~np.broadcast_to(present, _shape(east_m, v_east_mps)).reshape(-1, width)
-    if t.size <= HYPOT_EVERYWHERE:
+    if width < SELECT_FROM or t.size <= HYPOT_EVERYWHERE:
         rows = np.arange(len(t))
         miss = np.hypot(east, north)
         if absent is not None:
@@ -111,6 +111,9 @@ def nearest_approach_xy(
 
 HYPOT_EVERYWHERE = 2048
 """Up to this many candidate × intruder pairs :func:`nearest_approach_xy` takes every hypot."""
+SELECT_FROM = 8
+"""With fewer intruders per row than this, :func:`nearest_approach_xy` takes every hypot: selecting
+the near-minimal entries costs more than it saves."""
 
 
 def _shape(*arrays: np.ndarray) -> tuple[int, ...]:
@@ -126,5 +129,5 @@ def _closest_offsets(
     t = np.asarray(-(east_m * v_east_mps + north_m * v_north_mps))
     np.divide(t, speed_sq, out=t, where=moving)
     t[~moving] = 0.0
-    np.minimum(np.maximum(t, 0.0, out=t), horizon_s, out=t)
+    np.clip(t, 0.0, horizon_s, out=t)
     return t, east_m + v_east_mps * t, north_m + v_north_mps * t

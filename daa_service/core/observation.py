@@ -165,12 +165,14 @@ class HeadingBands(BaseModel):
 
     def build(self, picture: TrafficPicture, horizon_s: float) -> np.ndarray:
         """The (N, size) band values of ``picture``."""
-        heading = velocity_heading_rad(picture.own_velocity)
-        offsets = np.empty((len(heading), self.size))
-        offsets[:, : len(self.offsets_deg)] = self._offsets_rad
+        # The candidates: the velocity turned clockwise by each offset (cosines of the fixed ones once).
+        cos, sin = np.empty((2, len(picture.own_velocity), self.size))
+        fixed_cos, fixed_sin = _cos_sin(self.offsets_deg)
+        cos[:, : len(fixed_cos)], sin[:, : len(fixed_sin)] = fixed_cos, fixed_sin
         if self.course:
-            offsets[:, -1] = wrap_angle_rad(picture.intended_course_rad - heading)
-        cos, sin = np.cos(offsets), np.sin(offsets)  # the candidates: the velocity turned clockwise
+            heading = velocity_heading_rad(picture.own_velocity)
+            to_course = wrap_angle_rad(picture.intended_course_rad - heading)
+            cos[:, -1], sin[:, -1] = np.cos(to_course), np.sin(to_course)
         east, north = picture.own_velocity[:, 0:1], picture.own_velocity[:, 1:2]
         v_east, v_north = east * cos + north * sin, north * cos - east * sin  # (N, B)
         rel = picture.intruder_position - picture.own_position[:, None, :]
@@ -185,10 +187,6 @@ class HeadingBands(BaseModel):
         )  # the nearest intruder's miss for each of the N × B candidates
         nearest = nearest.reshape(v_east.shape)
         return np.minimum(nearest, self.range_cap_m) / self.range_cap_m
-
-    @property
-    def _offsets_rad(self) -> np.ndarray:
-        return _radians(self.offsets_deg)
 
 
 class RelativeStateSpec(_SpecBase):
@@ -256,8 +254,10 @@ def _slot_indices(key: np.ndarray, slots: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=64)
-def _radians(degrees: tuple[float, ...]) -> np.ndarray:
-    """``degrees`` in radians, computed once per tuple (read-only)."""
+def _cos_sin(degrees: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Cosines and sines of angles in degrees, computed once per tuple (read-only)."""
     radians = np.deg2rad(degrees)
-    radians.setflags(write=False)
-    return radians
+    cos, sin = np.cos(radians), np.sin(radians)
+    cos.setflags(write=False)
+    sin.setflags(write=False)
+    return cos, sin

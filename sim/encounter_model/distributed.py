@@ -9,7 +9,9 @@ deterministic by seed, so the results equal a single-process run's.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
 
 from sim.encounter_model.run import BlockResult, ModelRun
 
@@ -43,13 +45,10 @@ def _fly(fly_one: Callable[[ModelRun, int], BlockResult], run: ModelRun, block: 
     return fly_one(run, block)
 
 
-def run_blocks_on_ray(
-    run: ModelRun,
-    fly_one: Callable[[ModelRun, int], BlockResult],
-    address: str | None = None,
-    workers: int | None = None,
-) -> list[BlockResult]:
-    """Every block of ``run`` as Ray tasks; results in block order."""
+@contextmanager
+def ray_session(address: str | None = None, workers: int | None = None) -> Iterator[Any]:
+    """Ray, started for the block (a local one with ``workers`` CPUs, or joining ``address``) unless
+    this process already runs it; stopped afterwards only if started here."""
     try:
         import ray
     except ImportError:
@@ -61,9 +60,20 @@ def run_blocks_on_ray(
         env = {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
         _init(ray, options, env)
     try:
-        task = ray.remote(num_cpus=1)(_fly)
-        run_ref, fly_ref = ray.put(run), ray.put(fly_one)
-        return ray.get([task.remote(fly_ref, run_ref, block) for block in range(run.blocks)])
+        yield ray
     finally:
         if started:
             ray.shutdown()
+
+
+def run_blocks_on_ray(
+    run: ModelRun,
+    fly_one: Callable[[ModelRun, int], BlockResult],
+    address: str | None = None,
+    workers: int | None = None,
+) -> list[BlockResult]:
+    """Every block of ``run`` as Ray tasks; results in block order."""
+    with ray_session(address, workers) as ray:
+        task = ray.remote(num_cpus=1)(_fly)
+        run_ref, fly_ref = ray.put(run), ray.put(fly_one)
+        return ray.get([task.remote(fly_ref, run_ref, block) for block in range(run.blocks)])

@@ -12,6 +12,7 @@ import os
 import signal
 import subprocess
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -30,9 +31,16 @@ TURN_RATE = math.radians(10.0)
 COLLISION_M = 50.0
 
 
-def fly_head_on(service_command: list[str], tmp_path: Path, spawn, port: int) -> str:
+def fly_head_on(
+    service_command: list[str],
+    tmp_path: Path,
+    spawn,
+    port: int,
+    interrupt: Callable[[subprocess.Popen], None] = lambda process: process.send_signal(signal.SIGINT),
+) -> str:
     """Fly the head-on against ``service_command`` (``--mavlink`` and logging flags are added here);
-    assert the avoidance, the reports and a clean exit; return the service's stderr."""
+    assert the avoidance, the reports and a clean exit after ``interrupt`` (SIGINT to the process
+    started); return the service's stderr."""
     log = tmp_path / "decisions.jsonl"
     command = [*service_command, "--mavlink", f"udp:127.0.0.1:{port}"]
     service = spawn([*command, "--system-id", "1", "--decision-log", str(log), "--log-format", "json"])
@@ -91,7 +99,7 @@ def fly_head_on(service_command: list[str], tmp_path: Path, spawn, port: int) ->
             t = round(t + TICK_S, 6)
     finally:
         if service.poll() is None:
-            service.send_signal(signal.SIGINT)
+            interrupt(service)
         try:
             _, stderr = service.communicate(timeout=30)
         except subprocess.TimeoutExpired:

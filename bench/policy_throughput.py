@@ -1,0 +1,137 @@
+"""Policy-flown encounters per second on one core, and what bounds it.
+
+``policies/general`` flies (1) encounter-model encounters (``fwse``, ``nmac`` volume, ADS-B sensor
+model, 90 s each, blocks of 1000 flown side by side) and (2) the ``random`` scenario's encounters
+(3 intruders, batched evaluation with its 30 s recovery flight). OpenBLAS and OpenMP run one
+thread, so CPU seconds are one core's. Besides the rates: the CPU cost per decision of the
+observation (heading bands included) and of the network's forward pass, each on a batch of 1000,
+and ``network_bound_encounters_per_s``, the rate the forward pass alone would allow (decisions
+per encounter × its cost per decision). Usage: ``python bench/policy_throughput.py [--encounters N]``.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ["OPENBLAS_NUM_THREADS"] = "1"  # before numpy loads: one core
+os.environ["OMP_NUM_THREADS"] = "1"
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from bench._machine import machine_info
+from daa_service.core.protection import NMAC, PRESETS
+from daa_service.policy import load_policy
+from sim.controllers import make_controller
+from sim.encounter_model.run import BlockFlyer, ModelRun, run_blocks_here
+from sim.evaluate import evaluate_outcomes, sample_encounters
+from sim.scenarios import make_scenario
+from sim.simulator import EncounterSimulator
+
+ROOT = Path(__file__).resolve().parent.parent
+POLICY = ROOT / "policies" / "general"
+BLOCK = 1000
+TARGET_PER_CORE = 2000
+
+
+def encounter_model_rate(encounters: int) -> dict:
+    run = ModelRun(
+        model="fwse", encounters=encounters, seed=0, block_size=BLOCK, controllers=("policy",),
+        policy=str(POLICY),
+    )  # fmt: skip
+    flyer = BlockFlyer(NMAC, PRESETS["f3442"], NMAC)
+    run_blocks_here(run.model_copy(update={"encounters": 50, "block_size": 50}), flyer)  # compile, load
+    began = time.process_time()
+    results = run_blocks_here(run, flyer)
+    cpu_s = time.process_time() - began
+    flying_s = sum(r.seconds["policy"] for r in results)
+    return {
+        "encounters": encounters,
+        "cpu_seconds": round(cpu_s, 2),
+        "encounters_per_cpu_s": round(encounters / cpu_s, 1),
+        "flying_wall_seconds": round(flying_s, 2),
+        "decisions_per_encounter": run.pairing.duration_s,
+    }
+
+
+def random_scenario_rate(encounters: int, policy) -> dict:
+    scenario = make_scenario("random")
+    sampled = sample_encounters(scenario, encounters, seed=0)
+    controller = make_controller("policy", policy)
+    evaluate_outcomes(controller, scenario, encounters=sample_encounters(scenario, 50, seed=1))  # warm up
+    began = time.process_time()
+    report, outcomes = evaluate_outcomes(controller, scenario, encounters=sampled)
+    cpu_s = time.process_time() - began
+    return {
+        "encounters": encounters,
+        "cpu_seconds": round(cpu_s, 2),
+        "encounters_per_cpu_s": round(encounters / cpu_s, 1),
+        "mean_steps": round(float(outcomes.steps.mean()), 2),
+        "collision_rate": report.collision_rate,
+    }
+
+
+def per_decision_costs(policy) -> dict:
+    """CPU µs per decision of the observation and of the forward pass, on a batch of ``BLOCK``."""
+    scenario = make_scenario("random")
+    sim = EncounterSimulator(scenario, BLOCK, policy.actions)
+    sim.load(sample_encounters(scenario, BLOCK, seed=2))
+    picture = sim.picture()
+    observation = policy.observation.build(picture)
+
+    def cpu_us(call, repeats: int = 20) -> float:
+        call()
+        began = time.process_time()
+        for _ in range(repeats):
+            call()
+        return (time.process_time() - began) / repeats / BLOCK * 1e6
+
+    return {
+        "observation_us": round(cpu_us(lambda: policy.observation.build(picture)), 2),
+        "forward_us": round(cpu_us(lambda: policy.scores(observation)), 2),
+        "intruders": int(picture.present.shape[1]),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--encounters", type=int, default=2000)
+    args = parser.parse_args()
+    policy = load_policy(POLICY)
+    costs = per_decision_costs(policy)
+    model = encounter_model_rate(args.encounters)
+    random = random_scenario_rate(args.encounters, policy)
+    bound = 1e6 / (costs["forward_us"] * model["decisions_per_encounter"])
+    slowest = min(model["encounters_per_cpu_s"], random["encounters_per_cpu_s"])
+    network = policy.metadata.network
+    print(
+        json.dumps(
+            {
+                "benchmark": "policy_throughput",
+                "what": "policy-flown encounters per CPU second (one core), policies/general",
+                "policy": str(POLICY.relative_to(ROOT)),
+                "network": f"{network.input_size} -> {' -> '.join(map(str, network.hidden_layers))} -> "
+                f"{network.output_size}",
+                "encounter_model_fwse": model,
+                "random_scenario": random,
+                "per_decision_batch_1000": costs,
+                "network_bound_encounters_per_s": round(bound, 1),
+                "target": f">= {TARGET_PER_CORE} policy encounters/s per core",
+                "target_met": slowest >= TARGET_PER_CORE,
+                "note": "CPU time of this process (one thread); the machine is shared: compare load_average "
+                "with cpu_count. network_bound_encounters_per_s: the forward pass alone at 90 decisions.",
+                "load_average": os.getloadavg(),
+                "machine": machine_info(),
+            },
+            indent=2,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
