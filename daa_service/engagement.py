@@ -1,9 +1,15 @@
 """When the service commands: the engagement state machine.
 
-IDLE → AVOIDING at the first HIGH threat. AVOIDING → IDLE (RELEASE) once every threat has been
-NONE for ``hold_s`` *and* the resume course is clear for the whole look-ahead; while the level
-is clear but the resume course is not, the machine is HOLDING (the avoidance heading is kept)
-and says so once (RESUME_BLOCKED). A HIGH threat during HOLDING returns to AVOIDING.
+IDLE → AVOIDING at the first HIGH threat. AVOIDING → IDLE (RELEASE) once no threat has been HIGH
+for ``hold_s`` *and* the resume course is clear for the whole look-ahead; while no threat is HIGH
+but the resume course is not clear, the machine is HOLDING (the avoidance heading is kept) and
+says so once (RESUME_BLOCKED). A HIGH threat during HOLDING returns to AVOIDING.
+
+The release is symmetric with the engagement (HIGH), as a resolution advisory ends once the
+conflict is resolved: LOW traffic does not keep the vehicle off its mission, and the resume check
+keeps it from being handed back onto a course that would make a threat HIGH again. (Waiting for
+every threat to be NONE held a copter in SITL's own traffic, ten aircraft within 1 km, on an
+avoidance heading for over 200 s.)
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ class EngagementEvent(IntEnum):
 
 
 class Engagement:
-    """Engaged from the first HIGH until every threat is NONE for ``hold_s`` and the way back is clear."""
+    """Engaged from the first HIGH until no threat is HIGH for ``hold_s`` and the way back is clear."""
 
     def __init__(self, hold_s: float) -> None:
         self.hold_s = hold_s
@@ -53,10 +59,9 @@ class Engagement:
                 self._clear_since = None
                 return EngagementEvent.ENGAGE
             return None
-        if worst != ThreatLevel.NONE:
+        if worst == ThreatLevel.HIGH:
             self._clear_since = None
-            if worst == ThreatLevel.HIGH:
-                self.phase = Phase.AVOIDING
+            self.phase = Phase.AVOIDING
             return None
         if self._clear_since is None:
             self._clear_since = now_s

@@ -30,7 +30,7 @@ import numpy as np
 import structlog
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from daa_service.actuation import Setpoint
+from daa_service.actuation import Setpoint, SetpointMode
 from daa_service.alerting import Alerter, Alerts, CpaDetector, ThreatLevel, Threshold
 from daa_service.commanding import Commander
 from daa_service.core.geometry import wrap_angle_rad
@@ -293,7 +293,7 @@ class Service:
 
     def _engage(self, own: OwnshipState) -> None:
         self._intended_course = self._commanded_heading = own.course_rad
-        self._intended_speed = own.ground_speed_mps
+        self._intended_speed = max(own.ground_speed_mps, self._slowest_avoidance_mps())
         self._intended_height_m = own.height_m
         self._commanded_climb_mps, self._commanded_altitude_m = 0.0, None
         self._decision_step = None
@@ -321,6 +321,17 @@ class Service:
         )
         self.commander.take_control(own.time_s)
         self._engaged_wall = self.clock()
+
+    def _slowest_avoidance_mps(self) -> float:
+        """Velocity setpoints (a copter) are flown at least this fast: a copter engaged while hovering
+        or just after its take-off would otherwise be told to avoid at its current ~0 m/s. The
+        setting, else the lowest ownship speed of the policy's envelope; planes keep their speed."""
+        if self.commander.actuator.mode is not SetpointMode.VELOCITY:
+            return 0.0
+        if self.settings.min_avoidance_speed_mps is not None:
+            return self.settings.min_avoidance_speed_mps
+        envelope = self.monitor.envelope
+        return envelope.ownship_speed_mps[0] if envelope is not None else 0.0
 
     def _resume_clear(self, projection: Projection) -> bool:
         """Is the intended course, at the intended speed, clear of every vertically close track?"""

@@ -94,6 +94,12 @@ class ServiceSettings(BaseSettings):
         description="Switch the autopilot to GUIDED (PX4: OFFBOARD) on engaging; the mode held before "
         "is restored on release.",
     )
+    min_avoidance_speed_mps: float | None = Field(
+        default=None,
+        ge=0,
+        description="Velocity setpoints (copters) fly the avoidance at least this fast (a hovering copter "
+        "is moved); default: the lowest ownship speed of the policy's envelope.",
+    )
     engage_during_takeoff: bool = Field(
         default=False,
         description="Engage while the autopilot reports the vehicle on the ground or taking off "

@@ -170,4 +170,7 @@ def test_service_restarted_mid_encounter_re_engages_and_the_encounter_ends_safe(
     engaged = [t for t, text in texts if text == "DAA engaged"]
     released = [t for t, text in texts if text == "DAA released"]
     assert sim.returncode == 0 and result["outcome"] == "safe", (result, err)
-    assert len(engaged) == 2 and len(released) == 1 and engaged[0] < released[0] < engaged[1], texts
+    # the first service releases as it stops; the second may release too, once clear, never before
+    # it has engaged
+    assert len(engaged) == 2 and engaged[0] < released[0] < engaged[1], texts
+    assert all(t > engaged[1] for t in released[1:]), texts

@@ -4,16 +4,15 @@ from daa_service.alerting import ThreatLevel
 from daa_service.engagement import Engagement, EngagementEvent, Phase
 
 
-def test_engagement_from_high_until_none_for_hold():
+def test_engagement_from_high_until_no_high_for_hold():
     e = Engagement(hold_s=2.0)
     assert e.update(0.0, ThreatLevel.LOW) is None and not e.engaged
     assert e.update(1.0, ThreatLevel.HIGH) is EngagementEvent.ENGAGE and e.phase is Phase.AVOIDING
     assert e.update(2.0, ThreatLevel.LOW) is None and e.engaged
-    assert e.update(3.0, ThreatLevel.NONE) is None
-    assert e.update(4.0, ThreatLevel.LOW) is None  # not clear yet: the hold restarts
-    assert e.update(5.0, ThreatLevel.NONE) is None
-    assert e.update(6.9, ThreatLevel.NONE) is None
-    assert e.update(7.0, ThreatLevel.NONE) is EngagementEvent.RELEASE and not e.engaged
+    assert e.update(3.0, ThreatLevel.HIGH) is None  # HIGH again: the hold restarts
+    assert e.update(4.0, ThreatLevel.LOW) is None
+    assert e.update(5.9, ThreatLevel.NONE) is None
+    assert e.update(6.0, ThreatLevel.LOW) is EngagementEvent.RELEASE and not e.engaged  # LOW is no hold
     assert e.phase is Phase.IDLE
 
 
