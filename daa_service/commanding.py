@@ -123,6 +123,8 @@ class Commander:
     def _watch_for_pilot(self, heartbeat: Heartbeat) -> None:
         """Leaving GUIDED while engaged is the pilot's (or the GCS's) doing: the service does not fight it."""
         autopilot = self.autopilot
+        if autopilot is None:  # an autopilot whose modes the service does not know
+            return
         if autopilot.is_guided(heartbeat.custom_mode):
             self._guided_seen = True
             return
