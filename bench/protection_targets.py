@@ -1,14 +1,17 @@
-"""The protected-volume targets measured side by side: one ``daa-eval --compare`` run per row.
+"""The protected-volume targets measured side by side: one ``daa-eval --compare`` run per row group.
 
-Rows: for ``nmac`` and ``f3442``, 3-D random encounters (``random-3d``: 1-3 intruders at 5-90 m/s,
-a third climbing or descending, conflicts inside the volume, 30 s recovery) flown by straight,
-geometric, oracle and the policy (heading actions), and by straight, geometric and oracle with
-climb/descend at 2.5 m/s (floor 10 m, ceiling 120 m); for ``paper``, the paper's two scenarios
-with their shipped policies. The policy row flies the shipped policy for the volume, or, where none
-is shipped, the general policy (trained for ``paper``) with ``--allow-smaller-policy``, and says so.
+For ``nmac`` and ``f3442``: 3-D random encounters (``random-3d``: 1-3 intruders at 5-90 m/s, a
+third climbing or descending, conflicts inside the volume, 30 s recovery) flown by straight,
+geometric, oracle and the shipped policy for the volume, on the policy's action set (heading
+changes and climb/descend at 2.5 m/s, floor 10 m, ceiling 120 m); where no policy is shipped for
+the volume, the same without the policy row (``--vertical 2.5``). Optionally
+(``--heading-encounters N``) straight, geometric and oracle with heading changes only, and
+(``--teacher-encounters N``) the oracle against the policies' teacher (``oracle-teacher``). For
+``paper``, the paper's two scenarios with their shipped policies.
 
-Usage: ``python bench/protection_targets.py [--encounters N] [--paper-encounters N] [--out FILE]``;
-prints one JSON object (figures, target checks, machine) and writes it to ``--out``.
+Usage: ``python bench/protection_targets.py [--encounters N] [--paper-encounters N]
+[--heading-encounters N] [--teacher-encounters N] [--volumes nmac,f3442] [--out FILE]``; prints
+one JSON object (figures, target checks, machine) and writes it to ``--out``.
 """
 
 from __future__ import annotations
@@ -52,44 +55,42 @@ def _figures(run: dict) -> dict:
     return {name: {key: report[key] for key in KEYS} for name, report in run["controllers"].items()}
 
 
-def volume_rows(volume: str, encounters: int) -> dict:
+def volume_rows(volume: str, encounters: int, heading_encounters: int, teacher_encounters: int) -> dict:
     shipped = POLICY_FOR_PROTECTION.get(volume, ())
     policy = next((ROOT / "policies" / name for name in shipped if (ROOT / "policies" / name).is_dir()), None)
-    policy_args = ["--policy", str(policy)] if policy else ["--policy", str(ROOT / "policies" / "general")]
-    if policy is None:
-        policy_args.append("--allow-smaller-policy")
-    common = [
-        "--scenario",
-        "random-3d",
-        "--protection",
-        volume,
-        "--encounters",
-        str(encounters),
-        "--seed",
-        "0",
-    ]
-    heading = daa_eval(*common, "--compare", "straight,geometric,oracle,policy", *policy_args)
-    vertical = daa_eval(*common, "--compare", "straight,geometric,oracle", "--vertical", "2.5")
-    rows = {"heading_actions": _figures(heading), "heading_and_vertical_actions": _figures(vertical)}
-    rows["policy"] = str(policy.relative_to(ROOT)) if policy else "policies/general (trained for paper)"
+    common = ["--scenario", "random-3d", "--protection", volume, "--seed", "0"]
+    if policy is not None:
+        flown = ["--compare", "straight,geometric,oracle,policy", "--policy", str(policy)]
+    else:
+        flown = ["--compare", "straight,geometric,oracle", "--vertical", "2.5"]
+    run = daa_eval(*common, "--encounters", str(encounters), *flown)
+    rows = {"policy": str(policy.relative_to(ROOT)) if policy else None, "policy_actions": _figures(run)}
+    if heading_encounters:
+        flat = daa_eval(
+            *common, "--encounters", str(heading_encounters), "--compare", "straight,geometric,oracle"
+        )
+        rows["heading_actions"] = _figures(flat)
+    if teacher_encounters:
+        pair = ["--compare", "oracle,oracle-teacher", "--vertical", "2.5"]
+        teacher = daa_eval(*common, "--encounters", str(teacher_encounters), *pair)
+        rows["teacher"] = _figures(teacher)
     return rows
 
 
 def _checks(volume: str, rows: dict) -> dict:
-    """The issue's targets for this volume, each True/False."""
-    flat = rows["heading_actions"]
-    policy, oracle, geometric = flat["policy"], flat["oracle"], flat["geometric"]
+    """The issue's targets for this volume, each True/False (None without a policy)."""
+    table = rows["policy_actions"]
+    crossed = all(report["altitude_limit_crossings"] == 0 for report in table.values())
+    if "policy" not in table:
+        return {"policy_shipped": False, "altitude_limits_never_crossed": crossed}
+    policy, oracle, geometric = table["policy"], table["oracle"], table["geometric"]
     checks = {
         "policy_nmac_within_oracle_plus_0.2pp": policy["nmac_rate"] <= oracle["nmac_rate"] + 0.002,
         "policy_nmac_at_most_half_geometric": policy["nmac_rate"] <= 0.5 * geometric["nmac_rate"],
         "policy_path_stretch_at_most_geometric": policy["mean_path_stretch"]
         <= geometric["mean_path_stretch"],
         "policy_back_on_course_95pct": policy["back_on_course_rate"] >= 0.95,
-        "altitude_limits_never_crossed": all(
-            report["altitude_limit_crossings"] == 0
-            for table in (rows["heading_actions"], rows["heading_and_vertical_actions"])
-            for report in table.values()
-        ),
+        "altitude_limits_never_crossed": crossed,
     }
     if volume == "f3442":
         checks["policy_lowc_at_most_half_geometric"] = (
@@ -101,25 +102,31 @@ def _checks(volume: str, rows: dict) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--encounters", type=int, default=10_000, help="random-3d encounters per volume")
-    parser.add_argument("--paper-encounters", type=int, default=10_000, help="encounters per paper scenario")
+    parser.add_argument(
+        "--paper-encounters", type=int, default=10_000, help="encounters per paper scenario (0: none)"
+    )
     parser.add_argument("--volumes", default="nmac,f3442", help="comma-separated volumes")
+    parser.add_argument("--heading-encounters", type=int, default=0, help="heading-only rows (0: none)")
+    parser.add_argument("--teacher-encounters", type=int, default=0, help="oracle vs teacher rows (0: none)")
     parser.add_argument("--out", type=Path, help="also write the JSON here")
     args = parser.parse_args()
     began = time.perf_counter()
     result: dict = {"benchmark": "protection_targets", "encounters": args.encounters, "volumes": {}}
     for volume in args.volumes.split(","):
-        rows = volume_rows(volume, args.encounters)
+        rows = volume_rows(volume, args.encounters, args.heading_encounters, args.teacher_encounters)
         rows["targets"] = _checks(volume, rows)
         result["volumes"][volume] = rows
     paper = {}
-    for scenario in ("head-on", "head-on-crossing"):
+    scenarios = ("head-on", "head-on-crossing") if args.paper_encounters else ()
+    for scenario in scenarios:
         run = daa_eval(
             "--scenario", scenario, "--protection", "paper", "--encounters", str(args.paper_encounters),
             "--seed", "0", "--policy", str(ROOT / "policies" / scenario),
         )  # fmt: skip
         paper[scenario] = {"collisions": run["collisions"], "nmac_rate": run["nmac_rate"]}
     result["paper"] = paper
-    result["paper_target_zero_collisions"] = all(row["collisions"] == 0 for row in paper.values())
+    if paper:
+        result["paper_target_zero_collisions"] = all(row["collisions"] == 0 for row in paper.values())
     result["wall_seconds"] = round(time.perf_counter() - began, 1)
     result["machine"] = machine_info()
     text = json.dumps(result, indent=2)

@@ -593,8 +593,7 @@ class PolicyController:
         action = np.full(sim.num_encounters, sim.actions.no_turn_index, dtype=np.int64)
         live = np.nonzero(~sim.done)[0]
         if len(live):
-            observation = self.policy.observation.build(sim.picture())
-            action[live] = self.policy.act(observation[live])
+            action[live] = self.policy.act(self.policy.observation.build(sim.picture().take(live)))
         return action
 
 

@@ -189,7 +189,7 @@ class VehicleLink:
             lat,
             lon,
             alt_mm,
-            alt_mm,
+            units.m_to_mm(height_m),  # relative_alt: above home, at the origin's altitude
             units.m_to_cm(north),
             units.m_to_cm(east),
             units.m_to_cm(-vertical_speed_mps),

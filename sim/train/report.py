@@ -292,7 +292,7 @@ def training_data(config: TrainConfig, env_steps: int) -> dict[str, Any]:
         "encounter_steps": env_steps,
     }
     if config.imitation is not None:
-        data["teacher"] = f"oracle-replanning, clearance {config.imitation.clearance_m:g} m"
+        data["teacher"] = f"{config.imitation.teacher}, clearance {config.imitation.clearance_m:g} m"
     if config.demonstrations is not None:
         data["demonstrator"] = config.demonstrations.controller
     if config.init_policy is not None:
