@@ -7,7 +7,8 @@ sensor, controllers straight, ap-avoidance, geometric) single-process, then on a
 and 2 workers. ``seconds`` is wall time from starting Ray to the table (Ray's start, its workers
 starting, importing and loading included); ``steady_seconds`` the same run again on the same
 workers (what a long run sees); ``encounters_per_s`` = N × controllers / wall seconds, and
-``identical`` says whether both tables equal the single-process one. The policy controller's own
+``identical`` says whether both tables equal the single-process one. The single-process run is
+timed before and after the Ray runs; speedups are against the mean of the two. The policy controller's own
 speed, ``policy_encounters_per_s``, is N / its flying seconds in the single-process run (1 thread:
 per core).
 
@@ -83,6 +84,10 @@ def throughput(encounters: int, workers: list[int], block_size: int) -> dict:
                 "identical": first == reference and steady == reference,
             }
         )
+    # The single-process run again: the machine's other load drifts, so the ratios use the mean of both.
+    again_s, again = _timed(run, flyer)
+    rows.append({"workers": "single process, again", "seconds": again_s, "identical": again == reference})
+    single_s = 0.5 * (single_s + again_s)
     work = encounters * len(THROUGHPUT_CONTROLLERS)
     for row in rows:
         for key, prefix in (("seconds", ""), ("steady_seconds", "steady_")):

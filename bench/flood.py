@@ -3,7 +3,7 @@
 :class:`tests.support.hostile.TrafficFlood` flies the intruders (10 on collision courses, 50
 vertically separated close passes, the rest passing at 1 km and more; every one reports once per
 ownship fix, 10 Hz instead of ADS-B's ~1 Hz: 5,000 reports/s). The service runs in process with
-a memory link and the shipped head-on policy. Reported: the largest track table and waiting room
+a memory link and the default policy (policies/general). Reported: the largest track table and waiting room
 seen, how often the table held exactly the 50 most threatening (known from the geometry) before
 the first closest approach, decision latency (ownship fix → setpoint handled, engaged, decision
 instants: the whole handling of the fix, COLLISION reports included) and the cost of every fix,
@@ -36,7 +36,7 @@ from daa_service.service import Service
 from daa_service.settings import ServiceSettings
 from tests.support.hostile import TrafficFlood
 
-POLICY = Path(__file__).resolve().parent.parent / "policies" / "head-on"
+POLICY = Path(__file__).resolve().parent.parent / "policies" / "general"
 TICK_S = 0.1
 
 
@@ -131,9 +131,9 @@ def main() -> None:
                 "what": "500 intruders at 10 Hz each (10x ADS-B's usual rate) into a table of 50, in process",
                 "flood": flood,
                 "usual_50_intruders_at_1_hz": usual,
-                "target": f"decision latency p99 < {target_ms} ms (the service target at 100 tracks)",
+                "target": f"decision latency p99 <= {target_ms} ms under the flood",
                 "decision_p99_ms_under_flood": flood["decision_latency_cpu"]["p99_ms"],
-                "target_met": flood["decision_latency_cpu"]["p99_ms"] < target_ms,
+                "target_met": flood["decision_latency_cpu"]["p99_ms"] <= target_ms,
                 "peak_rss_kib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
                 "note": "latency is CPU time of the service thread (time.thread_time): the machine is shared",
                 "load_average": os.getloadavg(),

@@ -35,6 +35,7 @@ from tests.support.vehicle import ScriptedVehicle
 POLICIES = Path(__file__).resolve().parent.parent / "policies"
 SHIPPED = ("general", "head-on")  # the service's default, and a paper policy
 LAT0, LON0, ALT = 47.0, 8.0, 100.0
+TARGET_MS = 0.5
 
 
 class TimedLink(MemoryLink):
@@ -135,16 +136,18 @@ def main() -> None:
         name: [measure(policy, n, args.decisions, args.seed) for n in (1, 10, 100)]
         for name, policy in policies.items()
     }
-    worst_p99 = max(row["p99_ms"] for rows in results.values() for row in rows if row["tracks"] == 100)
+    default = results.get("shipped policies/general") or next(iter(results.values()))
+    at_100 = next(row for row in default if row["tracks"] == 100)
     print(
         json.dumps(
             {
                 "benchmark": "service_latency",
                 "what": "ownship fix -> setpoint bytes, engaged, one decision per fix",
                 "results": results,
-                "target": "p99 < 1 ms at 100 tracks",
-                "p99_ms_at_100_tracks": worst_p99,
-                "target_met": worst_p99 < 1.0,
+                "target": f"p99 <= {TARGET_MS} ms at 100 tracks with the default policy (policies/general)",
+                "p99_ms_at_100_tracks": at_100["p99_ms"],
+                "cpu_p99_ms_at_100_tracks": at_100["cpu_p99_ms"],
+                "target_met": at_100["p99_ms"] <= TARGET_MS,
                 "note": "wall latency includes time the process waits for a CPU; cpu_* is the time the "
                 "service thread itself ran (time.thread_time). Compare load_average with cpu_count.",
                 "load_average": os.getloadavg(),

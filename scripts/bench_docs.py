@@ -42,6 +42,11 @@ HEADLINES: dict[str, list[tuple[str, str]]] = {
         ("handler errors", "in_process.handler_errors"),
     ],
     "flood": [("decision CPU p99 under the flood, ms", "decision_p99_ms_under_flood")],
+    "policy_throughput": [
+        ("policy encounters per CPU s, encounter model (fwse)", "encounter_model_fwse.encounters_per_cpu_s"),
+        ("random scenario", "random_scenario.encounters_per_cpu_s"),
+        ("forward pass alone allows", "network_bound_encounters_per_s"),
+    ],
     "network_faults": [("restarts ending safe", "restart.safe")],
     "geodesy": [
         ("CPU per call at 50 points, pyproj µs", "cost.50_points.pyproj_us"),

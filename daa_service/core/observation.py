@@ -393,8 +393,8 @@ def _slot_indices(key: np.ndarray, slots: int) -> tuple[np.ndarray, np.ndarray]:
     order = np.argsort(key, axis=1, kind="stable")[:, :slots]
     if order.shape[1] < slots:
         order = np.concatenate([order, np.zeros((len(order), slots - order.shape[1]), dtype=order.dtype)], 1)
-    filled = np.isfinite(np.take_along_axis(key, order, axis=1))
-    filled &= np.arange(slots)[None, :] < key.shape[1]
+    filled = np.isfinite(key[np.arange(len(key))[:, None], order])
+    filled[:, key.shape[1] :] = False
     return np.where(filled, order, 0), filled
 
 
