@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from sim.controllers import ReplanningOracle, make_controller
+from sim.controllers import ReplanningOracle, Situation, make_controller
 from sim.simulator import EncounterSimulator
 
 
@@ -89,7 +89,5 @@ class Demonstrator:
             return np.where(self.slots, self.controller.act(sim), action)
         shown = np.nonzero(self.slots & ~sim.done)[0]  # it plans afresh each step: only where it flies
         chosen = action.copy()
-        chosen[shown] = self.controller.actions_for(
-            sim.picture().take(shown), sim.actions, sim.scenario.dt_s, sim.protection, sim.level_off_z[shown]
-        )
+        chosen[shown] = self.controller.actions_for(Situation.of(sim, shown))
         return chosen
