@@ -10,7 +10,7 @@ from daa_service.core.protection import PRESETS
 from daa_service.core.separation import min_normalised_separation
 from daa_service.decision import traffic_picture
 from daa_service.tracks import OwnshipState
-from sim.controllers import ReplanningOracle, TeacherOracle
+from sim.controllers import ReplanningOracle, Situation, TeacherOracle
 from sim.evaluate import sample_encounters
 from sim.scenarios import Encounters, for_protection, make_scenario
 from sim.simulator import EncounterSimulator
@@ -108,9 +108,9 @@ def test_the_teacher_decides_like_the_replanning_oracle_where_a_hold_keeps_clear
     teacher, oracle = TeacherOracle(clearance=1.6), ReplanningOracle(clearance=1.6)
     agree = total = 0
     for _ in range(12):  # states along the teacher's own flights
-        picture = sim.picture()
-        mine = teacher.actions_for(picture, actions, 1.0, NMAC, sim.level_off_z)
-        theirs = oracle.actions_for(picture, actions, 1.0, NMAC, sim.level_off_z)
+        situation = Situation(sim.picture(), actions, 1.0, NMAC, sim.level_off_z)
+        mine = teacher.actions_for(situation)
+        theirs = oracle.actions_for(situation)
         clear = oracle.planner.predicted_min_separation >= 1.6  # the oracle's family or return kept clear
         agree += int((mine[clear] == theirs[clear]).sum())
         total += int(clear.sum())
