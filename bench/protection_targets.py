@@ -31,7 +31,9 @@ from daa_service.cli import POLICY_FOR_PROTECTION  # noqa: E402
 
 KEYS = (
     "nmac_rate",
+    "nmac_rate_ci95",
     "violation_rate",
+    "violation_rate_ci95",
     "collision_rate",
     "mean_path_stretch",
     "back_on_course_rate",

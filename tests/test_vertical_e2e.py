@@ -85,3 +85,32 @@ def test_a_policy_for_a_smaller_volume_is_refused_with_one_line(tmp_path, udp_po
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "smaller than the volume asked" in lines[0] and "f3442" in lines[0]
+
+
+def test_the_shipped_nmac_policy_avoids_the_climbing_intruder(tmp_path, spawn, udp_port):
+    """``daa-service --protection nmac`` picks policies/general-nmac and flies its 3-D observation
+    from live tracks (heights above home from GLOBAL_POSITION_INT, ADS-B altitudes and rates); the
+    climbing head-on in the middle of a 20 km area, so that it may turn as well as climb."""
+    middle = {"x": 10_000.0, "y": 10_000.0}
+    encounter = CLIMBING_HEAD_ON["encounters"][0]
+    shifted = {
+        "area_m": [20_000.0, 20_000.0],
+        "encounters": [
+            {
+                "ownship": {**encounter["ownship"], **middle},
+                "intruders": [{**encounter["intruders"][0], "x": middle["x"] + 1000.0, "y": middle["y"]}],
+            }
+        ],
+    }
+    encounter_file = tmp_path / "climbing-middle.json"
+    encounter_file.write_text(json.dumps(shifted))
+    port, log = udp_port(), tmp_path / "service.log"
+    command = [sys.executable, "-m", "daa_service", "--mavlink", f"udp:127.0.0.1:{port}",
+               "--log-format", "json", "--protection", "nmac"]  # fmt: skip
+    with log.open("w") as stderr:
+        spawn(command, stdout=subprocess.DEVNULL, stderr=stderr)
+    wait_until_started(log)
+    assert "general-nmac" in log.read_text()
+    result = _fly(encounter_file, port, "copter", 30.0)
+    assert result["service_heard"]
+    assert not result["nmac"] and result["outcome"] == "safe", result

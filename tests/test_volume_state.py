@@ -158,3 +158,30 @@ def test_the_service_picture_is_3d_from_heights_above_home():
     assert unknown.intended_z.tolist() == [60.0]
     flat = traffic_picture(own, np.array([[0.0, 900.0]]), np.array([[0.0, -30.0]]), 0.0)
     assert flat.own_vertical.tolist() == [[0.0, 0.0]]  # horizontal policies see what they always saw
+
+
+def test_the_nmac_volume_flies_its_shipped_3d_policy():
+    """daa-service and daa-eval pick policies/general-nmac for --protection nmac; it reads heights."""
+    import json
+    import subprocess
+    import sys
+
+    from daa_service.cli import shipped_policy
+    from daa_service.policy import load_policy
+
+    path = shipped_policy("nmac")
+    assert path.name == "general-nmac"
+    policy = load_policy(path)
+    assert policy.metadata.protection == NMAC and policy.actions.vertical is not None
+    assert (
+        isinstance(policy.observation, VolumeStateSpec)
+        and policy.observation.vertical_unit_m == NMAC.vertical_m
+    )
+    run = subprocess.run(
+        [sys.executable, "-m", "sim.eval_cli", "--scenario", "random-3d", "--protection", "nmac",
+         "--controller", "policy", "--encounters", "20", "--json"],
+        capture_output=True, text=True, timeout=300, check=True,
+    )  # fmt: skip
+    report = json.loads(run.stdout)
+    assert report["protection"] == "nmac" and report["encounters"] == 20
+    assert report["altitude_limit_crossings"] == 0
