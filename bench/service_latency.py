@@ -4,7 +4,10 @@ The service runs with a memory link and an injected clock; every fix falls on a 
 while engaged, so each timed ``handle`` projects every track, updates the alerts, builds the
 observation, runs the policy and packs the setpoint. Latency is measured up to the moment the
 setpoint's MAVLink bytes exist (COLLISION reports, sent after it, are not counted). ADS-B updates
-between fixes are not timed. Usage: ``python bench/service_latency.py [--decisions N]``.
+between fixes are not timed. With 1, 10 and 100 tracks every track is a threat (beyond 3, more
+than the general policy's envelope: the resolver decides, ``decided_by_resolver``); a fourth row
+has 100 tracks of which 3 are threats and the rest pass 4-8 km away (the policy decides, its
+observation built over all 100). Usage: ``python bench/service_latency.py [--decisions N]``.
 """
 
 from __future__ import annotations
@@ -56,7 +59,10 @@ def paper_sized_policy(spec) -> Policy:
     return Policy.from_network(network, PolicyMetadata(observation=spec, dt_s=1.0, network=network.spec))
 
 
-def measure(policy: Policy, tracks: int, decisions: int, seed: int) -> dict[str, float]:
+def measure(
+    policy: Policy, tracks: int, decisions: int, seed: int, threats: int | None = None
+) -> dict[str, float]:
+    """``threats`` (default: all) tracks close on the ownship; the others pass 4-8 km away."""
     rng = np.random.default_rng(seed)
     clock = [0.0]
     link = TimedLink()
@@ -71,6 +77,14 @@ def measure(policy: Policy, tracks: int, decisions: int, seed: int) -> dict[str,
     closing = rng.uniform(10.0, 40.0, tracks)
     relative_velocity = -closing[:, None] * np.stack([np.sin(bearing), np.cos(bearing)], axis=1)
     start = -relative_velocity * rng.uniform(22.0, 28.0, (tracks, 1))
+    far = np.arange(tracks) >= (tracks if threats is None else threats)
+    drift = rng.uniform(0.0, 2 * np.pi, tracks)
+    relative_velocity[far] = (
+        rng.uniform(0.0, 8.0, (far.sum(), 1)) * np.stack([np.sin(drift), np.cos(drift)], 1)[far]
+    )
+    start[far] = (
+        rng.uniform(4000.0, 8000.0, (far.sum(), 1)) * np.stack([np.sin(bearing), np.cos(bearing)], 1)[far]
+    )
     own_velocity = np.array([12.0, 0.0])
     velocity = relative_velocity + own_velocity
 
@@ -107,6 +121,7 @@ def measure(policy: Policy, tracks: int, decisions: int, seed: int) -> dict[str,
     wall, cpu = (np.array(latencies) * 1e3).T
     return {
         "tracks": tracks,
+        "threats": tracks if threats is None else threats,
         "decisions": len(wall),
         "p50_ms": round(float(np.percentile(wall, 50)), 4),
         "p99_ms": round(float(np.percentile(wall, 99)), 4),
@@ -136,8 +151,10 @@ def main() -> None:
         name: [measure(policy, n, args.decisions, args.seed) for n in (1, 10, 100)]
         for name, policy in policies.items()
     }
+    for name in results:  # a busy sky: 100 tracks, 3 of them threats (the policy's envelope)
+        results[name].append(measure(policies[name], 100, args.decisions, args.seed, threats=3))
     default = results.get("shipped policies/general") or next(iter(results.values()))
-    at_100 = next(row for row in default if row["tracks"] == 100)
+    at_100 = max((row for row in default if row["tracks"] == 100), key=lambda row: row["p99_ms"])
     print(
         json.dumps(
             {

@@ -23,7 +23,14 @@ from enum import StrEnum
 
 import numpy as np
 
-from daa_service.core.geometry import closest_approach, heading_to_unit, nearest_approach_xy, wrap_angle_rad
+from daa_service.core.geometry import (
+    MANY_INTRUDERS,
+    beyond_reach,
+    closest_approach,
+    heading_to_unit,
+    nearest_approach_xy,
+    wrap_angle_rad,
+)
 from daa_service.policy import Envelope
 
 SPEED_MARGIN = 0.1
@@ -62,6 +69,11 @@ class HeadingBandsResolver:
         if not len(relative_position):
             zeros = np.zeros(len(self.headings))
             return Bands(self.headings, np.full(len(self.headings), np.inf), zeros)
+        if len(relative_position) >= MANY_INTRUDERS:  # leave out those that cannot be the nearest
+            range_m = np.hypot(relative_position[:, 0], relative_position[:, 1])
+            speed = np.hypot(intruder_velocity[:, 0], intruder_velocity[:, 1])
+            near = ~beyond_reach(range_m, speed, speed_mps, self.horizon_s, range_m.min())
+            relative_position, intruder_velocity = relative_position[near], intruder_velocity[near]
         own = speed_mps * self._units  # (H, 2)
         time, miss = nearest_approach_xy(
             relative_position[:, 0],

@@ -5,7 +5,10 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from daa_service import monitor
 from daa_service.monitor import Bands, EnvelopeMonitor, FallbackReason, HeadingBandsResolver
 from daa_service.policy import Envelope, load_policy
 from tests.support.harness import HEAD_ON, Harness
@@ -175,3 +178,19 @@ def test_cli_with_an_unusable_policy_and_policy_failure_fallback_starts(tmp_path
         service.terminate()
         service.communicate(timeout=30)
     assert service.returncode == 0
+
+
+@settings(max_examples=150, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), k=st.integers(1, 120), spread_m=st.sampled_from([800.0, 8000.0]))
+def test_the_bands_leave_out_only_intruders_that_cannot_be_the_nearest(seed, k, spread_m):
+    # Leaving out intruders beyond reach of every heading must give the very bands of all of them.
+    rng = np.random.default_rng(seed)
+    position, velocity = rng.normal(0, spread_m, (k, 2)), rng.normal(0, 25, (k, 2))
+    speed = float(rng.uniform(3, 30))
+    resolver = HeadingBandsResolver(horizon_s=60.0, protected_radius_m=50.0)
+    pruned = resolver.bands(speed, position, velocity)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(monitor, "MANY_INTRUDERS", 10**9)
+        every = resolver.bands(speed, position, velocity)
+    np.testing.assert_array_equal(pruned.separation_m, every.separation_m)
+    np.testing.assert_array_equal(pruned.time_s, every.time_s)

@@ -148,8 +148,10 @@ def _direct_closest_approach(p, v, horizon_s):
     return t, np.hypot(miss[..., 0], miss[..., 1])
 
 
-def _random_picture(rng: np.random.Generator, n: int, k: int, grid_m: float) -> TrafficPicture:
-    position = rng.normal(0, 1500, (n, k, 2))
+def _random_picture(
+    rng: np.random.Generator, n: int, k: int, grid_m: float, spread_m: float
+) -> TrafficPicture:
+    position = rng.normal(0, spread_m, (n, k, 2))  # 8 km: many beyond reach of every heading band
     if grid_m:  # equal distances: ties between intruders
         position = np.round(position / grid_m) * grid_m
     velocity = rng.normal(0, 25, (n, k, 2))
@@ -168,14 +170,17 @@ def _random_picture(rng: np.random.Generator, n: int, k: int, grid_m: float) -> 
     n=st.integers(1, 6),
     k=st.integers(1, 120),
     grid_m=st.sampled_from([0.0, 100.0]),
+    spread_m=st.sampled_from([1500.0, 8000.0]),
     hypot_everywhere=st.sampled_from([0, geometry.HYPOT_EVERYWHERE]),
 )
-def test_the_observation_is_bit_identical_to_the_direct_computation(seed, n, k, grid_m, hypot_everywhere):
+def test_the_observation_is_bit_identical_to_the_direct_computation(
+    seed, n, k, grid_m, spread_m, hypot_everywhere
+):
     spec = RelativeStateSpec(ownship_speed=True, bands=HeadingBands())
-    pic = _random_picture(np.random.default_rng(seed), n, k, grid_m)
+    pic = _random_picture(np.random.default_rng(seed), n, k, grid_m, spread_m)
     with pytest.MonkeyPatch.context() as patch:  # both paths of nearest_approach_xy
         patch.setattr(geometry, "HYPOT_EVERYWHERE", hypot_everywhere)
-        patch.setattr(geometry, "SELECT_FROM", 0 if hypot_everywhere == 0 else geometry.SELECT_FROM)
+        patch.setattr(geometry, "MANY_INTRUDERS", 0 if hypot_everywhere == 0 else geometry.MANY_INTRUDERS)
         observation = spec.build(pic)
     np.testing.assert_array_equal(observation[:, -spec.bands.size :], _direct_bands(spec, pic))
     np.testing.assert_array_equal(observation[:, : -spec.bands.size], _direct_relative_state(spec, pic))
@@ -205,7 +210,7 @@ def test_nearest_approach_is_the_argmin_of_every_pair(seed, candidates, k):
     for everywhere in (0, 10**9):
         with pytest.MonkeyPatch.context() as patch:
             patch.setattr(geometry, "HYPOT_EVERYWHERE", everywhere)
-            patch.setattr(geometry, "SELECT_FROM", 0)
+            patch.setattr(geometry, "MANY_INTRUDERS", 0)
             time, nearest = geometry.nearest_approach_xy(
                 position[:, 0], position[:, 1], pairs[..., 0], pairs[..., 1], 60.0, present
             )

@@ -84,7 +84,7 @@ def nearest_approach_xy(
     absent = None
     if present is not None and not present.all():
         absent = ~np.broadcast_to(present, _shape(east_m, v_east_mps)).reshape(-1, width)
-    if width < SELECT_FROM or t.size <= HYPOT_EVERYWHERE:
+    if width < MANY_INTRUDERS or t.size <= HYPOT_EVERYWHERE:
         rows = np.arange(len(t))
         miss = np.hypot(east, north)
         if absent is not None:
@@ -111,9 +111,21 @@ def nearest_approach_xy(
 
 HYPOT_EVERYWHERE = 2048
 """Up to this many candidate × intruder pairs :func:`nearest_approach_xy` takes every hypot."""
-SELECT_FROM = 8
-"""With fewer intruders per row than this, :func:`nearest_approach_xy` takes every hypot: selecting
-the near-minimal entries costs more than it saves."""
+MANY_INTRUDERS = 8
+"""From this many intruders per row, :func:`nearest_approach_xy` selects the near-minimal entries
+before taking hypots, and callers leave out intruders :func:`beyond_reach` (fewer: it costs more
+than it saves)."""
+
+
+def beyond_reach(
+    range_m: np.ndarray, intruder_speed_mps: np.ndarray, own_speed_mps: np.ndarray, horizon_s: float,
+    distance_m: np.ndarray | float,
+) -> np.ndarray:  # fmt: skip
+    """Intruders that stay farther than ``distance_m`` over ``horizon_s`` whatever heading the ownship
+    flies at its speed: their range less both speeds times the horizon exceeds it, by a margin
+    (1e-9 relative, 1 µm) larger than any rounding of the closest-approach arithmetic."""
+    reach_m = (intruder_speed_mps + own_speed_mps) * horizon_s
+    return range_m - reach_m > distance_m * (1.0 + 1e-9) + 1e-6
 
 
 def _shape(*arrays: np.ndarray) -> tuple[int, ...]:

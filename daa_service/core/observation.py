@@ -43,6 +43,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from daa_service.core.geometry import (
+    MANY_INTRUDERS,
+    beyond_reach,
     closest_approach,
     nearest_approach_xy,
     rotate_clockwise,
@@ -188,14 +190,25 @@ class HeadingBands(BaseModel):
         east, north = picture.own_velocity[:, 0:1], picture.own_velocity[:, 1:2]
         v_east, v_north = east * cos + north * sin, north * cos - east * sin  # (N, B)
         rel = picture.intruder_position - picture.own_position[:, None, :]
-        velocity = picture.intruder_velocity
+        velocity, present = picture.intruder_velocity, picture.present
+        if present.shape[1] >= MANY_INTRUDERS:  # leave out those that no candidate brings within the cap
+            far = beyond_reach(
+                np.hypot(rel[..., 0], rel[..., 1]),
+                np.hypot(velocity[..., 0], velocity[..., 1]),
+                np.hypot(east, north),
+                horizon_s,
+                self.range_cap_m,
+            )
+            present = present & ~far
+            kept = np.flatnonzero(present.any(axis=0))
+            rel, velocity, present = rel[:, kept], velocity[:, kept], present[:, kept]
         _, nearest = nearest_approach_xy(
             rel[:, None, :, 0],
             rel[:, None, :, 1],
             velocity[:, None, :, 0] - v_east[:, :, None],
             velocity[:, None, :, 1] - v_north[:, :, None],
             horizon_s,
-            picture.present[:, None, :],
+            present[:, None, :],
         )  # the nearest intruder's miss for each of the N × B candidates
         nearest = nearest.reshape(v_east.shape)
         return np.minimum(nearest, self.range_cap_m) / self.range_cap_m
