@@ -19,6 +19,7 @@ scenario's collision distance with no vertical limit, the paper's rule):
 
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import dataclass
 
@@ -31,6 +32,27 @@ from daa_service.core.observation import TrafficPicture
 from daa_service.core.protection import NMAC, ProtectedVolume
 from sim.dynamics import POS, VEL, Z, step_encounters
 from sim.scenarios import Encounters, Scenario, X, Y, default_protection
+
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters
+
+
+def keep_freed_memory() -> None:
+    """Have glibc's malloc serve arrays up to 32 MB from its heap and keep what is freed.
+
+    A batched step allocates many temporary arrays of about a megabyte (1000 encounters × 38
+    candidate headings × intruders); by default glibc maps each from the kernel and unmaps it when
+    freed, so every step pays the page faults of touching fresh memory again: the heading bands of
+    1000 encounters cost three times as much. Done once, when this module loads; where there is
+    no glibc (no ``mallopt``), nothing."""
+    try:
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
+    except (OSError, AttributeError):
+        return
+    mallopt(_M_MMAP_THRESHOLD, 32 * 2**20)  # glibc's largest
+    mallopt(_M_TRIM_THRESHOLD, 2**30)
+
+
+keep_freed_memory()
 
 
 class RewardConfig(BaseModel):

@@ -180,7 +180,6 @@ def test_the_observation_is_bit_identical_to_the_direct_computation(
     pic = _random_picture(np.random.default_rng(seed), n, k, grid_m, spread_m)
     with pytest.MonkeyPatch.context() as patch:  # both paths of nearest_approach_xy
         patch.setattr(geometry, "HYPOT_EVERYWHERE", hypot_everywhere)
-        patch.setattr(geometry, "MANY_INTRUDERS", 0 if hypot_everywhere == 0 else geometry.MANY_INTRUDERS)
         observation = spec.build(pic)
     np.testing.assert_array_equal(observation[:, -spec.bands.size :], _direct_bands(spec, pic))
     np.testing.assert_array_equal(observation[:, : -spec.bands.size], _direct_relative_state(spec, pic))
@@ -210,7 +209,6 @@ def test_nearest_approach_is_the_argmin_of_every_pair(seed, candidates, k):
     for everywhere in (0, 10**9):
         with pytest.MonkeyPatch.context() as patch:
             patch.setattr(geometry, "HYPOT_EVERYWHERE", everywhere)
-            patch.setattr(geometry, "MANY_INTRUDERS", 0)
             time, nearest = geometry.nearest_approach_xy(
                 position[:, 0], position[:, 1], pairs[..., 0], pairs[..., 1], 60.0, present
             )

@@ -69,23 +69,27 @@ def nearest_approach_xy(
     v_north_mps: np.ndarray,
     horizon_s: float,
     present: np.ndarray | None = None,
+    axis: int = -1,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Along the last axis (intruders), the closest approach (:func:`closest_approach_xy`) of the one
-    that comes nearest: its time and miss distance per row ((R,), leading axes flattened; time 0
-    and miss inf where none is ``present``; ties to the first). The same values as ``min`` and
-    ``argmin`` of the full miss array; with many intruders per row the (slow) ``np.hypot`` runs only where the
-    squared miss is within a relative 1e-9 of its row's smallest, which holds that minimum."""
+    """Along ``axis`` (intruders), the closest approach (:func:`closest_approach_xy`) of the one
+    that comes nearest: its time and miss distance for each position along the other axes ((R,),
+    flattened in their order; time 0 and miss inf where none is ``present``; ties to the first).
+    The same values as ``min`` and ``argmin`` of the full miss array; on large arrays with many
+    intruders per row the (slow) ``np.hypot`` runs on each row's smallest squared miss alone, and
+    on whole rows only where another is within a relative 1e-9 of it (where the squares might not
+    order the distances as hypot does). Broadcasting is fastest with the longest axis last:
+    numpy's inner loop runs along it."""
     t, east, north = _closest_offsets(east_m, north_m, v_east_mps, v_north_mps, horizon_s)
-    width = t.shape[-1]
+    shape, width = t.shape, t.shape[axis]
     if not width:  # no intruder
-        rows = int(np.prod(t.shape[:-1]))
+        rows = int(np.prod(np.delete(shape, axis)))
         return np.zeros(rows), np.full(rows, np.inf)
-    t, east, north = t.reshape(-1, width), east.reshape(-1, width), north.reshape(-1, width)
+    t, east, north = (np.moveaxis(a, axis, -1).reshape(-1, width) for a in (t, east, north))
     absent = None
     if present is not None and not present.all():
-        absent = ~np.broadcast_to(present, _shape(east_m, v_east_mps)).reshape(-1, width)
+        absent = ~np.moveaxis(np.broadcast_to(present, shape), axis, -1).reshape(-1, width)
+    rows = np.arange(len(t))
     if width < MANY_INTRUDERS or t.size <= HYPOT_EVERYWHERE:
-        rows = np.arange(len(t))
         miss = np.hypot(east, north)
         if absent is not None:
             miss[absent] = np.inf
@@ -95,26 +99,25 @@ def nearest_approach_xy(
     miss_sq = east * east + north * north
     if absent is not None:
         miss_sq[absent] = np.inf
-    least = miss_sq.min(axis=1, keepdims=True)
-    near_rows, cols = np.nonzero((miss_sq <= least * (1.0 + 1e-9) + 1e-200) & (miss_sq < np.inf))
-    miss = np.hypot(east[near_rows, cols], north[near_rows, cols])
-    nearest = np.full(len(t), np.inf)
-    np.minimum.at(nearest, near_rows, miss)
-    hit = miss == nearest[near_rows]  # nonzero lists each row's columns in order: the first hit
-    near_rows, cols = near_rows[hit], cols[hit]
-    first = np.ones(len(near_rows), dtype=bool)
-    first[1:] = near_rows[1:] != near_rows[:-1]
-    time = np.zeros(len(t))
-    time[near_rows[first]] = t[near_rows[first], cols[first]]
-    return time, nearest
+    first = miss_sq.argmin(axis=1)
+    least = miss_sq[rows, first]
+    ties = (miss_sq <= (least * (1.0 + 1e-9) + 1e-200)[:, None]).sum(axis=1) > 1
+    nearest = np.hypot(east[rows, first], north[rows, first])
+    if ties.any():
+        miss = np.hypot(east[ties], north[ties])
+        if absent is not None:
+            miss[absent[ties]] = np.inf
+        first[ties] = miss.argmin(axis=1)
+        nearest[ties] = miss[np.arange(len(miss)), first[ties]]
+    nearest[least == np.inf] = np.inf  # none present
+    return np.where(nearest < np.inf, t[rows, first], 0.0), nearest
 
 
 HYPOT_EVERYWHERE = 2048
 """Up to this many candidate × intruder pairs :func:`nearest_approach_xy` takes every hypot."""
 MANY_INTRUDERS = 8
-"""From this many intruders per row, :func:`nearest_approach_xy` selects the near-minimal entries
-before taking hypots, and callers leave out intruders :func:`beyond_reach` (fewer: it costs more
-than it saves)."""
+"""From this many intruders, :func:`nearest_approach_xy` takes hypots of row minima only, and the
+heading bands leave out the intruders :func:`beyond_reach` (fewer: it costs more than it saves)."""
 
 
 def beyond_reach(
@@ -126,10 +129,6 @@ def beyond_reach(
     (1e-9 relative, 1 µm) larger than any rounding of the closest-approach arithmetic."""
     reach_m = (intruder_speed_mps + own_speed_mps) * horizon_s
     return range_m - reach_m > distance_m * (1.0 + 1e-9) + 1e-6
-
-
-def _shape(*arrays: np.ndarray) -> tuple[int, ...]:
-    return np.broadcast_shapes(*(np.shape(a) for a in arrays))
 
 
 def _closest_offsets(

@@ -203,13 +203,14 @@ class HeadingBands(BaseModel):
             kept = np.flatnonzero(present.any(axis=0))
             rel, velocity, present = rel[:, kept], velocity[:, kept], present[:, kept]
         _, nearest = nearest_approach_xy(
-            rel[:, None, :, 0],
-            rel[:, None, :, 1],
-            velocity[:, None, :, 0] - v_east[:, :, None],
-            velocity[:, None, :, 1] - v_north[:, :, None],
+            rel[:, :, None, 0],
+            rel[:, :, None, 1],
+            velocity[:, :, None, 0] - v_east[:, None, :],
+            velocity[:, :, None, 1] - v_north[:, None, :],
             horizon_s,
-            present[:, None, :],
-        )  # the nearest intruder's miss for each of the N × B candidates
+            present[:, :, None],
+            axis=1,
+        )  # (N, K, B) pairs, candidates last: the nearest intruder's miss for each of the N × B
         nearest = nearest.reshape(v_east.shape)
         return np.minimum(nearest, self.range_cap_m) / self.range_cap_m
 
