@@ -33,7 +33,7 @@ from daa_service.settings import ServiceSettings
 from tests.support.vehicle import ScriptedVehicle
 
 POLICIES = Path(__file__).resolve().parent.parent / "policies"
-SHIPPED = ("general", "head-on")  # the service's default, and a paper policy
+SHIPPED = ("general", "general-dqfd", "head-on")  # the default, the DQN of the same shape, a paper policy
 LAT0, LON0, ALT = 47.0, 8.0, 100.0
 
 

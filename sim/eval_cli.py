@@ -4,14 +4,17 @@
     daa-eval --controller geometric --encounters-file encounters.json
     daa-eval --policy policies/head-on --compare straight,geometric,oracle,policy --plot compare.png
     daa-eval --scenario random-3d --protection f3442 --compare straight,geometric,oracle,policy
+    daa-eval --scenario random --compare geometric,policy,policy:policies/general-imitation
 
 Encounters are ``--encounters`` draws of ``--scenario`` with ``numpy.random.default_rng(--seed)``,
 or every encounter of ``--encounters-file``; a random scenario draws its conflicts inside the
 ``--protection`` volume, which every flight is judged on (NMAC reported beside it). When a policy
 is given, every controller flies the policy's action set (otherwise the paper's, or
-``--vertical`` adds climb and descend). The policy controller without ``--policy`` flies the
-shipped policy for the volume, as ``daa-service`` does; a policy trained for a smaller volume than
-asked is refused unless ``--allow-smaller-policy``. User errors print one line and exit with status 2.
+``--vertical`` adds climb and descend); a ``--compare`` entry ``policy:DIR`` flies the policy in
+DIR beside it, so two policies are measured on the same encounters. The policy controller without
+``--policy`` flies the shipped policy for the volume, as ``daa-service`` does; a policy trained for
+a smaller volume than asked is refused unless ``--allow-smaller-policy``. User errors print one
+line and exit with status 2.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from daa_service.core.protection import (
     smaller_volume_problem,
 )
 from daa_service.policy import Policy, PolicyError, load_policy
-from sim.controllers import CONTROLLER_NAMES, ControllerError, make_controller
+from sim.controllers import CONTROLLER_NAMES, ControllerError, PolicyController, make_controller
 from sim.encounter_model import cli as encounter_model_cli
 from sim.encounter_model.files import has_trajectories
 from sim.evaluate import EvaluationReport, Outcomes, encounter_tracks, evaluate_outcomes, sample_encounters
@@ -73,9 +76,17 @@ def _non_negative(text: str) -> float:
     return value
 
 
+POLICY_PREFIX = "policy:"
+"""A --compare entry ``policy:DIR`` flies the policy in DIR beside ``--policy``."""
+
+
+def _names_a_policy(name: str) -> bool:
+    return name.startswith(POLICY_PREFIX) and len(name) > len(POLICY_PREFIX)
+
+
 def _controller_list(text: str) -> list[str]:
     names = [name.strip() for name in text.split(",") if name.strip()]
-    unknown = [name for name in names if name not in CONTROLLER_NAMES]
+    unknown = [name for name in names if name not in CONTROLLER_NAMES and not _names_a_policy(name)]
     if unknown or not names:
         raise argparse.ArgumentTypeError(
             f"unknown controller {', '.join(unknown) or '(none)'} (choose from {', '.join(CONTROLLER_NAMES)})"
@@ -238,6 +249,19 @@ def save_comparison_plot(
     return path
 
 
+def _controller(name: str, policy: Policy | None, args: argparse.Namespace, volume):
+    """The controller a --compare entry names; ``policy:DIR`` is the policy in DIR, checked as --policy is."""
+    if not name.startswith(POLICY_PREFIX):
+        return make_controller(name, policy)
+    directory = Path(name[len(POLICY_PREFIX) :])
+    other = load_checked_policy(args, volume, directory)
+    if policy is not None and other.actions != policy.actions:
+        raise PolicyError(f"policy {directory}: its actions differ from --policy's ({policy.actions})")
+    controller = PolicyController(other, label=f"policy {directory}")
+    controller.name = name
+    return controller
+
+
 def _default_policy(args: argparse.Namespace, names: list[str], volume) -> None:
     """Without ``--policy``, the policy controller flies the shipped policy for the volume."""
     if "policy" in names and args.policy is None:
@@ -249,12 +273,14 @@ def _default_policy(args: argparse.Namespace, names: list[str], volume) -> None:
             raise PolicyError(f"{error} (or choose --controller straight|geometric|oracle)") from None
 
 
-def load_checked_policy(args: argparse.Namespace, volume) -> Policy:
-    """``--policy``, refused if it was made for a smaller volume (unless ``--allow-smaller-policy``)."""
-    policy = load_policy(args.policy)
+def load_checked_policy(args: argparse.Namespace, volume, path: Path | None = None) -> Policy:
+    """``--policy`` (or ``path``), refused if it was made for a smaller volume (unless
+    ``--allow-smaller-policy``)."""
+    path = path or args.policy
+    policy = load_policy(path)
     problem = smaller_volume_problem(policy.metadata.protection, volume)
     if problem is not None and not args.allow_smaller_policy:
-        raise PolicyError(f"policy {args.policy}: {problem} (--allow-smaller-policy)")
+        raise PolicyError(f"policy {path}: {problem} (--allow-smaller-policy)")
     return policy
 
 
@@ -306,7 +332,7 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         actions = policy.actions
     results = []
     for name in names:
-        controller = make_controller(name, policy)
+        controller = _controller(name, policy, args, volume)
         results.append(
             evaluate_outcomes(
                 controller,
@@ -327,7 +353,12 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 f"{name}: encounter {args.track_encounter}",
                 scenario,
                 *encounter_tracks(
-                    make_controller(name, policy), scenario, chosen, actions, args.recovery_s, volume
+                    _controller(name, policy, args, volume),
+                    scenario,
+                    chosen,
+                    actions,
+                    args.recovery_s,
+                    volume,
                 ),
             )
             for name in names

@@ -124,6 +124,18 @@ def test_course_and_manoeuvre_costs():
     assert sim.manoeuvres[0] == 1
 
 
+def test_margin_cost_falls_linearly_from_the_volume_edge_to_the_margin():
+    """Cost per step of the nearest intruder's separation in protected-volume units (radius 50 m):
+    full at the edge, half at 1.3 radii (65 m) with a 1.6 margin, nothing from 1.6 radii (80 m) on."""
+    reward = RewardConfig(margin_cost=0.5, margin=1.6)
+    costs = []
+    for abeam_m in (50.0, 65.0, 80.0, 120.0):  # an intruder flying alongside, never closing or opening
+        sim = EncounterSimulator(make_scenario("head-on", area_m=(1e6, 1e6)), 1, reward=reward)
+        sim.load(encounter([5e5, 10.0, 5e5, 0.0], [[5e5, 10.0, 5e5 + abeam_m + 1e-6, 0.0]]))
+        costs.append(-sim.step(np.array([STRAIGHT])).reward[0])
+    assert costs == pytest.approx([0.5, 0.25, 0.0, 0.0], abs=1e-6)
+
+
 def test_path_metrics():
     sim = simulator([0.0, 10.0, 0.0, 0.0], [[50_000.0, 0.0, 50_000.0, 0.0]])
     sim.step(np.array([RIGHT_10]))

@@ -192,10 +192,21 @@ def test_compare_json_has_every_controller_on_the_same_encounters(tmp_path, caps
     assert reports["straight"]["encounters"] == reports["oracle"]["encounters"] == 40
 
 
-def _write_policy(directory, dt_s=1.0):
+def test_compare_flies_a_second_policy_on_the_same_encounters(tmp_path, capsys):
+    first, second = _write_policy(tmp_path / "a"), _write_policy(tmp_path / "b", seed=1)
+    args = ["--policy", str(first), "--compare", f"policy,policy:{second},policy:{first}", "--json"]
+    assert main([*args, "--encounters", "30", "--plot", str(tmp_path / "p.png")]) == 0
+    reports = json.loads(capsys.readouterr().out)["controllers"]
+    assert set(reports) == {"policy", f"policy:{second}", f"policy:{first}"}
+    same = ("collisions", "min_separation_m", "mean_path_stretch")
+    assert all(reports["policy"][key] == reports[f"policy:{first}"][key] for key in same)
+    assert any(reports["policy"][key] != reports[f"policy:{second}"][key] for key in same)
+
+
+def _write_policy(directory, dt_s=1.0, seed=0):
     spec = RelativePositionSpec(max_intruders=1)
     network_spec = NetworkSpec(input_size=spec.size, output_size=5)
-    torch.manual_seed(0)
+    torch.manual_seed(seed)
     metadata = PolicyMetadata(observation=spec, dt_s=dt_s, network=network_spec)
     return save_policy(directory, QNetwork(network_spec), metadata)
 
@@ -272,6 +283,11 @@ def test_bad_input_gives_one_message_and_exit_2(tmp_path, capsys):
         "zero encounters": (["--controller", "straight", "--encounters", "0"], "at least 1"),
         "negative recovery": (["--controller", "straight", "--recovery-s", "-1"], ">= 0"),
         "unknown compare": (["--compare", "straight,magic"], "unknown controller magic"),
+        "compare an empty policy": (["--compare", "straight,policy:"], "unknown controller policy:"),
+        "compare a missing policy": (
+            ["--compare", f"straight,policy:{tmp_path / 'none'}", "--encounters", "5"],
+            "not a directory",
+        ),
         "plot directory": (
             ["--compare", "straight", "--plot", str(tmp_path / "no" / "x.png")],
             "does not exist",

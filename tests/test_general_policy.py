@@ -51,3 +51,25 @@ def test_general_policy_solves_the_paper_scenarios(policy, scenario):
     report = evaluate(PolicyController(policy), make_scenario(scenario), num_encounters=500, seed=1)
     assert report.collisions == 0
     assert report.min_separation_m.p1 > make_scenario(scenario).collision_distance_m
+
+
+@pytest.fixture(scope="module")
+def dqn():
+    return load_policy(shipped_policy("general-dqfd"))
+
+
+def test_the_dqn_general_policy_is_a_dqn_of_the_same_network_from_the_imitation_weights(policy, dqn):
+    """DQfD from the imitation policy's weights: Q-values out, the same observation and network (so the
+    same decision cost), and the starting weights recorded by their SHA-256."""
+    training = dqn.metadata.training
+    assert training["algorithm"] == "dqn" and dqn.metadata.outputs == "q_values"
+    assert training["config"]["demonstrations"]["pretrain_updates"] > 0
+    assert dqn.observation == policy.observation and dqn.metadata.network == policy.metadata.network
+    assert training["data"]["init_policy"]["weights_sha256"] == policy.metadata.weights_sha256
+
+
+@pytest.mark.parametrize("scenario", ["head-on", "head-on-crossing"])
+def test_the_dqn_general_policy_solves_the_paper_scenarios(dqn, scenario):
+    report = evaluate(PolicyController(dqn), make_scenario(scenario), num_encounters=500, seed=1)
+    assert report.collisions == 0
+    assert report.min_separation_m.p1 > make_scenario(scenario).collision_distance_m

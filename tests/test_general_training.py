@@ -18,7 +18,7 @@ from sim.train.dqn import Batch, DQNLearner
 from sim.train.nstep import NStepReturns
 from sim.train.report import as_policy
 from sim.train.shaping import ShapingConfig, shaping_term, threat_potential
-from tests.support.policies import shipped_policy
+from tests.support.policies import SHIPPED, shipped_policy
 
 SPEC = RelativeStateSpec(max_intruders=2)
 SHAPING = ShapingConfig(weight=10.0, distance_m=100.0, horizon_s=60.0)
@@ -106,21 +106,53 @@ def test_demonstrations_pull_the_greedy_action_towards_the_demonstrated_one():
     assert (learner.q_values(obs.numpy()).argmax(axis=1) == 2).all()
 
 
-def test_demonstrator_flies_only_its_share_of_the_slots():
+@pytest.mark.parametrize("controller", ["oracle", "oracle-replanning"])
+def test_demonstrator_flies_only_its_share_of_the_slots(controller):
     scenario = make_scenario("random")
     sim = EncounterSimulator(scenario, 8)
     sim.load(scenario.sample(np.random.default_rng(0), 8))
-    demonstrator = Demonstrator(DemonstrationConfig(fraction=0.25), 8)
+    demonstrator = Demonstrator(DemonstrationConfig(controller=controller, fraction=0.25), 8)
     demonstrator.begin(sim)
     action = demonstrator.override(np.full(8, 7))
     assert demonstrator.slots.tolist() == [True, True] + [False] * 6
     assert (action[2:] == 7).all() and (action[:2] < 5).all()
 
 
+def test_demonstrations_keep_their_clearance():
+    """The oracle demonstrates plans that keep clearance_m (80 m), not just the 50 m volume."""
+    scenario = make_scenario("random")
+    sim = EncounterSimulator(scenario, 64)
+    sim.load(scenario.sample(np.random.default_rng(3), 64))
+    demonstrator = Demonstrator(DemonstrationConfig(clearance_m=80.0), 64, everyone=True)
+    demonstrator.begin(sim)
+    while not sim.done.all():
+        sim.step(demonstrator.override(np.zeros(64, dtype=np.int64)))
+    assert np.median(sim.min_separation_m) > 75.0 and sim.min_separation_m.min() > 50.0
+
+
+def test_pretraining_learns_from_the_demonstrations_alone_before_the_first_episode():
+    base = read_toml(DQN_CONFIG)
+    shown = {"demonstrations.pretrain_encounters": 16, "demonstrations.pretrain_updates": 40}
+    quick = dict(episodes=1, simulations_per_episode=4, learning_starts=10**6, eval_encounters=0)
+    before = train(build_config(base, **quick))
+    config = build_config(base, **quick, **{"demonstrations.fraction": 0.0, **shown})
+    result = train(config)
+    assert (before.gradient_updates, result.gradient_updates) == (0, 40)
+    changed = [
+        not torch.equal(tensor, before.network.state_dict()[name])
+        for name, tensor in result.network.state_dict().items()
+    ]
+    assert all(changed)
+    assert config.encounters == 4 + 16
+    again = train(config)  # the demonstrations and the pre-training repeat exactly
+    for name, tensor in again.network.state_dict().items():
+        assert torch.equal(tensor, result.network.state_dict()[name]), name
+
+
 DQN_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "general-dqn.toml"
 
 
-@pytest.mark.parametrize("name", ["general", "head-on", "head-on-crossing"])
+@pytest.mark.parametrize("name", SHIPPED)
 def test_a_policy_records_its_algorithm_and_names_its_outputs_by_it(name):
     """A DQN's outputs are Q-values and DAgger's are logits; the shipped files say which, and how they
     were trained, as the trainer writes them."""

@@ -16,7 +16,7 @@ from daa_service.policy.spec import NumpyNetwork, WeightsMismatch
 
 ROOT = Path(__file__).resolve().parents[1]
 torch.set_num_threads(1)
-SHIPPED = ("head-on", "head-on-crossing", "general")
+SHIPPED = ("head-on", "head-on-crossing", "general", "general-dqfd")
 
 
 def _networks() -> dict[str, tuple[QNetwork, PolicyMetadata]]:

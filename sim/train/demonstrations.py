@@ -1,8 +1,8 @@
 """Learning from demonstrations (DQfD, Hester et al. 2018) for the general policy.
 
-A demonstrator (``oracle``: it knows the intruders' futures and avoids nearly every encounter;
-``oracle-replanning``: the same planner replanning from every state for a wider clearance, the
-DAgger teacher; see :mod:`sim.controllers`) flies ``pretrain_encounters`` before training and a
+A demonstrator (``oracle``: it knows the intruders' futures and plans each encounter once for
+``clearance_m``; ``oracle-replanning``: the same planner replanning from every state, the DAgger
+teacher, far slower; see :mod:`sim.controllers`) flies ``pretrain_encounters`` before training and a
 fraction of each episode's simulations instead of the ε-greedy network. Its transitions go to a
 replay memory of their own; ``pretrain_updates`` gradient steps learn from it alone before the
 first episode (DQfD's pre-training phase), and every later step draws part of its minibatch from
@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from sim.controllers import ReplanningOracle, make_controller
+from sim.controllers import OracleController, ReplanningOracle, make_controller
 from sim.simulator import EncounterSimulator
 
 
@@ -36,7 +36,7 @@ class DemonstrationConfig(BaseModel):
         default="oracle", description="The demonstrator."
     )
     clearance_m: float = Field(
-        default=80.0, gt=0, description="Range oracle-replanning's plans keep from every intruder, metres."
+        default=80.0, gt=0, description="Range the oracles' plans keep from every intruder, metres."
     )
     fraction: float = Field(
         default=0.25, ge=0, lt=1, description="Share of each episode's simulations it flies."
@@ -76,8 +76,11 @@ class Demonstrator:
     def begin(self, sim: EncounterSimulator) -> None:
         """Plan for the encounters just loaded into ``sim``."""
         self._sim = sim
-        if isinstance(self.controller, ReplanningOracle):  # its clearance in the volume's units
-            self.controller = ReplanningOracle(self.config.clearance_m / sim.protection.horizontal_m)
+        clearance = self.config.clearance_m / sim.protection.horizontal_m  # in the volume's units
+        if isinstance(self.controller, ReplanningOracle):
+            self.controller = ReplanningOracle(clearance)
+        elif isinstance(self.controller, OracleController):
+            self.controller = OracleController(clearance=clearance)
         self.controller.reset(sim)
 
     def override(self, action: np.ndarray) -> np.ndarray:

@@ -293,8 +293,11 @@ def training_data(config: TrainConfig, env_steps: int) -> dict[str, Any]:
     }
     if config.imitation is not None:
         data["teacher"] = f"oracle-replanning, clearance {config.imitation.clearance_m:g} m"
-    if config.demonstrations is not None:
-        data["demonstrator"] = config.demonstrations.controller
+    shown = config.demonstrations
+    if shown is not None:
+        clearance = "" if shown.controller == "geometric" else f", clearance {shown.clearance_m:g} m"
+        data["demonstrator"] = f"{shown.controller}{clearance}"
+        data["demonstrated_encounters"] = shown.pretrain_encounters
     if config.init_policy is not None:
         start = load_policy(config.init_policy).metadata
         data["init_policy"] = {"path": str(config.init_policy), "weights_sha256": start.weights_sha256}

@@ -15,7 +15,7 @@ from daa_service.policy.network import NetworkSpec, QNetwork
 from daa_service.policy.policy_file import PolicyOutputs
 
 POLICIES = Path(__file__).resolve().parents[2] / "policies"
-SHIPPED = ("general", "head-on", "head-on-crossing")
+SHIPPED = ("general", "general-dqfd", "head-on", "head-on-crossing")
 RIGHT_TURN = 4  # +10° in the paper's action set
 
 
