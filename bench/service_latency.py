@@ -35,6 +35,7 @@ from tests.support.vehicle import ScriptedVehicle
 POLICIES = Path(__file__).resolve().parent.parent / "policies"
 SHIPPED = ("general", "general-dqfd", "head-on")  # the default, the DQN of the same shape, a paper policy
 LAT0, LON0, ALT = 47.0, 8.0, 100.0
+TARGET_MS = 0.5
 
 
 class TimedLink(MemoryLink):
@@ -59,7 +60,9 @@ def measure(policy: Policy, tracks: int, decisions: int, seed: int) -> dict[str,
     rng = np.random.default_rng(seed)
     clock = [0.0]
     link = TimedLink()
-    settings = ServiceSettings(max_tracks=max(tracks, 1), setpoint_mode="velocity")
+    # The geometry restarts every 20 s: each restart is a jump the trust rules flag; the tracks stay in
+    # the picture (untrusted_tracks=use) so that every decision sees them all.
+    settings = ServiceSettings(max_tracks=max(tracks, 1), setpoint_mode="velocity", untrusted_tracks="use")
     service = Service(settings, policy, link, clock=lambda: clock[0])
     vehicle = ScriptedVehicle()
     # Every intruder closes on the ownship to a closest approach 22-28 s after each 20 s cycle
@@ -110,6 +113,7 @@ def measure(policy: Policy, tracks: int, decisions: int, seed: int) -> dict[str,
         "max_ms": round(float(wall.max()), 4),
         "cpu_p50_ms": round(float(np.percentile(cpu, 50)), 4),
         "cpu_p99_ms": round(float(np.percentile(cpu, 99)), 4),
+        "decided_by_resolver": f"{service.counters['fallback_decisions']}/{service.counters['decisions']}",
     }
 
 
@@ -132,16 +136,18 @@ def main() -> None:
         name: [measure(policy, n, args.decisions, args.seed) for n in (1, 10, 100)]
         for name, policy in policies.items()
     }
-    worst_p99 = max(row["p99_ms"] for rows in results.values() for row in rows if row["tracks"] == 100)
+    default = results.get("shipped policies/general") or next(iter(results.values()))
+    at_100 = next(row for row in default if row["tracks"] == 100)
     print(
         json.dumps(
             {
                 "benchmark": "service_latency",
                 "what": "ownship fix -> setpoint bytes, engaged, one decision per fix",
                 "results": results,
-                "target": "p99 < 1 ms at 100 tracks",
-                "p99_ms_at_100_tracks": worst_p99,
-                "target_met": worst_p99 < 1.0,
+                "target": f"p99 <= {TARGET_MS} ms at 100 tracks with the default policy (policies/general)",
+                "p99_ms_at_100_tracks": at_100["p99_ms"],
+                "cpu_p99_ms_at_100_tracks": at_100["cpu_p99_ms"],
+                "target_met": at_100["p99_ms"] <= TARGET_MS,
                 "note": "wall latency includes time the process waits for a CPU; cpu_* is the time the "
                 "service thread itself ran (time.thread_time). Compare load_average with cpu_count.",
                 "load_average": os.getloadavg(),

@@ -9,9 +9,11 @@ intended speed, reaches a predicted closest approach inside the protected radius
 
 The resolver draws heading bands as DAIDALUS does: every ``step_deg`` around the circle, the
 smallest predicted separation to every intruder over the look-ahead; of the headings that keep
-every intruder beyond the protected radius it takes the one nearest the intended course (ties:
-the smaller turn from the current course, then the right turn); when none is clear, the one of
-the largest separation.
+every intruder beyond the protected radius it takes the one nearest the intended course on the
+side the avoidance already turns to (the commanded heading's, else the policy's proposal's; the
+other side only when this one has no clear heading), so that it never reverses a turn under way
+or turns against the policy it overrules (ties: the smaller turn from the current course, then the
+right turn); when none is clear, the one of the largest separation.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from daa_service.core.geometry import closest_approach, heading_to_unit, wrap_angle_rad
+from daa_service.core.geometry import closest_approach, heading_to_unit, nearest_approach_xy, wrap_angle_rad
 from daa_service.policy import Envelope
 
 SPEED_MARGIN = 0.1
@@ -61,21 +63,29 @@ class HeadingBandsResolver:
             zeros = np.zeros(len(self.headings))
             return Bands(self.headings, np.full(len(self.headings), np.inf), zeros)
         own = speed_mps * self._units  # (H, 2)
-        relative_velocity = intruder_velocity[None, :, :] - own[:, None, :]  # (H, K, 2)
-        time, miss = closest_approach(relative_position[None, :, :], relative_velocity, self.horizon_s)
-        worst = np.argmin(miss, axis=1)
-        rows = np.arange(len(self.headings))
-        return Bands(self.headings, miss[rows, worst], time[rows, worst])
+        time, miss = nearest_approach_xy(
+            relative_position[:, 0],
+            relative_position[:, 1],
+            intruder_velocity[:, 0] - own[:, 0:1],
+            intruder_velocity[:, 1] - own[:, 1:2],
+            self.horizon_s,
+        )
+        return Bands(self.headings, miss, time)
 
-    def resolve(self, bands: Bands, intended_course_rad: float, course_rad: float) -> tuple[float, bool]:
-        """The heading to fly and whether it is clear."""
+    def resolve(
+        self, bands: Bands, intended_course_rad: float, course_rad: float, side: float = 0.0
+    ) -> tuple[float, bool]:
+        """The heading to fly and whether it is clear; ``side`` > 0 (right of the intended course) or
+        < 0 (left) is the side the avoidance already turns to, kept while a clear heading is there."""
         clear = bands.separation_m > self.protected_radius_m
         if not clear.any():
             return float(bands.heading_rad[int(np.argmax(bands.separation_m))]), False
-        off_course = np.round(np.abs(wrap_angle_rad(bands.heading_rad - intended_course_rad)), 9)
+        deviation = np.round(wrap_angle_rad(bands.heading_rad - intended_course_rad), 9)
+        other_side = deviation * np.sign(side) < 0
         turn = np.round(wrap_angle_rad(bands.heading_rad - course_rad), 9)
-        # nearest the intended course, then the smaller turn, then the right turn (lexsort: last key first)
-        order = np.lexsort((turn < 0, np.abs(turn), off_course, ~clear))
+        # the side kept, then nearest the intended course, then the smaller turn, then the right turn
+        # (lexsort: last key first)
+        order = np.lexsort((turn < 0, np.abs(turn), np.abs(deviation), other_side, ~clear))
         return float(bands.heading_rad[order[0]]), True
 
 
