@@ -112,8 +112,7 @@ class ActionSet(BaseModel):
     @property
     def no_turn_index(self) -> int:
         """Index of the action closest to flying straight and level."""
-        climb = np.nan_to_num(self.climbs_mps)
-        return int(np.lexsort((np.abs(climb), np.abs(self.turns_deg)))[0])
+        return _no_turn_index(self)
 
     def heading_change_rad(self, action_index: np.ndarray | int) -> np.ndarray:
         """Heading change (rad) of action indices."""
@@ -130,3 +129,10 @@ def _turns_rad(heading_changes_deg: tuple[float, ...], vertical_count: int) -> n
     turns = np.deg2rad(np.repeat(np.asarray(heading_changes_deg, dtype=np.float64), vertical_count))
     turns.setflags(write=False)
     return turns
+
+
+@lru_cache(maxsize=64)
+def _no_turn_index(actions: ActionSet) -> int:
+    """``ActionSet.no_turn_index``, computed once per action set: the smallest turn, then climb."""
+    climb = np.nan_to_num(actions.climbs_mps)
+    return int(np.lexsort((np.abs(climb), np.abs(actions.turns_deg)))[0])

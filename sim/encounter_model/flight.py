@@ -80,10 +80,11 @@ def segment_inside(
     end_xy: np.ndarray,
     start_z: np.ndarray,
     end_z: np.ndarray,
-    radius: float,
-    half: float,
+    radius: float | np.ndarray,
+    half: float | np.ndarray,
 ) -> np.ndarray:
-    """Whether straight relative motion from start to end enters the cylinder (radius, half-height).
+    """Whether straight relative motion from start to end enters the cylinder (radius, half-height;
+    arrays of them broadcast against the motion's shape: several cylinders at once).
 
     ``start_xy``/``end_xy`` (..., 2) and ``start_z``/``end_z`` (...) are the intruder minus the
     ownship at the segment's two ends; the segment is inside when some fraction s ∈ [0, 1] has
@@ -267,13 +268,12 @@ class _Flight:
             self.own_z = np.clip(self.own_z + self.own_vz * sim.scenario.dt_s, self.floor_m, self.ceiling_m)
             sim.own_vertical[:, 0], sim.own_vertical[:, 1] = self.own_z, self.own_vz
         rel_xy, rel_z = self.relative()
-        for volume, flag in (
-            (self.nmac_volume, self.nmac),
-            (self.well_clear, self.lowc),
-            (self.volume, self.violation),
-        ):
-            radius, half = volume.horizontal_m, volume.half_height_m
-            flag |= segment_inside(self.last_rel_xy, rel_xy, self.last_rel_z, rel_z, radius, half).any(axis=1)
+        volumes = (self.nmac_volume, self.well_clear, self.volume)
+        radius = np.array([v.horizontal_m for v in volumes])[:, None, None]
+        half = np.array([v.half_height_m for v in volumes])[:, None, None]
+        inside = segment_inside(self.last_rel_xy, rel_xy, self.last_rel_z, rel_z, radius, half)  # all three
+        for flag, entered in zip((self.nmac, self.lowc, self.violation), inside, strict=True):
+            flag |= entered.any(axis=1)
         self._record(rel_xy, rel_z)
         self._next_second()
 
