@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import os
+import socket
 import time
 from dataclasses import dataclass, field
 
@@ -26,6 +27,9 @@ from daa_service.geodesy import east_north_offset, offset_to_lat_lon
 from sim.sitl.processes import SitlError
 
 HARNESS_SYSTEM, HARNESS_COMPONENT = 255, 190
+RECEIVE_BUFFER_BYTES = 4 << 20
+"""Harness socket receive buffer (the kernel's rmem_max caps it)."""
+
 MODES = {
     "copter": {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "BRAKE": 17},
     "plane": {
@@ -89,6 +93,9 @@ class Autopilot:
         self.conn = mavutil.mavlink_connection(
             f"udpin:127.0.0.1:{port}", source_system=HARNESS_SYSTEM, source_component=HARNESS_COMPONENT
         )
+        # SITL bursts faster than a loaded test machine reads: the default 212 KB receive buffer
+        # overflowed and dropped a MISSION_ITEM_REACHED once (UDP receive errors rose by ~3,500).
+        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         self.record = Record()
         self.time_s = 0.0
         self.mode: str | None = None
