@@ -9,6 +9,7 @@ for ``hold_s``.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -79,6 +80,15 @@ class Alerts:
         return ThreatLevel(int(self.level.max())) if len(self.keys) else ThreatLevel.NONE
 
 
+def levels_reached(thresholds: Iterable[tuple[ThreatLevel, Threshold]], detection: Detection) -> np.ndarray:
+    """The highest level whose threshold each detection (any shape) is within, vertically close only."""
+    levels = np.full(np.shape(detection.time_s), int(ThreatLevel.NONE))
+    for level, limit in thresholds:
+        hit = (detection.time_s <= limit.time_s) & (detection.distance_m <= limit.distance_m)
+        levels = np.where(hit & detection.vertically_close, int(level), levels)
+    return levels
+
+
 class Alerter:
     """Threat level per track with hysteresis; ``update`` once per ownship state."""
 
@@ -97,11 +107,7 @@ class Alerter:
 
     def raw_levels(self, detection: Detection) -> np.ndarray:
         """Levels (K,) without hysteresis."""
-        levels = np.full(len(detection.time_s), int(ThreatLevel.NONE))
-        for level, limit in self.thresholds:
-            hit = (detection.time_s <= limit.time_s) & (detection.distance_m <= limit.distance_m)
-            levels = np.where(hit & detection.vertically_close, int(level), levels)
-        return levels
+        return levels_reached(self.thresholds, detection)
 
     def update(self, now_s: float, projection: Projection) -> Alerts:
         """A level rises at once; it falls once the lower level has held for ``hold_s``."""

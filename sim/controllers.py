@@ -56,6 +56,7 @@ action set, so they are compared on equal terms.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,17 +64,27 @@ from typing import Protocol
 
 import numpy as np
 
+from daa_service.alerting import CpaDetector, ThreatLevel, Threshold, levels_reached
 from daa_service.core.actions import ActionSet
-from daa_service.core.geometry import closest_approach, rotate_clockwise, velocity_heading_rad, wrap_angle_rad
+from daa_service.core.geometry import (
+    closest_approach,
+    heading_to_unit,
+    rotate_clockwise,
+    velocity_heading_rad,
+    wrap_angle_rad,
+)
 from daa_service.core.observation import TrafficPicture
-from daa_service.core.protection import PAPER, ProtectedVolume
+from daa_service.core.protection import PAPER, ProtectedVolume, alert_thresholds_m
 from daa_service.policy import Policy, load_policy
+from daa_service.settings import ServiceSettings
+from daa_service.tracks import Projection
 from sim.ap_avoidance import ApAvoidanceController
 from sim.planning import PlanState, hold_values, return_values, tail_values
 from sim.simulator import EncounterSimulator
 
 CONTROLLER_NAMES = (
     "policy",
+    "service",
     "straight",
     "geometric",
     "oracle",
@@ -148,6 +159,23 @@ def _first_preferred(candidates: np.ndarray, order: np.ndarray) -> np.ndarray:
     return order[np.argmax(candidates[:, order], axis=1)]
 
 
+def _nearest_course(
+    sim: EncounterSimulator, own_velocity: np.ndarray, climb: np.ndarray, allowed: np.ndarray
+) -> np.ndarray:
+    """Among the ``allowed`` actions (N, A), those whose heading after the step is nearest the
+    intended course and, among them, whose height is nearest the intended one (``climb`` (N, A):
+    each action's vertical speed)."""
+    heading = velocity_heading_rad(own_velocity)
+    turn = np.deg2rad(sim.actions.turns_deg)
+    offset = np.abs(wrap_angle_rad(heading[:, None] + turn[None, :] - sim.intended_course_rad[:, None]))
+    offset = np.where(allowed, offset, np.inf)
+    on_course = allowed & (offset <= offset.min(axis=1, keepdims=True) + _ANGLE_TIE_RAD)
+    own_z = sim.own_vertical[:, 0]
+    height = _clamped_height(own_z[:, None], climb, sim.scenario.dt_s, sim.actions.altitude_limits_m)
+    height_off = np.where(on_course, np.abs(height - sim.intended_z[:, None]), np.inf)
+    return on_course & (height_off <= height_off.min(axis=1, keepdims=True) + _DISTANCE_TIE_M)
+
+
 def _own_state(sim: EncounterSimulator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     picture = sim.picture()
     return (
@@ -204,14 +232,7 @@ class GeometricController:
         miss = np.sort(np.where(sim.present[:, None, :], miss, np.inf), axis=2)  # (N, A, K) nearest first
 
         safe = miss[:, :, 0] >= self.separation
-        heading = velocity_heading_rad(own_vel)
-        offset = np.abs(wrap_angle_rad(heading[:, None] + turn[None, :] - sim.intended_course_rad[:, None]))
-        offset = np.where(safe, offset, np.inf)
-        on_course = safe & (offset <= offset.min(axis=1, keepdims=True) + _ANGLE_TIE_RAD)
-        # Among the actions nearest the course, those that bring the height nearest the intended one.
-        height = _clamped_height(own_z[:, None], climb, sim.scenario.dt_s, sim.actions.altitude_limits_m)
-        height_off = np.where(on_course, np.abs(height - sim.intended_z[:, None]), np.inf)
-        on_course &= height_off <= height_off.min(axis=1, keepdims=True) + _DISTANCE_TIE_M
+        on_course = _nearest_course(sim, own_vel, climb, safe)
         widest = np.ones_like(safe)
         for k in range(miss.shape[2]):  # leximin: largest smallest miss, then second smallest, ...
             best = np.where(widest, miss[:, :, k], -np.inf).max(axis=1, keepdims=True)
@@ -606,6 +627,112 @@ class PolicyController:
         return action
 
 
+class ServiceController:
+    """A trained policy flown as ``daa-service`` flies it: consulted only while a threat is HIGH.
+
+    The service's alerting (:class:`~daa_service.alerting.CpaDetector` and the HIGH threshold of
+    :class:`~daa_service.alerting.Alerter`, distances from the protected volume, times and hold
+    from the service's defaults) and its engagement (:mod:`daa_service.engagement`), for a batch:
+    a threat level rises at once and falls after ``hold_s``; engaged at the first HIGH; while
+    engaged the policy decides whenever a threat is HIGH (on the vertically close intruders), and
+    heading and height are held otherwise; released once nothing has been HIGH for ``hold_s`` and
+    the intended course is clear of every vertically close intruder over the horizon (``resume``),
+    after which the ownship turns back to its course and height as the autopilot's mission would.
+    The envelope monitor's fallback to the heading-bands resolver is not modelled. The network
+    runs only on the rows that are engaged with a HIGH threat.
+    """
+
+    name = "service"
+
+    def __init__(self, policy: Policy, label: str = "service") -> None:
+        self.policy = PolicyController(policy, label)
+        defaults = ServiceSettings.model_fields
+        self.high_time_s = defaults["high_time_s"].default
+        self.horizon_s = defaults["horizon_s"].default
+        self.hold_s = defaults["hold_s"].default
+
+    @property
+    def actions(self) -> ActionSet:
+        return self.policy.actions
+
+    def reset(self, sim: EncounterSimulator) -> None:
+        self.policy.reset(sim)
+        high_m, _, vertical_m = alert_thresholds_m(sim.protection)
+        self.detector = CpaDetector(self.horizon_s, vertical_m)
+        self.high = Threshold(self.high_time_s, high_m)
+        n, k = sim.present.shape
+        self.level = np.zeros((n, k), dtype=np.int64)  # held threat level of each intruder
+        self.since = np.zeros((n, k))  # when it last changed
+        self.engaged = np.zeros(n, dtype=bool)
+        self.clear_since = np.full(n, np.nan)  # first step of the current run without HIGH
+        actions = sim.actions
+        self.hold_action = int(
+            np.flatnonzero((actions.turns_deg == 0) & (np.nan_to_num(actions.climbs_mps) == 0))[0]
+        )
+
+    def act(self, sim: EncounterSimulator) -> np.ndarray:
+        picture = sim.picture()
+        now = sim.steps * sim.scenario.dt_s
+        rel_xy = picture.intruder_position - picture.own_position[:, None, :]
+        rel_z = picture.intruder_vertical[..., 0] - picture.own_vertical[:, None, 0]
+        rel_vz = picture.intruder_vertical[..., 1] - picture.own_vertical[:, None, 1]
+        detection = self.detector.detect(
+            Projection(
+                keys=[],
+                position=rel_xy,
+                velocity=picture.intruder_velocity,
+                relative_velocity=picture.intruder_velocity - picture.own_velocity[:, None, :],
+                altitude_delta_m=rel_z,
+                vertical_rate_delta_mps=rel_vz,
+                age_s=np.zeros_like(rel_z),
+            )
+        )
+        high_now = self._update_levels(detection, picture.present, now)
+        close = picture.present & detection.vertically_close
+        self._update_engagement(high_now, now, picture, close)
+        action = np.full(sim.num_encounters, self.hold_action, dtype=np.int64)
+        idle = ~self.engaged
+        if idle.any():
+            climb = np.broadcast_to(np.nan_to_num(sim.actions.climbs_mps), (len(action), sim.actions.size))
+            back = _nearest_course(sim, picture.own_velocity, climb, np.ones(climb.shape, dtype=bool))
+            action[idle] = _first_preferred(back[idle], _preference_order(sim.actions))  # the mission
+        deciding = np.flatnonzero(self.engaged & high_now)
+        if len(deciding):
+            shown = dataclasses.replace(picture, present=close).take(deciding)
+            policy = self.policy.policy
+            action[deciding] = policy.act(policy.observation.build(shown))
+        return action
+
+    def _update_levels(self, detection, present: np.ndarray, now: np.ndarray) -> np.ndarray:
+        """The held HIGH-or-not level of every intruder (``Alerter.update``); whether any is HIGH."""
+        raw = np.where(present, levels_reached(((ThreatLevel.HIGH, self.high),), detection), ThreatLevel.NONE)
+        held = np.where(present, self.level, ThreatLevel.NONE)  # a track not seen before starts at NONE
+        since = np.where(present, self.since, now[:, None])
+        change = (raw >= held) | (now[:, None] - since >= self.hold_s)
+        self.level = np.where(change, raw, held)
+        self.since = np.where(change, now[:, None], since)
+        return (self.level == ThreatLevel.HIGH).any(axis=1)
+
+    def _update_engagement(
+        self, high: np.ndarray, now: np.ndarray, picture: TrafficPicture, close: np.ndarray
+    ) -> None:
+        """:meth:`Engagement.update` for the batch (``resume_clear`` as the service's resume check)."""
+        calm = self.engaged & ~high
+        self.clear_since = np.where(calm, np.where(np.isnan(self.clear_since), now, self.clear_since), np.nan)
+        due = calm & (now - self.clear_since >= self.hold_s)
+        speed = np.hypot(picture.own_velocity[:, 0], picture.own_velocity[:, 1])
+        resume_velocity = speed[:, None] * heading_to_unit(picture.intended_course_rad)
+        _, miss = closest_approach(
+            picture.intruder_position - picture.own_position[:, None, :],
+            picture.intruder_velocity - resume_velocity[:, None, :],
+            self.horizon_s,
+        )
+        resume_clear = np.all((miss > self.high.distance_m) | ~close, axis=1)
+        release = due & resume_clear
+        self.engaged = (self.engaged | high) & ~release
+        self.clear_since[release] = np.nan
+
+
 def make_controller(name: str, policy: Policy | str | Path | None = None) -> Controller:
     """A controller by name; ``policy`` (a loaded policy or its directory) is needed for ``policy``."""
     if name == "policy":
@@ -614,6 +741,10 @@ def make_controller(name: str, policy: Policy | str | Path | None = None) -> Con
         if isinstance(policy, Policy):
             return PolicyController(policy)
         return PolicyController(load_policy(policy), label=f"policy {policy}")
+    if name == "service":
+        if policy is None:
+            raise ControllerError("the service controller needs a policy (--policy DIR)")
+        return ServiceController(policy if isinstance(policy, Policy) else load_policy(policy))
     if name == "straight":
         return StraightController()
     if name == "geometric":

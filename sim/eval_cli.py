@@ -264,7 +264,7 @@ def _controller(name: str, policy: Policy | None, args: argparse.Namespace, volu
 
 def _default_policy(args: argparse.Namespace, names: list[str], volume) -> None:
     """Without ``--policy``, the policy controller flies the shipped policy for the volume."""
-    if "policy" in names and args.policy is None:
+    if {"policy", "service"} & set(names) and args.policy is None:
         from daa_service.cli import StartupError, shipped_policy
 
         try:
@@ -299,7 +299,7 @@ def _encounter_model_run(args: argparse.Namespace, parser: argparse.ArgumentPars
     volume = resolve_protection(args.protection or encounter_model_cli.DEFAULT_PROTECTION)
     names = args.compare or [args.controller]
     _default_policy(args, names, volume)
-    if args.policy is not None and "policy" in names:
+    if args.policy is not None and {"policy", "service"} & set(names):
         load_checked_policy(args, volume)
     return encounter_model_cli.run(args, parser, scenario)
 

@@ -22,7 +22,14 @@ from sim.encounter_model.distributed import RayUnavailable, run_blocks_on_ray
 from sim.encounter_model.figures import SafetyFigures
 from sim.encounter_model.files import paired_from_file, write_encounter_file
 from sim.encounter_model.model import ModelFileError, load_model
-from sim.encounter_model.run import UNEQUIPPED, BlockFlyer, ModelRun, combine, run_blocks_here
+from sim.encounter_model.run import (
+    POLICY_CONTROLLERS,
+    UNEQUIPPED,
+    BlockFlyer,
+    ModelRun,
+    combine,
+    run_blocks_here,
+)
 from sim.encounter_model.sampler import SamplingError
 from sim.encounter_model.sensor import AdsbSensorModel
 from sim.scenarios import FileScenario
@@ -134,8 +141,8 @@ def run(
 ) -> int:
     """An encounter-model run (or a trajectory file's replay) from ``daa-eval``'s arguments."""
     names = list(dict.fromkeys(args.compare or [args.controller]))
-    if "policy" in names and args.policy is None:
-        parser.error("the policy controller needs --policy DIR")
+    if set(POLICY_CONTROLLERS) & set(names) and args.policy is None:
+        parser.error("the policy and service controllers need --policy DIR")
     if args.block_size < 1:
         parser.error("--block-size must be at least 1")
     if args.workers is not None and args.workers < 1:

@@ -30,6 +30,8 @@ from sim.encounter_model.sampler import TrackSampler
 from sim.encounter_model.sensor import AdsbSensorModel
 
 UNEQUIPPED = "straight"
+POLICY_CONTROLLERS = ("policy", "service")
+"""Controllers that fly the run's policy (``service`` as daa-service does: only while a threat is HIGH)."""
 TRUTH_CONTROLLERS = ("oracle",)
 """Controllers that see the true traffic instead of the sensor's."""
 
@@ -88,7 +90,7 @@ def make_run_controller(name: str, policy: str | None) -> Controller:
     """A controller by name, its policy loaded once per process; ``oracle`` knows the trajectories."""
     if name == "oracle":
         return TrajectoryOracle()
-    if name == "policy" and policy is not None:
+    if name in POLICY_CONTROLLERS and policy is not None:
         return make_controller(name, _policy(policy))
     return make_controller(name)
 

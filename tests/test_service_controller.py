@@ -1,0 +1,115 @@
+"""The ``service`` controller: the policy flown under daa-service's own alerting and engagement rules."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from daa_service.alerting import Alerter, CpaDetector, ThreatLevel, Threshold
+from daa_service.core.protection import NMAC, alert_thresholds_m
+from daa_service.engagement import Engagement
+from daa_service.guidance import course_is_clear
+from daa_service.policy import load_policy
+from daa_service.settings import ServiceSettings
+from daa_service.tracks import Projection
+from sim.controllers import ServiceController, make_controller
+from sim.encounter_model.flight import fly
+from sim.encounter_model.run import ModelRun, sample_block
+from tests.test_encounter_flight import F3442, combined, straight_encounter
+
+POLICY = Path(__file__).resolve().parent.parent / "policies" / "general-nmac"
+
+
+class _Recorder(ServiceController):
+    """Records, at every step, the picture it saw, whether it was engaged and which rows it decided."""
+
+    def reset(self, sim):
+        super().reset(sim)
+        self.steps = []
+
+    def act(self, sim):
+        picture = sim.picture()
+        picture = dataclasses.replace(
+            picture, **{f.name: np.copy(getattr(picture, f.name)) for f in dataclasses.fields(picture)}
+        )
+        action = super().act(sim)
+        self.steps.append((float(sim.steps[0] * sim.scenario.dt_s), picture, self.engaged.copy(), action))
+        return action
+
+
+def _service_reference(steps, row: int, volume) -> tuple[list[bool], list[bool]]:
+    """The service's own Alerter and Engagement on one encounter's pictures: engaged, and deciding."""
+    s = ServiceSettings.model_fields
+    high_m, low_m, vertical_m = alert_thresholds_m(volume)
+    alerter = Alerter(
+        CpaDetector(s["horizon_s"].default, vertical_m),
+        low=Threshold(s["low_time_s"].default, low_m),
+        high=Threshold(s["high_time_s"].default, high_m),
+        hold_s=s["hold_s"].default,
+    )
+    engagement = Engagement(s["hold_s"].default)
+    engaged, deciding = [], []
+    for now, picture, _, _ in steps:
+        own_xy, own_v = picture.own_position[row], picture.own_velocity[row]
+        present = picture.present[row]
+        projection = Projection(
+            keys=[(0, i) for i in np.flatnonzero(present)],
+            position=picture.intruder_position[row, present] - own_xy,
+            velocity=picture.intruder_velocity[row, present],
+            relative_velocity=picture.intruder_velocity[row, present] - own_v,
+            altitude_delta_m=picture.intruder_vertical[row, present, 0] - picture.own_vertical[row, 0],
+            vertical_rate_delta_mps=picture.intruder_vertical[row, present, 1] - picture.own_vertical[row, 1],
+            age_s=np.zeros(int(present.sum())),
+        )
+        alerts = alerter.update(now, projection)
+        close = alerts.vertically_close
+        speed = float(np.hypot(*own_v))
+        resume_clear = course_is_clear(
+            float(picture.intended_course_rad[row]), speed, projection.position[close],
+            projection.velocity[close], s["horizon_s"].default, high_m,
+        )  # fmt: skip
+        engagement.update(now, alerts.worst, lambda clear=resume_clear: clear)
+        engaged.append(engagement.engaged)
+        deciding.append(engagement.engaged and alerts.worst is ThreatLevel.HIGH)
+    return engaged, deciding
+
+
+def test_engagement_is_the_services_on_model_encounters():
+    """Row by row, the batched alerting and engagement equal daa-service's Alerter (with its LOW level)
+    and Engagement state machine fed the same pictures; the policy flies exactly the deciding steps."""
+    run = ModelRun(model="fwse", encounters=60, seed=4, block_size=60)
+    encounters = sample_block(run, 0)
+    controller = _Recorder(load_policy(POLICY))
+    fly(controller, encounters, NMAC, F3442, NMAC, run.sensor, seed=5)
+    engaged_rows = 0
+    for row in range(len(encounters)):
+        engaged, deciding = _service_reference(controller.steps, row, NMAC)
+        assert [bool(step[2][row]) for step in controller.steps] == engaged, row
+        hold = controller.hold_action
+        for (_, _, _, action), decides, was in zip(controller.steps, deciding, engaged, strict=True):
+            if was and not decides:
+                assert action[row] == hold  # engaged without a HIGH threat: heading and height held
+        engaged_rows += any(engaged)
+    assert 5 <= engaged_rows < len(encounters)  # both kinds of encounter are in the sample
+
+
+def test_service_avoids_a_head_on_and_ignores_traffic_far_abeam():
+    """A level head-on is avoided; an intruder passing 1 km abeam never raises HIGH, so the service flies
+    its mission untouched (no alert), and after the head-on it is back on its course."""
+    policy = load_policy(POLICY)
+    encounters = combined(straight_encounter(0.0, 0.0), straight_encounter(1000.0, 0.0))
+    out = fly(make_controller("service", policy), encounters, NMAC, F3442, NMAC)
+    assert not out.nmac[0] and out.alerted[0]
+    assert not out.alerted[1] and out.min_horizontal_m[1] > 990.0
+    assert fly(make_controller("straight"), encounters, NMAC, F3442, NMAC).nmac[0]
+
+
+def test_service_figures_on_f3442_use_that_volumes_thresholds():
+    """The HIGH distance comes from the chosen volume: 3 radii of F3442 (1829 m) catch a 1 km pass."""
+    policy = load_policy(POLICY)
+    encounter = straight_encounter(1000.0, 0.0)
+    controller = _Recorder(policy)
+    fly(controller, encounter, F3442, F3442, NMAC)
+    assert any(step[2][0] for step in controller.steps)
