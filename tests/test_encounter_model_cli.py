@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
 
+import numpy as np
 import pytest
 
+from daa_service.core.protection import NMAC, PRESETS
+from sim.encounter_model.run import FLOWN_HERE, BlockFlyer, ModelRun, run_blocks_here
 from sim.eval_cli import main
 
 KEYS = {"risk_ratio", "risk_ratio_ci", "lowc_ratio", "alert_rate", "nuisance_alert_rate", "nmac_rate"}
@@ -77,10 +81,27 @@ def test_a_bad_model_is_one_line_and_exit_2(capsys, tmp_path):
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is the optional [ray] extra")
 def test_ray_with_two_workers_gives_the_single_process_table(capsys, tmp_path):
+    """The same table on two Ray workers as in one process; and blocks shared between the driver (it
+    flies blocks until Ray returns one) and Ray are the single process's, whoever flies them."""
+    from sim.encounter_model.distributed import ray_session, run_blocks_on_ray
+
     common = (
         "--encounter-model", "rotorcraft", "--encounters", "40", "--block-size", "10", "--seed", "1",
         "--protection", "f3442", "--compare", "straight,ap-avoidance,geometric",
     )  # fmt: skip
     single = run_json(capsys, *common, "--plot", str(tmp_path / "a.png"))
-    on_ray = run_json(capsys, *common, "--workers", "2", "--plot", str(tmp_path / "b.png"))
+    run = ModelRun(model="fwse", encounters=48, seed=2, block_size=2, controllers=("ap-avoidance",))
+    flyer = BlockFlyer(NMAC, PRESETS["f3442"], NMAC)
+    with ray_session(workers=2):  # one Ray start for both
+        plot = str(tmp_path / "b.png")
+        on_ray = run_json(capsys, *common, "--workers", "2", "--driver-idle", "--plot", plot)
+        shared = run_blocks_on_ray(run, flyer, workers=2)
+    assert on_ray.pop("blocks_flown_here") == 0 and single.pop("blocks_flown_here") == 4
     assert without_timing(single) == without_timing(on_ray)
+    flown_by = {r.flown_by for r in shared}
+    assert FLOWN_HERE in flown_by and flown_by - {FLOWN_HERE}  # the driver flew some, Ray the others
+    for here, there in zip(run_blocks_here(run, flyer), shared, strict=True):
+        for name, outcome in here.outcomes.items():
+            for field in dataclasses.fields(outcome):
+                mine, theirs = getattr(outcome, field.name), getattr(there.outcomes[name], field.name)
+                assert np.array_equal(mine, theirs, equal_nan=True), (name, field.name)

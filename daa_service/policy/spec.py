@@ -8,6 +8,7 @@ layers as float32 matrix products. Training builds the same architecture in torc
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Mapping
 from typing import Annotated, Literal
 
@@ -74,12 +75,29 @@ class NumpyNetwork:
         self.activation = np.tanh if spec.activation == "tanh" else _relu
         self.head = layer("head")
         self.value = layer("value") if spec.dueling else None
+        self._local = threading.local()
+
+    def __getstate__(self) -> dict:
+        return {name: value for name, value in self.__dict__.items() if name != "_local"}  # per process
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._local = threading.local()
+
+    def _buffers(self, rows: int) -> list[np.ndarray]:
+        """The hidden layers' outputs for ``rows`` observations: rows of arrays kept between calls
+        (per thread), as a fresh megabyte per layer and call costs about a fifth of the pass."""
+        kept = getattr(self._local, "buffers", None)
+        if kept is None or len(kept[0]) < rows:
+            kept = [np.empty((rows, units), dtype=np.float32) for units in self.spec.hidden_layers]
+            self._local.buffers = kept
+        return [buffer[:rows] for buffer in kept]
 
     def __call__(self, observations: np.ndarray) -> np.ndarray:
         """Q-values (N, actions) for observations (N, size)."""
         features = np.asarray(observations, dtype=np.float32)
-        for weight, bias in self.layers:
-            features = features @ weight
+        for buffer, (weight, bias) in zip(self._buffers(len(features)), self.layers, strict=True):
+            features = np.matmul(features, weight, out=buffer)
             features += bias
             features = self.activation(features, out=features)
         q = features @ self.head[0]

@@ -23,6 +23,7 @@ from sim.encounter_model.figures import SafetyFigures
 from sim.encounter_model.files import paired_from_file, write_encounter_file
 from sim.encounter_model.model import ModelFileError, load_model
 from sim.encounter_model.run import (
+    FLOWN_HERE,
     POLICY_CONTROLLERS,
     UNEQUIPPED,
     BlockFlyer,
@@ -55,6 +56,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--ray", nargs="?", const="", metavar="ADDRESS", help="Shard on Ray (a cluster's address, or local)."
     )
     group.add_argument("--workers", type=int, help="Local Ray workers (implies --ray).")
+    group.add_argument(
+        "--driver-idle",
+        action="store_true",
+        help="On Ray, leave every block to the workers (by default this process flies some as Ray starts).",
+    )
     group.add_argument(
         "--block-size", type=int, default=1000, help="Encounters per shard (the unit of work)."
     )
@@ -167,7 +173,8 @@ def run(
     )
     flyer = BlockFlyer(volume, well_clear, nmac, given)
     if args.ray is not None or args.workers is not None:
-        results = run_blocks_on_ray(model_run, flyer, address=args.ray or None, workers=args.workers)
+        address, driver_flies = args.ray or None, not args.driver_idle
+        results = run_blocks_on_ray(model_run, flyer, address, args.workers, driver_flies)
     else:
         results = run_blocks_here(model_run, flyer)
     encounters, figures = combine(model_run, results)
@@ -186,6 +193,7 @@ def run(
             "seed": model_run.seed,
             "protection": volume.name,
             "unequipped": UNEQUIPPED,
+            "blocks_flown_here": sum(r.flown_by == FLOWN_HERE for r in results),
         }
         by_name = {f.controller: json.loads(f.model_dump_json()) for f in figures}
         print(json.dumps({**shared, "controllers": by_name}))

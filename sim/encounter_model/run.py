@@ -10,6 +10,8 @@ noise. The figures are computed once, on the driver, from the blocks in order.
 
 from __future__ import annotations
 
+import os
+import socket
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -68,6 +70,7 @@ class BlockResult:
     encounters: PairedEncounters
     outcomes: dict[str, FlightOutcomes]
     seconds: dict[str, float]
+    flown_by: str = ""  # host:pid of the process that flew it
 
 
 @cache
@@ -81,9 +84,19 @@ def sample_block(run: ModelRun, block: int) -> PairedEncounters:
     return pair_encounters(_sampler(run.model), run.pairing, run.block_length(block), rng)
 
 
-@cache
-def _policy(path: str) -> Policy:
-    return load_policy(Path(path))
+_POLICIES: dict[str, Policy] = {}
+
+
+def load_run_policy(path: str) -> Policy:
+    """The policy in ``path``, loaded once per process (or as given by :func:`provide_policy`)."""
+    if path not in _POLICIES:
+        _POLICIES[path] = load_policy(Path(path))
+    return _POLICIES[path]
+
+
+def provide_policy(path: str, policy: Policy) -> None:
+    """Fly ``policy`` wherever the run names ``path`` (a Ray worker given the driver's copy)."""
+    _POLICIES.setdefault(path, policy)
 
 
 def make_run_controller(name: str, policy: str | None) -> Controller:
@@ -91,7 +104,7 @@ def make_run_controller(name: str, policy: str | None) -> Controller:
     if name == "oracle":
         return TrajectoryOracle()
     if name in POLICY_CONTROLLERS and policy is not None:
-        return make_controller(name, _policy(policy))
+        return make_controller(name, load_run_policy(policy))
     return make_controller(name)
 
 
@@ -128,7 +141,15 @@ class BlockFlyer:
                 truth=name in TRUTH_CONTROLLERS,
             )
             seconds[name] = time.perf_counter() - began
-        return BlockResult(block, encounters, outcomes, seconds)
+        return BlockResult(block, encounters, outcomes, seconds, flown_by=_process())
+
+
+def _process() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+FLOWN_HERE = _process()
+"""``BlockResult.flown_by`` of blocks flown by this process."""
 
 
 def combine(run: ModelRun, results: Iterable[BlockResult]) -> tuple[PairedEncounters, list[SafetyFigures]]:
