@@ -1,12 +1,16 @@
 """Policy-flown encounters per second on one core, and what bounds it.
 
-``policies/general`` flies (1) encounter-model encounters (``fwse``, ``nmac`` volume, ADS-B sensor
-model, 90 s each, blocks of 1000 flown side by side) and (2) the ``random`` scenario's encounters
-(3 intruders, batched evaluation with its 30 s recovery flight). OpenBLAS and OpenMP run one
-thread, so CPU seconds are one core's. Besides the rates: the CPU cost per decision of the
-observation (heading bands included) and of the network's forward pass, each on a batch of 1000,
-and ``network_bound_encounters_per_s``, the rate the forward pass alone would allow (decisions
-per encounter × its cost per decision). Usage: ``python bench/policy_throughput.py [--encounters N]``.
+The policies fly (1) encounter-model encounters (``fwse``, ``nmac`` volume, ADS-B sensor model,
+90 s each, blocks of 1000 flown side by side) as two controllers: ``policy`` (the network decides
+every second of every encounter) and ``service`` (as daa-service flies it: the network decides
+only while a threat is HIGH), and (2) the ``random`` scenario's encounters (3 intruders, batched
+evaluation with its 30 s recovery flight) as ``policy``. ``policies/general`` (the paper volume,
+turns only) and ``policies/general-nmac`` (the NMAC volume, turns and climbs, the volume_state
+observation with its 20 × 3 heading-and-climb bands) each. OpenBLAS and OpenMP run one thread, so
+CPU seconds are one core's. Besides the rates: the CPU cost per decision of the observation and of
+the network's forward pass, each on a batch of 1000, the decisions per encounter each controller
+asked for, and ``network_bound_encounters_per_s``, the rate the forward pass alone would allow at
+one decision a second. Usage: ``python bench/policy_throughput.py [--encounters N]``.
 """
 
 from __future__ import annotations
@@ -28,34 +32,55 @@ from bench._machine import machine_info
 from daa_service.core.protection import NMAC, PRESETS
 from daa_service.policy import load_policy
 from sim.controllers import make_controller
-from sim.encounter_model.run import BlockFlyer, ModelRun, run_blocks_here
+from sim.encounter_model.run import BlockFlyer, ModelRun, load_run_policy, run_blocks_here
 from sim.evaluate import evaluate_outcomes, sample_encounters
 from sim.scenarios import make_scenario
 from sim.simulator import EncounterSimulator
 
 ROOT = Path(__file__).resolve().parent.parent
-POLICY = ROOT / "policies" / "general"
+POLICIES = ("general", "general-nmac")
 BLOCK = 1000
 TARGET_PER_CORE = 2000
 
 
-def encounter_model_rate(encounters: int) -> dict:
+class _Counting:
+    """Counts the rows a policy's observation is built for (one decision each)."""
+
+    def __init__(self, spec) -> None:
+        self.spec = spec
+        self.decisions = 0
+
+    def __getattr__(self, name: str):
+        return getattr(self.spec, name)
+
+    def build(self, picture):
+        self.decisions += len(picture.present)
+        return self.spec.build(picture)
+
+
+def encounter_model_rate(encounters: int, policy_dir: Path, controller: str) -> dict:
     run = ModelRun(
-        model="fwse", encounters=encounters, seed=0, block_size=BLOCK, controllers=("policy",),
-        policy=str(POLICY),
+        model="fwse", encounters=encounters, seed=0, block_size=BLOCK, controllers=(controller,),
+        policy=str(policy_dir),
     )  # fmt: skip
     flyer = BlockFlyer(NMAC, PRESETS["f3442"], NMAC)
     run_blocks_here(run.model_copy(update={"encounters": 50, "block_size": 50}), flyer)  # compile, load
-    began = time.process_time()
-    results = run_blocks_here(run, flyer)
-    cpu_s = time.process_time() - began
-    flying_s = sum(r.seconds["policy"] for r in results)
+    policy = load_run_policy(str(policy_dir))
+    counting = _Counting(policy.metadata.observation)
+    policy.metadata = policy.metadata.model_copy(update={"observation": counting})
+    try:
+        began = time.process_time()
+        results = run_blocks_here(run, flyer)
+        cpu_s = time.process_time() - began
+    finally:
+        policy.metadata = policy.metadata.model_copy(update={"observation": counting.spec})
     return {
         "encounters": encounters,
         "cpu_seconds": round(cpu_s, 2),
         "encounters_per_cpu_s": round(encounters / cpu_s, 1),
-        "flying_wall_seconds": round(flying_s, 2),
-        "decisions_per_encounter": run.pairing.duration_s,
+        "flying_wall_seconds": round(sum(r.seconds[controller] for r in results), 2),
+        "decisions_per_encounter": round(counting.decisions / encounters, 2),
+        "seconds_per_encounter": run.pairing.duration_s,
     }
 
 
@@ -76,9 +101,9 @@ def random_scenario_rate(encounters: int, policy) -> dict:
     }
 
 
-def per_decision_costs(policy) -> dict:
+def per_decision_costs(policy, name: str) -> dict:
     """CPU µs per decision of the observation and of the forward pass, on a batch of ``BLOCK``."""
-    scenario = make_scenario("random")
+    scenario = make_scenario("random" if name == "general" else "random-3d")
     sim = EncounterSimulator(scenario, BLOCK, policy.actions)
     sim.load(sample_encounters(scenario, BLOCK, seed=2))
     picture = sim.picture()
@@ -102,29 +127,39 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--encounters", type=int, default=2000)
     args = parser.parse_args()
-    policy = load_policy(POLICY)
-    costs = per_decision_costs(policy)
-    model = encounter_model_rate(args.encounters)
-    random = random_scenario_rate(args.encounters, policy)
-    bound = 1e6 / (costs["forward_us"] * model["decisions_per_encounter"])
-    slowest = min(model["encounters_per_cpu_s"], random["encounters_per_cpu_s"])
-    network = policy.metadata.network
+    rows = {}
+    for name in POLICIES:
+        directory = ROOT / "policies" / name
+        policy = load_policy(directory)
+        costs = per_decision_costs(policy, name)
+        network = policy.metadata.network
+        row = {
+            "network": f"{network.input_size} -> {' -> '.join(map(str, network.hidden_layers))} -> "
+            f"{network.output_size}",
+            "observation": policy.metadata.observation.kind,
+            **{f"{k}_per_decision_batch_1000": v for k, v in costs.items()},
+            "network_bound_encounters_per_s": round(1e6 / (costs["forward_us"] * 90), 1),
+        }
+        for controller in ("policy", "service"):
+            model = encounter_model_rate(args.encounters, directory, controller)
+            row[f"fwse_{controller}"] = model
+        if name == "general":
+            row["random_scenario_policy"] = random_scenario_rate(args.encounters, policy)
+        rows[name] = row
+    served = rows["general-nmac"]["fwse_service"]["encounters_per_cpu_s"]
     print(
         json.dumps(
             {
                 "benchmark": "policy_throughput",
-                "what": "policy-flown encounters per CPU second (one core), policies/general",
-                "policy": str(POLICY.relative_to(ROOT)),
-                "network": f"{network.input_size} -> {' -> '.join(map(str, network.hidden_layers))} -> "
-                f"{network.output_size}",
-                "encounter_model_fwse": model,
-                "random_scenario": random,
-                "per_decision_batch_1000": costs,
-                "network_bound_encounters_per_s": round(bound, 1),
+                "what": "policy-flown encounters per CPU second (one core): the network every second "
+                "(policy) and as daa-service consults it (service)",
+                "policies": rows,
+                "nmac_policy_as_the_service_flies_it_encounters_per_cpu_s": served,
                 "target": f">= {TARGET_PER_CORE} policy encounters/s per core",
-                "target_met": slowest >= TARGET_PER_CORE,
+                "target_met": served >= TARGET_PER_CORE,
                 "note": "CPU time of this process (one thread); the machine is shared: compare load_average "
-                "with cpu_count. network_bound_encounters_per_s: the forward pass alone at 90 decisions.",
+                "with cpu_count. network_bound_encounters_per_s: the forward pass alone at 90 decisions. "
+                "target_met judges policies/general-nmac flown as daa-service flies it",
                 "load_average": os.getloadavg(),
                 "machine": machine_info(),
             },

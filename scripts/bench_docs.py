@@ -43,9 +43,18 @@ HEADLINES: dict[str, list[tuple[str, str]]] = {
     ],
     "flood": [("decision CPU p99 under the flood, ms", "decision_p99_ms_under_flood")],
     "policy_throughput": [
-        ("policy encounters per CPU s, encounter model (fwse)", "encounter_model_fwse.encounters_per_cpu_s"),
-        ("random scenario", "random_scenario.encounters_per_cpu_s"),
-        ("forward pass alone allows", "network_bound_encounters_per_s"),
+        (
+            "general-nmac encounters per CPU s as the service flies it (fwse)",
+            "policies.general-nmac.fwse_service.encounters_per_cpu_s",
+        ),
+        ("network every second", "policies.general-nmac.fwse_policy.encounters_per_cpu_s"),
+        ("general, as the service flies it", "policies.general.fwse_service.encounters_per_cpu_s"),
+    ],
+    "encounter_model": [
+        ("daa-eval --workers 2, whole command vs one process", "throughput.whole_command_speedup_workers_2"),
+        ("steady", "throughput.steady_speedup_workers_2"),
+        ("service risk ratio, fwse nmac", "targets.fwse nmac.controllers.service.risk_ratio"),
+        ("rotorcraft nmac", "targets.rotorcraft nmac.controllers.service.risk_ratio"),
     ],
     "network_faults": [("restarts ending safe", "restart.safe")],
     "geodesy": [

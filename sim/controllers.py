@@ -644,10 +644,18 @@ class ServiceController:
 
     name = "service"
 
-    def __init__(self, policy: Policy, label: str = "service") -> None:
+    def __init__(
+        self,
+        policy: Policy,
+        label: str = "service",
+        high_time_s: float | None = None,
+        high_distance_m: float | None = None,
+    ) -> None:
+        """``high_time_s`` and ``high_distance_m`` replace the service's HIGH threshold (to study it)."""
         self.policy = PolicyController(policy, label)
         defaults = ServiceSettings.model_fields
-        self.high_time_s = defaults["high_time_s"].default
+        self.high_time_s = high_time_s or defaults["high_time_s"].default
+        self.high_distance_m = high_distance_m
         self.horizon_s = defaults["horizon_s"].default
         self.hold_s = defaults["hold_s"].default
 
@@ -659,7 +667,7 @@ class ServiceController:
         self.policy.reset(sim)
         high_m, _, vertical_m = alert_thresholds_m(sim.protection)
         self.detector = CpaDetector(self.horizon_s, vertical_m)
-        self.high = Threshold(self.high_time_s, high_m)
+        self.high = Threshold(self.high_time_s, self.high_distance_m or high_m)
         n, k = sim.present.shape
         self.level = np.zeros((n, k), dtype=np.int64)  # held threat level of each intruder
         self.since = np.zeros((n, k))  # when it last changed
