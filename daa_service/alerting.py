@@ -14,7 +14,6 @@ from enum import IntEnum
 
 import numpy as np
 
-from daa_service.core.geometry import closest_approach
 from daa_service.tracks import Projection
 
 
@@ -44,7 +43,7 @@ class CpaDetector:
     vertical_threshold_m: float = 300.0
 
     def detect(self, projection: Projection) -> Detection:
-        t, d = closest_approach(projection.position, projection.relative_velocity, self.horizon_s)
+        t, d = projection.closest_approach(self.horizon_s)
         vertical_now = projection.altitude_delta_m
         vertical_cpa = vertical_now + projection.vertical_rate_delta_mps * t
         closest = np.minimum(np.abs(vertical_now), np.abs(vertical_cpa))

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from daa_service.core.geometry import wrap_angle_rad
-from daa_service.core.observation import TrafficPicture
+from daa_service.core.observation import TrafficPicture, VolumeStateSpec
 from daa_service.policy import Policy
 from daa_service.tracks import OwnshipState
 
@@ -71,6 +71,8 @@ class Decider:
     def __init__(self, policy: Policy) -> None:
         self.policy = policy
         self.spec = policy.observation
+        self.vertical = isinstance(self.spec, VolumeStateSpec)
+        """Does the observation read heights and vertical speeds (else the picture is left flat)?"""
         self.dt_s = policy.metadata.dt_s
         actions = policy.actions
         self._heading_change_rad = actions.heading_change_rad(np.arange(actions.size)).tolist()

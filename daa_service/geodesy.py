@@ -31,8 +31,17 @@ def east_north_offset(
     ref_lat_deg: Degrees, ref_lon_deg: Degrees, lat_deg: Degrees, lon_deg: Degrees
 ) -> tuple[np.ndarray, np.ndarray]:
     """East and north (m) of points from the reference point; arrays broadcast."""
-    ref_lat, ref_lon, lat, lon = _float_arrays(ref_lat_deg, ref_lon_deg, lat_deg, lon_deg)
-    azimuth_deg, _, distance_m = _WGS84.inv(ref_lon, ref_lat, lon, lat)
+    if np.ndim(ref_lat_deg) == np.ndim(ref_lon_deg) == 0 and np.ndim(lat_deg) == np.ndim(lon_deg) == 1:
+        # One reference (the ownship) and its points: fresh arrays that pyproj overwrites with its
+        # results (inplace), which spares it copying each input.
+        count = len(lat_deg)
+        lon, lat = np.array(lon_deg, dtype=np.float64), np.array(lat_deg, dtype=np.float64)
+        ref_lon = np.full(count, ref_lon_deg, dtype=np.float64)
+        ref_lat = np.full(count, ref_lat_deg, dtype=np.float64)
+        azimuth_deg, _, distance_m = _WGS84.inv(ref_lon, ref_lat, lon, lat, inplace=True)
+    else:
+        ref_lat, ref_lon, lat, lon = _float_arrays(ref_lat_deg, ref_lon_deg, lat_deg, lon_deg)
+        azimuth_deg, _, distance_m = _WGS84.inv(ref_lon, ref_lat, lon, lat)
     azimuth = np.radians(azimuth_deg)
     return distance_m * np.sin(azimuth), distance_m * np.cos(azimuth)
 

@@ -390,11 +390,11 @@ class Service:
                 reason = FallbackReason.NO_POLICY
             if reason is None:
                 try:
-                    picture = traffic_picture(
-                        own, position, velocity, self._intended_course,
-                        projection.altitude_delta_m[close], projection.vertical_rate_delta_mps[close],
-                        self._intended_height_m,
+                    vertical = (
+                        (projection.altitude_delta_m[close], projection.vertical_rate_delta_mps[close],
+                         self._intended_height_m) if self.decider.vertical else ()
                     )  # fmt: skip
+                    picture = traffic_picture(own, position, velocity, self._intended_course, *vertical)
                     decision = self.decider.decide(picture)
                 except Exception as error:  # a policy that raises is replaced, never fatal
                     self._log_once("policy_failed", error)

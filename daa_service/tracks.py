@@ -114,7 +114,11 @@ class TrustRules:
 
 @dataclass(frozen=True)
 class Projection:
-    """Every track at the ownship's time, relative to the ownship (intruder minus ownship)."""
+    """Every track at the ownship's time, relative to the ownship (intruder minus ownship).
+
+    ``cpa_time_s`` and ``cpa_distance_m``: the closest approach within ``cpa_horizon_s`` under
+    constant velocity (:func:`~daa_service.core.geometry.closest_approach`), computed once by the
+    track table for the ranking, the alerting and the decision; None when not computed."""
 
     keys: list[tuple[int, int]]
     position: np.ndarray  # (K, 2) m east, north
@@ -123,12 +127,22 @@ class Projection:
     altitude_delta_m: np.ndarray  # (K,) intruder above ownship; NaN when unknown
     vertical_rate_delta_mps: np.ndarray  # (K,)
     age_s: np.ndarray  # (K,) ownship time minus report time
+    cpa_time_s: np.ndarray | None = None  # (K,)
+    cpa_distance_m: np.ndarray | None = None  # (K,)
+    cpa_horizon_s: float | None = None
 
     def __len__(self) -> int:
         return len(self.keys)
 
+    def closest_approach(self, horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Time and distance of closest approach within ``horizon_s`` (computed once per horizon)."""
+        if self.cpa_horizon_s == horizon_s:
+            return self.cpa_time_s, self.cpa_distance_m
+        return closest_approach(self.position, self.relative_velocity, horizon_s)
+
     def take(self, index: np.ndarray) -> Projection:
         """The tracks at ``index``, in that order."""
+        cpa = self.cpa_horizon_s is not None
         return Projection(
             keys=[self.keys[i] for i in index.tolist()],
             position=self.position[index],
@@ -137,6 +151,9 @@ class Projection:
             altitude_delta_m=self.altitude_delta_m[index],
             vertical_rate_delta_mps=self.vertical_rate_delta_mps[index],
             age_s=self.age_s[index],
+            cpa_time_s=self.cpa_time_s[index] if cpa else None,
+            cpa_distance_m=self.cpa_distance_m[index] if cpa else None,
+            cpa_horizon_s=self.cpa_horizon_s,
         )
 
 
@@ -178,7 +195,7 @@ class TrackTable:
         self._rough: dict[tuple[int, int], float] = {}  # rough threat score of each newcomer
         self._least: tuple[tuple[int, int], float] | None = None  # the least threatening waiting
         self._own: OwnshipState | None = None
-        self._own_scale = (0.0, 0.0)  # metres per degree of longitude and latitude at the ownship
+        self._own_scale: tuple[float, float] | None = None  # metres per degree of lon, lat there
 
     def __len__(self) -> int:
         return len(self._keys)
@@ -238,6 +255,8 @@ class TrackTable:
         if waiting is not None and report.time_s < waiting.time_s:
             self.dropped["out_of_order"] += 1
             return False
+        if self._own_scale is None and self._own is not None:  # once per projection, when one waits
+            self._own_scale = tuple(float(m) for m in metres_per_degree(self._own.lat_deg))
         score = _rough_score(report, self._own, self._own_scale, self.horizon_s, self.vertical_threshold_m)
         if waiting is None and len(self._newcomers) >= self.max_tracks:
             if self._least is None:
@@ -258,23 +277,23 @@ class TrackTable:
     def project(self, ownship: OwnshipState) -> Projection:
         """Drop stale tracks, admit newcomers by threat, project every track to the ownship."""
         now = ownship.time_s
-        self._own = ownship
-        self._own_scale = tuple(float(m) for m in metres_per_degree(ownship.lat_deg))
-        rows = self._rows[: len(self._keys)]
-        fresh = now - rows[:, 0] <= self.stale_s
-        if not fresh.all():
+        self._own, self._own_scale = ownship, None
+        held = len(self._keys)
+        rows = self._rows[:held]
+        if held and now - rows[:, 0].min() > self.stale_s:  # some track is stale
+            fresh = now - rows[:, 0] <= self.stale_s
             self.dropped["stale"] += int((~fresh).sum())
             self._keep(rows[fresh], [key for key, ok in zip(self._keys, fresh.tolist(), strict=True) if ok])
         self._check_plausibility()
         newcomers = {k: r for k, r in self._newcomers.items() if now - r.time_s <= self.stale_s}
         self._clear_newcomers()
-        if not newcomers:  # a copy: the projection must not change with later reports
-            projection = _project(list(self._keys), self._rows[: len(self._keys)].copy(), ownship)
+        if not newcomers:
+            projection = _project(list(self._keys), self._rows[: len(self._keys)], ownship, self.horizon_s)
             return self._screen(projection, ownship)
         keys = [*self._keys, *newcomers]
         new_rows = [_new_row(r) for r in newcomers.values()]
         rows = np.concatenate([self._rows[: len(self._keys)], new_rows])
-        projection = _project(keys, rows, ownship)
+        projection = _project(keys, rows, ownship, self.horizon_s)
         scores = self._threat_scores(projection, now - rows[:, _JUMP_AT] < self.trust.distrust_s)
         keep = np.sort(np.argsort(scores, kind="stable")[: self.max_tracks])
         kept = np.zeros(len(keys), dtype=bool)
@@ -322,8 +341,10 @@ class TrackTable:
             kept = np.flatnonzero(~echo)
             self._keep(rows[kept], [self._keys[i] for i in kept.tolist()])
             projection, rows = projection.take(kept), self._rows[: len(self._keys)]
+        if rule.use_untrusted:
+            return projection
         trusted = ~(ownship.time_s - rows[:, _JUMP_AT] < rule.distrust_s)
-        if rule.use_untrusted or trusted.all():
+        if trusted.all():
             return projection
         return projection.take(np.flatnonzero(trusted))
 
@@ -334,7 +355,7 @@ class TrackTable:
 
     def _threat_scores(self, projection: Projection, untrusted: np.ndarray) -> np.ndarray:
         """Predicted miss distance within the horizon; vertically separated, then untrusted, score higher."""
-        _, miss = closest_approach(projection.position, projection.relative_velocity, self.horizon_s)
+        _, miss = projection.closest_approach(self.horizon_s)
         apart = np.abs(np.nan_to_num(projection.altitude_delta_m)) > self.vertical_threshold_m
         return miss + VERTICAL_PENALTY_M * apart + UNTRUSTED_PENALTY_M * untrusted
 
@@ -382,19 +403,29 @@ def _rough_score(
     return miss + VERTICAL_PENALTY_M * apart
 
 
-def _project(keys: list[tuple[int, int]], rows: np.ndarray, ownship: OwnshipState) -> Projection:
-    """Tracks (rows of ``_FIELDS``) at the ownship's time, relative to the ownship."""
+def _project(
+    keys: list[tuple[int, int]], rows: np.ndarray, ownship: OwnshipState, horizon_s: float
+) -> Projection:
+    """Tracks (rows of ``_FIELDS``) at the ownship's time, relative to the ownship, with their
+    closest approach within ``horizon_s``; the projection shares no memory with ``rows``."""
     age = ownship.time_s - rows[:, 0]
     east, north = east_north_offset(ownship.lat_deg, ownship.lon_deg, rows[:, 1], rows[:, 2])
-    velocity = rows[:, 4:6]
-    position = np.stack([east, north], axis=-1) + velocity * age[:, None]
+    velocity = rows[:, 4:6].copy()
+    position = velocity * age[:, None]
+    position[:, 0] += east
+    position[:, 1] += north
+    relative_velocity = velocity - ownship.velocity
     v_up = rows[:, 6]
+    cpa_time, cpa_distance = closest_approach(position, relative_velocity, horizon_s)
     return Projection(
         keys=keys,
         position=position,
         velocity=velocity,
-        relative_velocity=velocity - ownship.velocity,
+        relative_velocity=relative_velocity,
         altitude_delta_m=rows[:, 3] + v_up * age - ownship.alt_m,
         vertical_rate_delta_mps=v_up - ownship.v_up_mps,
         age_s=age,
+        cpa_time_s=cpa_time,
+        cpa_distance_m=cpa_distance,
+        cpa_horizon_s=horizon_s,
     )

@@ -7,6 +7,11 @@ from __future__ import annotations
 
 import numpy as np
 
+try:  # the clip ufunc itself: np.clip adds microseconds of argument checks to every call
+    from numpy._core.umath import clip as _clip
+except ImportError:  # numpy 1.x
+    from numpy.core.umath import clip as _clip
+
 
 def heading_to_unit(heading_rad: np.ndarray | float) -> np.ndarray:
     """Unit vector (east, north) of a heading measured clockwise from north."""
@@ -84,10 +89,12 @@ def nearest_approach_xy(
     if not width:  # no intruder
         rows = int(np.prod(np.delete(shape, axis)))
         return np.zeros(rows), np.full(rows, np.inf)
-    t, east, north = (np.moveaxis(a, axis, -1).reshape(-1, width) for a in (t, east, north))
+    last = axis % len(shape)
+    order = (*(i for i in range(len(shape)) if i != last), last)  # ``axis`` moved last
+    t, east, north = (a.transpose(order).reshape(-1, width) for a in (t, east, north))
     absent = None
     if present is not None and not present.all():
-        absent = ~np.moveaxis(np.broadcast_to(present, shape), axis, -1).reshape(-1, width)
+        absent = ~np.broadcast_to(present, shape).transpose(order).reshape(-1, width)
     rows = np.arange(len(t))
     if width < MANY_INTRUDERS or t.size <= HYPOT_EVERYWHERE:
         miss = np.hypot(east, north)
@@ -140,5 +147,5 @@ def _closest_offsets(
     t = np.asarray(-(east_m * v_east_mps + north_m * v_north_mps))
     np.divide(t, speed_sq, out=t, where=moving)
     t[~moving] = 0.0
-    np.clip(t, 0.0, horizon_s, out=t)
+    _clip(t, 0.0, horizon_s, out=t)
     return t, east_m + v_east_mps * t, north_m + v_north_mps * t

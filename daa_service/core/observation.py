@@ -200,7 +200,7 @@ class HeadingBands(BaseModel):
                 self.range_cap_m,
             )
             present = present & ~far
-            kept = np.flatnonzero(present.any(axis=0))
+            kept = present.any(axis=0).nonzero()[0]
             rel, velocity, present = rel[:, kept], velocity[:, kept], present[:, kept]
         _, nearest = nearest_approach_xy(
             rel[:, :, None, 0],
@@ -240,14 +240,15 @@ class RelativeStateSpec(_SpecBase):
 
         heading = velocity_heading_rad(picture.own_velocity)
         # Rotating clockwise by -heading puts the ownship's velocity on +north: (right, forward).
-        cos, sin = np.cos(-heading)[:, None], np.sin(-heading)[:, None]
+        cos, sin = np.cos(-heading)[:, None, None], np.sin(-heading)[:, None, None]
         rows = np.arange(n)[:, None]
-        pos, vel = rel_pos[rows, chosen], rel_vel[rows, chosen]  # (N, slots, 2)
+        # (N, slots, [position, velocity], [east, north]) of the chosen intruders
+        state = np.concatenate([rel_pos, rel_vel], axis=-1)[rows, chosen].reshape(n, slots, 2, 2)
+        east, north = state[..., 0], state[..., 1]
+        scale = np.array([self.position_scale_m, self.velocity_scale_mps])
         values = np.empty((n, slots, 5))
-        values[..., 0] = (pos[..., 0] * cos + pos[..., 1] * sin) / self.position_scale_m
-        values[..., 1] = (pos[..., 1] * cos - pos[..., 0] * sin) / self.position_scale_m
-        values[..., 2] = (vel[..., 0] * cos + vel[..., 1] * sin) / self.velocity_scale_mps
-        values[..., 3] = (vel[..., 1] * cos - vel[..., 0] * sin) / self.velocity_scale_mps
+        values[..., 0:4:2] = (east * cos + north * sin) / scale  # right: position, velocity
+        values[..., 1:4:2] = (north * cos - east * sin) / scale  # forward
         values[..., 4] = present
         values[~present] = 0.0
         observation = np.empty((n, self.size), dtype=np.float32)
@@ -410,12 +411,13 @@ def _slot_indices(key: np.ndarray, slots: int) -> tuple[np.ndarray, np.ndarray]:
 
     Absent intruders carry an infinite key; unfilled slots point at index 0.
     """
-    order = np.argsort(key, axis=1, kind="stable")[:, :slots]
+    order = key.argsort(axis=1, kind="stable")[:, :slots]
     if order.shape[1] < slots:
         order = np.concatenate([order, np.zeros((len(order), slots - order.shape[1]), dtype=order.dtype)], 1)
     filled = np.isfinite(key[np.arange(len(key))[:, None], order])
     filled[:, key.shape[1] :] = False
-    return np.where(filled, order, 0), filled
+    order[~filled] = 0
+    return order, filled
 
 
 @lru_cache(maxsize=64)
