@@ -44,22 +44,23 @@ def test_plane_in_guided_cancel_accepted_is_done():
     assert h.on_ack(ack(CHANGE_HEADING, ACCEPTED), 0.2) == [] and h.outcome is Outcome.CANCELLED
 
 
-def test_plane_cancel_denied_then_the_mode_before_is_restored_and_the_mission_resumes():
-    """ArduPlane 4.5.7 answers DENIED to HEADING_TYPE_DEFAULT: a mode change frees it (AUTO resumes)."""
+def test_plane_from_auto_cancels_and_restores_the_mode_at_once():
+    """Leaving GUIDED frees the override whatever the cancel's answer: no round trip waited for it."""
     h = plane("auto", mission_item=3)
-    h.start(0.0)
-    sent = h.on_ack(ack(CHANGE_HEADING, DENIED), 0.3)
-    assert kinds(sent) == [("MISSION_SET_CURRENT", 3), ("COMMAND_LONG", SET_MODE, 1.0, 10.0)]  # AUTO = 10
-    assert not h.done
-    assert h.on_ack(ack(SET_MODE, ACCEPTED), 0.5) == [] and h.outcome is Outcome.MODE_RESTORED
+    assert kinds(h.start(0.0)) == [
+        ("COMMAND_INT", CHANGE_HEADING, 2.0, 0.0),
+        ("MISSION_SET_CURRENT", 3),
+        ("COMMAND_LONG", SET_MODE, 1.0, 10.0),  # AUTO = 10
+    ]
+    assert h.on_ack(ack(CHANGE_HEADING, DENIED), 0.1) == [] and not h.done  # ArduPlane 4.5.7's answer
+    assert h.on_ack(ack(SET_MODE, ACCEPTED), 0.2) == [] and h.outcome is Outcome.MODE_RESTORED
     assert "cancel refused (2)" in h.detail and "auto" in h.detail
 
 
-def test_plane_cancel_accepted_still_restores_a_mode_held_before():
+def test_plane_from_auto_with_the_cancels_answer_lost_still_resumes_at_once():
     h = plane("auto", mission_item=5)
     h.start(0.0)
-    sent = h.on_ack(ack(CHANGE_HEADING, ACCEPTED), 0.1)
-    assert kinds(sent)[-1] == ("COMMAND_LONG", SET_MODE, 1.0, 10.0)
+    assert h.on_ack(ack(SET_MODE, ACCEPTED), 0.1) == [] and h.outcome is Outcome.MODE_RESTORED
 
 
 def test_plane_in_guided_cancel_denied_goes_to_the_fallback_mode():
@@ -71,10 +72,16 @@ def test_plane_in_guided_cancel_denied_goes_to_the_fallback_mode():
     assert h.outcome is Outcome.FALLBACK
 
 
-def test_plane_without_answer_counts_the_cancel_as_refused():
-    h = plane("auto")
+def test_plane_in_guided_without_answer_counts_the_cancel_as_refused():
+    h = plane("guided")
     h.start(0.0)
     assert h.poll(ACK_TIMEOUT_S / 2) == []
+    assert kinds(h.poll(ACK_TIMEOUT_S + 0.01)) == [("COMMAND_LONG", SET_MODE, 1.0, 12.0)]
+
+
+def test_plane_from_auto_unanswered_mode_change_is_retried():
+    h = plane("auto")
+    h.start(0.0)
     assert kinds(h.poll(ACK_TIMEOUT_S + 0.01)) == [("COMMAND_LONG", SET_MODE, 1.0, 10.0)]
 
 
@@ -133,7 +140,8 @@ def test_px4_restores_auto_mission_with_main_and_sub_mode():
 
 
 @pytest.mark.parametrize("answer", [ACCEPTED, DENIED])
-def test_every_answer_ends_or_advances_the_hand_back(answer):
-    h = plane("auto")
+def test_every_answer_to_the_cancel_ends_or_advances_the_hand_back(answer):
+    h = plane("guided")
     h.start(0.0)
-    assert h.on_ack(ack(CHANGE_HEADING, answer), 0.1)  # both lead to the mode change
+    sent = h.on_ack(ack(CHANGE_HEADING, answer), 0.1)
+    assert h.outcome is Outcome.CANCELLED if answer == ACCEPTED else kinds(sent)[-1][1] == SET_MODE
