@@ -7,7 +7,9 @@ Steps, each sent once and followed by the autopilot's COMMAND_ACK (or a timeout)
    (ArduPlane 4.5.7 answers DENIED) or unanswered, the fallback below. If the vehicle was in
    another mode before, the mode change of step 2 is sent with the cancel, without waiting for
    its answer: leaving GUIDED frees the override whatever the cancel's answer, and waiting would
-   add a round trip (or the whole timeout, when that answer is lost) to the hand-back.
+   add a round trip (or the whole timeout, when that answer is lost) to the hand-back. (Its
+   answer cannot be told from that of a course command sent just before: COMMAND_ACK names the
+   command, not the message.)
 2. The mode held before engaging is restored (MAV_CMD_DO_SET_MODE); when that is the mission
    mode (AUTO), MISSION_SET_CURRENT first names the item the vehicle was flying to, so the
    mission resumes there (ICAROUS's pattern). A vehicle that was already in GUIDED, whose
@@ -58,7 +60,6 @@ class HandBack:
     _sent_at: float = 0.0
     _target: Mode | None = None
     _attempts: int = 0
-    _cancel_sent: bool = False
     _log: list[str] = field(default_factory=list)
 
     @property
@@ -69,7 +70,6 @@ class HandBack:
         cancel = self.actuator.cancel()
         if cancel is None:
             return self._restore_mode(now_s)
-        self._cancel_sent = True
         if self._mode_to_restore() is not None:
             return [cancel, *self._restore_mode(now_s)]
         self._waiting_for, self._sent_at = MAV_CMD_GUIDED_CHANGE_HEADING, now_s
@@ -86,16 +86,14 @@ class HandBack:
         return messages
 
     def on_ack(self, ack: CommandAck, now_s: float) -> list[Any]:
-        if self.done or ack.result == 5:  # IN_PROGRESS: a final answer follows
+        if self.done or ack.command != self._waiting_for:
+            return []
+        if ack.result == 5:  # IN_PROGRESS: a final answer follows
             return []
         accepted = not ack.refused
-        if ack.command == MAV_CMD_GUIDED_CHANGE_HEADING and self._cancel_sent:
-            self._cancel_sent = False
-            self._log.append(f"cancel {'accepted' if accepted else f'refused ({ack.result})'}")
-        if ack.command != self._waiting_for:
-            return []
         self._waiting_for = None
         if ack.command == MAV_CMD_GUIDED_CHANGE_HEADING:
+            self._log.append(f"cancel {'accepted' if accepted else f'refused ({ack.result})'}")
             if accepted:
                 self._finish(Outcome.CANCELLED)
                 return []

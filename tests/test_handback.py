@@ -54,7 +54,7 @@ def test_plane_from_auto_cancels_and_restores_the_mode_at_once():
     ]
     assert h.on_ack(ack(CHANGE_HEADING, DENIED), 0.1) == [] and not h.done  # ArduPlane 4.5.7's answer
     assert h.on_ack(ack(SET_MODE, ACCEPTED), 0.2) == [] and h.outcome is Outcome.MODE_RESTORED
-    assert "cancel refused (2)" in h.detail and "auto" in h.detail
+    assert "auto" in h.detail
 
 
 def test_plane_from_auto_with_the_cancels_answer_lost_still_resumes_at_once():
