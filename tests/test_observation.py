@@ -14,6 +14,7 @@ from daa_service.core.observation import (
     RelativePositionSpec,
     RelativeStateSpec,
     TrafficPicture,
+    VolumeStateSpec,
 )
 
 
@@ -46,6 +47,21 @@ def test_relative_position_pads_by_repeating_the_farthest_present():
     np.testing.assert_allclose(obs[0], [0, 0.1, 0, 0.2, 0, 0.2])
     empty = spec.build(picture([(0, 200.0, 0, 0)], present=[False]))
     np.testing.assert_allclose(empty[0], np.ones(6))
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        RelativePositionSpec(max_intruders=2),
+        RelativeStateSpec(max_intruders=2),
+        VolumeStateSpec(horizontal_unit_m=152.4, vertical_unit_m=30.48, floor_m=10.0, ceiling_m=120.0),
+    ],
+)
+def test_a_picture_without_intruders_is_one_with_an_absent_intruder(spec):
+    """The service can ask with no intruder left (a HIGH threat outside the vertical band)."""
+    none = picture(np.zeros((0, 4)))
+    absent = picture([(500.0, 0.0, -20.0, 0.0)], present=[False])
+    np.testing.assert_array_equal(spec.build(none), spec.build(absent))
 
 
 def test_relative_state_in_heading_frame_with_presence_and_course_offset():

@@ -85,6 +85,13 @@ class TrafficPicture:
     intended_z: np.ndarray | None = None  # (N,) the ownship's intended height, m
 
     def __post_init__(self) -> None:
+        n = len(self.present)
+        if self.present.shape[1] == 0:  # no intruders: one absent one, so every spec sees K >= 1
+            object.__setattr__(self, "intruder_position", np.zeros((n, 1, 2)))
+            object.__setattr__(self, "intruder_velocity", np.zeros((n, 1, 2)))
+            object.__setattr__(self, "present", np.zeros((n, 1), dtype=bool))
+        if self.intruder_vertical is not None and self.intruder_vertical.shape[1] == 0:
+            object.__setattr__(self, "intruder_vertical", np.zeros((n, 1, 2)))
         fill_level_flight(self)
         if self.intended_z is None:
             object.__setattr__(self, "intended_z", self.own_vertical[:, 0].copy())
