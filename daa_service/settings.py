@@ -17,7 +17,7 @@ from typing import Annotated, Any, Literal, get_args, get_origin
 from pydantic import BeforeValidator, Field, ValidationError, model_validator
 from pydantic_settings import BaseSettings, InitSettingsSource, SettingsConfigDict
 
-from daa_service.core.protection import ProtectedVolume, alert_thresholds_m, resolve_protection
+from daa_service.core.protection import ProtectedVolume, alert_defaults, resolve_protection
 from daa_service.core.validation import describe_validation_error
 
 _TOML_VALUES: ContextVar[dict[str, Any] | None] = ContextVar("toml_values", default=None)
@@ -152,11 +152,17 @@ class ServiceSettings(BaseSettings):
         default=None,
         description="Intruders farther apart vertically are not threats; default from the volume.",
     )
-    high_time_s: Positive = Field(default=30.0, description="HIGH: closest approach within this time …")
+    high_time_s: Positive | None = Field(
+        default=None,
+        description="HIGH: closest approach within this time (default 30 s; 60 s with a vertical limit) …",
+    )
     high_distance_m: Positive | None = Field(
         default=None, description="… and within this distance (default 3 volume radii)."
     )
-    low_time_s: Positive = Field(default=60.0, description="LOW: closest approach within this time …")
+    low_time_s: Positive | None = Field(
+        default=None,
+        description="LOW: closest approach within this time (default 60 s) …",
+    )
     low_distance_m: Positive | None = Field(
         default=None, description="… and within this distance (default 6 volume radii)."
     )
@@ -186,10 +192,12 @@ class ServiceSettings(BaseSettings):
 
     @model_validator(mode="after")
     def _thresholds_nest(self) -> ServiceSettings:
-        high, low, vertical = alert_thresholds_m(self.volume)
-        self.high_distance_m = self.high_distance_m or high
-        self.low_distance_m = self.low_distance_m or low
-        self.vertical_threshold_m = self.vertical_threshold_m or vertical
+        defaults = alert_defaults(self.volume)
+        self.high_time_s = self.high_time_s or defaults.high_time_s
+        self.high_distance_m = self.high_distance_m or defaults.high_distance_m
+        self.low_time_s = self.low_time_s or defaults.low_time_s
+        self.low_distance_m = self.low_distance_m or defaults.low_distance_m
+        self.vertical_threshold_m = self.vertical_threshold_m or defaults.vertical_m
         if self.high_time_s > self.low_time_s or self.high_distance_m > self.low_distance_m:
             raise ValueError("HIGH thresholds must lie within the LOW ones (high_* <= low_*)")
         return self

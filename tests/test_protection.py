@@ -12,7 +12,7 @@ from daa_service.core.protection import (
     PRESETS,
     ProtectedVolume,
     ProtectionError,
-    alert_thresholds_m,
+    alert_defaults,
     resolve_protection,
     smaller_volume_problem,
 )
@@ -82,9 +82,19 @@ def test_custom_volume_from_json_and_toml(tmp_path):
 
 
 def test_alert_thresholds_derive_from_the_volume():
-    assert alert_thresholds_m(PRESETS["paper"]) == (150.0, 300.0, 300.0)  # the settings' old defaults
-    high, low, vertical = alert_thresholds_m(PRESETS["f3442"])
-    assert (high, low, vertical) == pytest.approx((3 * 609.6, 6 * 609.6, 4 * 76.2))
+    paper = alert_defaults(PRESETS["paper"])  # the paper's world: 150 m within 30 s, 300 m within 60 s
+    assert (paper.high_time_s, paper.high_distance_m, paper.low_time_s, paper.low_distance_m) == (
+        30,
+        150,
+        60,
+        300,
+    )
+    assert paper.vertical_m == 300.0
+    f3442 = alert_defaults(PRESETS["f3442"])
+    assert (f3442.high_distance_m, f3442.low_distance_m, f3442.vertical_m) == pytest.approx(
+        (3 * 609.6, 6 * 609.6, 4 * 76.2)
+    )
+    assert (f3442.high_time_s, f3442.low_time_s) == (60, 60)  # trained on conflicts up to 60 s ahead
 
 
 def _one(own, own_vertical, intruder, intruder_vertical, level_off_z=np.nan):

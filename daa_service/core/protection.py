@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -155,11 +156,27 @@ def smaller_volume_problem(trained: ProtectedVolume, asked: ProtectedVolume) -> 
     )
 
 
-def alert_thresholds_m(volume: ProtectedVolume) -> tuple[float, float, float]:
-    """Default alerting distances for a volume: HIGH horizontal, LOW horizontal and vertical.
+@dataclass(frozen=True)
+class AlertDefaults:
+    """The alerting thresholds a volume gets unless the user sets them."""
 
-    HIGH within 3 radii and LOW within 6 (the paper volume's 150 m and 300 m); traffic is
+    high_time_s: float
+    high_distance_m: float
+    low_time_s: float
+    low_distance_m: float
+    vertical_m: float
+
+
+def alert_defaults(volume: ProtectedVolume) -> AlertDefaults:
+    """HIGH within 3 radii and LOW within 6 (the paper volume's 150 m and 300 m); traffic is
     vertically relevant within 4 half-heights (300 m without a vertical limit).
+
+    The times: HIGH within 30 s and LOW within 60 s for a volume without a vertical limit (the
+    paper's world); both within 60 s, the service's look-ahead, for the volumes of manned traffic.
+    Their policies are trained on conflicts up to 60 s ahead, and at a copter's 10 m/s closure on
+    an overtaking intruder 30 s leaves 300 m in which to open 152.4 m (on ArduCopter SITL: an NMAC
+    in 3 of 3 such encounters with HIGH at 30 s, 0 of 3 at 60 s).
     """
     vertical = 300.0 if volume.vertical_m is None else 4.0 * volume.vertical_m
-    return 3.0 * volume.horizontal_m, 6.0 * volume.horizontal_m, vertical
+    high_time, low_time = (30.0, 60.0) if volume.vertical_m is None else (60.0, 60.0)
+    return AlertDefaults(high_time, 3.0 * volume.horizontal_m, low_time, 6.0 * volume.horizontal_m, vertical)
