@@ -74,7 +74,7 @@ from daa_service.core.geometry import (
     wrap_angle_rad,
 )
 from daa_service.core.observation import TrafficPicture
-from daa_service.core.protection import PAPER, ProtectedVolume, alert_thresholds_m
+from daa_service.core.protection import PAPER, ProtectedVolume, alert_defaults
 from daa_service.policy import Policy, load_policy
 from daa_service.settings import ServiceSettings
 from daa_service.tracks import Projection
@@ -647,7 +647,6 @@ class ServiceController:
     def __init__(self, policy: Policy, label: str = "service") -> None:
         self.policy = PolicyController(policy, label)
         defaults = ServiceSettings.model_fields
-        self.high_time_s = defaults["high_time_s"].default
         self.horizon_s = defaults["horizon_s"].default
         self.hold_s = defaults["hold_s"].default
 
@@ -657,9 +656,9 @@ class ServiceController:
 
     def reset(self, sim: EncounterSimulator) -> None:
         self.policy.reset(sim)
-        high_m, _, vertical_m = alert_thresholds_m(sim.protection)
-        self.detector = CpaDetector(self.horizon_s, vertical_m)
-        self.high = Threshold(self.high_time_s, high_m)
+        alerting = alert_defaults(sim.protection)
+        self.detector = CpaDetector(self.horizon_s, alerting.vertical_m)
+        self.high = Threshold(alerting.high_time_s, alerting.high_distance_m)
         n, k = sim.present.shape
         self.level = np.zeros((n, k), dtype=np.int64)  # held threat level of each intruder
         self.since = np.zeros((n, k))  # when it last changed

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from daa_service.alerting import Alerter, CpaDetector, ThreatLevel, Threshold
-from daa_service.core.protection import NMAC, alert_thresholds_m
+from daa_service.core.protection import NMAC, alert_defaults
 from daa_service.engagement import Engagement
 from daa_service.guidance import course_is_clear
 from daa_service.policy import load_policy
@@ -42,11 +42,11 @@ class _Recorder(ServiceController):
 def _service_reference(steps, row: int, volume) -> tuple[list[bool], list[bool]]:
     """The service's own Alerter and Engagement on one encounter's pictures: engaged, and deciding."""
     s = ServiceSettings.model_fields
-    high_m, low_m, vertical_m = alert_thresholds_m(volume)
+    alerting = alert_defaults(volume)
     alerter = Alerter(
-        CpaDetector(s["horizon_s"].default, vertical_m),
-        low=Threshold(s["low_time_s"].default, low_m),
-        high=Threshold(s["high_time_s"].default, high_m),
+        CpaDetector(s["horizon_s"].default, alerting.vertical_m),
+        low=Threshold(alerting.low_time_s, alerting.low_distance_m),
+        high=Threshold(alerting.high_time_s, alerting.high_distance_m),
         hold_s=s["hold_s"].default,
     )
     engagement = Engagement(s["hold_s"].default)
@@ -68,7 +68,7 @@ def _service_reference(steps, row: int, volume) -> tuple[list[bool], list[bool]]
         speed = float(np.hypot(*own_v))
         resume_clear = course_is_clear(
             float(picture.intended_course_rad[row]), speed, projection.position[close],
-            projection.velocity[close], s["horizon_s"].default, high_m,
+            projection.velocity[close], s["horizon_s"].default, alerting.high_distance_m,
         )  # fmt: skip
         engagement.update(now, alerts.worst, lambda clear=resume_clear: clear)
         engaged.append(engagement.engaged)
