@@ -12,7 +12,7 @@ them: each mode's fixed cost (whole-command seconds minus the work at the steady
 crossover, the run size from which ``--workers 2`` is 1.8× faster than one process.
 
 **Alerting** (``--alerting N``): the service's HIGH threshold (time to the closest approach, and
-its distance in volume radii; the service's default 30 s, 3 R first) against the risk ratio and
+its distance in volume radii; the service's default first) against the risk ratio and
 the alert rate it gives, on N ``fwse`` encounters with the ``nmac`` volume and its shipped policy,
 beside AP_Avoidance: which alerts change an outcome.
 
@@ -47,7 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import numpy as np
 
 from bench._machine import machine_info
-from daa_service.core.protection import NMAC, PRESETS
+from daa_service.core.protection import NMAC, PRESETS, alert_defaults
 from scripts import bench_docs
 from sim.controllers import ServiceController
 from sim.encounter_model.distributed import RayUnavailable, ray_session, run_blocks_on_ray
@@ -220,39 +220,40 @@ def _interval(bounds) -> str:
     return "[" + ", ".join("–" if b is None else f"{b:.4g}" for b in bounds) + "]"
 
 
-ALERTING_GRID = ((30.0, 3.0), (25.0, 3.0), (20.0, 3.0), (30.0, 2.0), (25.0, 2.0), (20.0, 2.0))
-"""(HIGH time s, HIGH distance in volume radii) of the alerting study; the service's default first."""
+ALERTING_TIMES_S = (20.0, 25.0, 30.0, 45.0, 60.0)
+"""HIGH times of the alerting study, at the default HIGH distance; and the default time at 2 radii."""
 
 
 def alerting(encounters: int, block_size: int) -> dict:
     """The service's HIGH threshold against its risk ratio and alert rate (fwse, nmac, shipped policy)."""
     policy = _shipped_policy("nmac")
-    names = ["ap-avoidance", *(f"service {t:g} s, {r:g} R" for t, r in ALERTING_GRID)]
+    default = alert_defaults(NMAC)
+    radii = default.high_distance_m / NMAC.horizontal_m
+    grid = [(None, None), *((t, None) for t in ALERTING_TIMES_S), (None, 2.0 * NMAC.horizontal_m)]
+    label = {"ap-avoidance": None}
+    for time_s, distance_m in grid:
+        t, r = time_s or default.high_time_s, (distance_m or default.high_distance_m) / NMAC.horizontal_m
+        name = f"service HIGH {t:g} s, {r:g} R" + (
+            " (default)" if (time_s, distance_m) == (None, None) else ""
+        )
+        if (t, r) != (default.high_time_s, radii) or (time_s, distance_m) == (None, None):  # no repeat
+            label[name] = (time_s, distance_m)
     run = ModelRun(
-        model="fwse", encounters=encounters, seed=0, block_size=block_size, controllers=tuple(names)
+        model="fwse", encounters=encounters, seed=0, block_size=block_size, controllers=tuple(label)
     )
     loaded = load_run_policy(str(policy))
     results = []
     for block in range(run.blocks):
         encounters_b = sample_block(run, block)
-        controllers = {
-            "straight": make_run_controller("straight", None),
-            "ap-avoidance": make_run_controller("ap-avoidance", None),
-        }
-        for name, (t, r) in zip(names[1:], ALERTING_GRID, strict=True):
-            controllers[name] = ServiceController(
-                loaded, high_time_s=t, high_distance_m=r * NMAC.horizontal_m
-            )
+        controllers = {name: make_run_controller(name, None) for name in ("straight", "ap-avoidance")}
+        for name, threshold in label.items():
+            if threshold is not None:
+                controllers[name] = ServiceController(
+                    loaded, high_time_s=threshold[0], high_distance_m=threshold[1]
+                )
+        seed = np.random.SeedSequence([run.seed, block, 1])
         outcomes = {
-            name: fly(
-                c,
-                encounters_b,
-                NMAC,
-                PRESETS["f3442"],
-                NMAC,
-                run.sensor,
-                seed=np.random.SeedSequence([run.seed, block, 1]),
-            )
+            name: fly(c, encounters_b, NMAC, PRESETS["f3442"], NMAC, run.sensor, seed=seed)
             for name, c in controllers.items()
         }
         results.append(BlockResult(block, encounters_b, outcomes, dict.fromkeys(outcomes, 0.0)))

@@ -74,7 +74,7 @@ from daa_service.core.geometry import (
     wrap_angle_rad,
 )
 from daa_service.core.observation import TrafficPicture
-from daa_service.core.protection import PAPER, ProtectedVolume, alert_thresholds_m
+from daa_service.core.protection import PAPER, ProtectedVolume, alert_defaults
 from daa_service.policy import Policy, load_policy
 from daa_service.settings import ServiceSettings
 from daa_service.tracks import Projection
@@ -631,13 +631,14 @@ class ServiceController:
     """A trained policy flown as ``daa-service`` flies it: consulted only while a threat is HIGH.
 
     The service's alerting (:class:`~daa_service.alerting.CpaDetector` and the HIGH threshold of
-    :class:`~daa_service.alerting.Alerter`, distances from the protected volume, times and hold
-    from the service's defaults) and its engagement (:mod:`daa_service.engagement`), for a batch:
-    a threat level rises at once and falls after ``hold_s``; engaged at the first HIGH; while
-    engaged the policy decides whenever a threat is HIGH (on the vertically close intruders), and
-    heading and height are held otherwise; released once nothing has been HIGH for ``hold_s`` and
-    the intended course is clear of every vertically close intruder over the horizon (``resume``),
-    after which the ownship turns back to its course and height as the autopilot's mission would.
+    :class:`~daa_service.alerting.Alerter`, as ``alert_defaults`` derives it from the protected
+    volume; hold and horizon from the service's defaults) and its engagement
+    (:mod:`daa_service.engagement`), for a batch: a threat level rises at once and falls after
+    ``hold_s``; engaged at the first HIGH; while engaged the policy decides whenever a threat is
+    HIGH (on the vertically close intruders), and heading and height are held otherwise; released
+    once nothing has been HIGH for ``hold_s`` and the intended course is clear of every vertically
+    close intruder over the horizon (``resume``), after which the ownship turns back to its course
+    and height as the autopilot's mission would.
     The envelope monitor's fallback to the heading-bands resolver is not modelled. The network
     runs only on the rows that are engaged with a HIGH threat.
     """
@@ -654,7 +655,7 @@ class ServiceController:
         """``high_time_s`` and ``high_distance_m`` replace the service's HIGH threshold (to study it)."""
         self.policy = PolicyController(policy, label)
         defaults = ServiceSettings.model_fields
-        self.high_time_s = high_time_s or defaults["high_time_s"].default
+        self.high_time_s = high_time_s
         self.high_distance_m = high_distance_m
         self.horizon_s = defaults["horizon_s"].default
         self.hold_s = defaults["hold_s"].default
@@ -665,9 +666,11 @@ class ServiceController:
 
     def reset(self, sim: EncounterSimulator) -> None:
         self.policy.reset(sim)
-        high_m, _, vertical_m = alert_thresholds_m(sim.protection)
-        self.detector = CpaDetector(self.horizon_s, vertical_m)
-        self.high = Threshold(self.high_time_s, self.high_distance_m or high_m)
+        alerting = alert_defaults(sim.protection)
+        self.detector = CpaDetector(self.horizon_s, alerting.vertical_m)
+        self.high = Threshold(
+            self.high_time_s or alerting.high_time_s, self.high_distance_m or alerting.high_distance_m
+        )
         n, k = sim.present.shape
         self.level = np.zeros((n, k), dtype=np.int64)  # held threat level of each intruder
         self.since = np.zeros((n, k))  # when it last changed
