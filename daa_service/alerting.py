@@ -33,6 +33,7 @@ class Detection:
 
     time_s: np.ndarray  # (K,) time to closest approach, 0 when the range is opening
     distance_m: np.ndarray  # (K,) horizontal miss distance
+    range_m: np.ndarray  # (K,) horizontal range now
     vertical_m: np.ndarray  # (K,) |altitude difference| at closest approach; NaN unknown
     vertically_close: np.ndarray  # (K,) bool; unknown altitude counts as close
 
@@ -50,12 +51,14 @@ class CpaDetector:
         vertical_cpa = vertical_now + projection.vertical_rate_delta_mps * t
         closest = np.minimum(np.abs(vertical_now), np.abs(vertical_cpa))
         close = ~(closest > self.vertical_threshold_m)  # NaN (unknown) counts as close
-        return Detection(t, d, np.abs(vertical_cpa), close)
+        return Detection(
+            t, d, np.hypot(*np.moveaxis(projection.position, -1, 0)), np.abs(vertical_cpa), close
+        )
 
 
 @dataclass(frozen=True)
 class Threshold:
-    """A level is reached when the closest approach is within both limits."""
+    """The limits of a level (see :func:`levels_reached`)."""
 
     time_s: float
     distance_m: float
@@ -81,10 +84,16 @@ class Alerts:
 
 
 def levels_reached(thresholds: Iterable[tuple[ThreatLevel, Threshold]], detection: Detection) -> np.ndarray:
-    """The highest level whose threshold each detection (any shape) is within, vertically close only."""
+    """The highest level whose threshold each detection (any shape) is within, vertically close only.
+
+    Within a threshold: the closest approach within its distance, and either within its time or
+    the intruder already within its distance (a slow overtaking intruder comes close long before
+    the time limit; DO-365's modified tau has the same distance modifier).
+    """
     levels = np.full(np.shape(detection.time_s), int(ThreatLevel.NONE))
     for level, limit in thresholds:
-        hit = (detection.time_s <= limit.time_s) & (detection.distance_m <= limit.distance_m)
+        soon = (detection.time_s <= limit.time_s) | (detection.range_m <= limit.distance_m)
+        hit = soon & (detection.distance_m <= limit.distance_m)
         levels = np.where(hit & detection.vertically_close, int(level), levels)
     return levels
 

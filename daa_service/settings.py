@@ -154,7 +154,7 @@ class ServiceSettings(BaseSettings):
     )
     high_time_s: Positive | None = Field(
         default=None,
-        description="HIGH: closest approach within this time (default 30 s; 60 s with a vertical limit) …",
+        description="HIGH: closest approach within this time (default 30 s) …",
     )
     high_distance_m: Positive | None = Field(
         default=None, description="… and within this distance (default 3 volume radii)."

@@ -99,3 +99,13 @@ def test_hysteresis_upgrades_at_once_downgrades_after_hold():
     gone = projection(np.zeros((0, 2)), np.zeros((0, 2)))
     assert len(a.update(5.1, gone)) == 0  # the track is gone: its state is dropped
     assert level(a, 5.2, low) is ThreatLevel.LOW
+
+
+def test_an_intruder_already_within_the_distance_is_a_threat_before_the_time_limit():
+    """Overtaking from behind at 2 m/s closure: the closest approach is beyond both time limits, but an
+    intruder already within a level's distance, whose closest approach is within it too, reaches it."""
+    a = alerter()
+    levels = a.raw_levels(
+        a.detector.detect(projection([[0.0, -140.0], [0.0, -160.0]], [[0.0, 2.0], [0.0, 2.0]]))
+    )
+    assert levels.tolist() == [2, 1]  # 140 m: within 150 m, HIGH; 160 m: within 300 m only, LOW

@@ -94,7 +94,7 @@ def test_alert_thresholds_derive_from_the_volume():
     assert (f3442.high_distance_m, f3442.low_distance_m, f3442.vertical_m) == pytest.approx(
         (3 * 609.6, 6 * 609.6, 4 * 76.2)
     )
-    assert (f3442.high_time_s, f3442.low_time_s) == (60, 60)  # trained on conflicts up to 60 s ahead
+    assert (f3442.high_time_s, f3442.low_time_s) == (30, 60)
 
 
 def _one(own, own_vertical, intruder, intruder_vertical, level_off_z=np.nan):

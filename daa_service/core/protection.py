@@ -171,12 +171,8 @@ def alert_defaults(volume: ProtectedVolume) -> AlertDefaults:
     """HIGH within 3 radii and LOW within 6 (the paper volume's 150 m and 300 m); traffic is
     vertically relevant within 4 half-heights (300 m without a vertical limit).
 
-    The times: HIGH within 30 s and LOW within 60 s for a volume without a vertical limit (the
-    paper's world); both within 60 s, the service's look-ahead, for the volumes of manned traffic.
-    Their policies are trained on conflicts up to 60 s ahead, and at a copter's 10 m/s closure on
-    an overtaking intruder 30 s leaves 300 m in which to open 152.4 m (on ArduCopter SITL: an NMAC
-    in 3 of 3 such encounters with HIGH at 30 s, 0 of 3 at 60 s).
+    Within 30 s (HIGH) and 60 s (LOW) of the closest approach, or already within the distance
+    (the alerting applies both, as DO-365's distance modifier does).
     """
     vertical = 300.0 if volume.vertical_m is None else 4.0 * volume.vertical_m
-    high_time, low_time = (30.0, 60.0) if volume.vertical_m is None else (60.0, 60.0)
-    return AlertDefaults(high_time, 3.0 * volume.horizontal_m, low_time, 6.0 * volume.horizontal_m, vertical)
+    return AlertDefaults(30.0, 3.0 * volume.horizontal_m, 60.0, 6.0 * volume.horizontal_m, vertical)
