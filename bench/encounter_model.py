@@ -17,9 +17,10 @@ the alert rate it gives, on N ``fwse`` encounters with the ``nmac`` volume and i
 beside AP_Avoidance: which alerts change an outcome.
 
 **Targets** (``--targets N``): N encounters per model (fwse, rotorcraft) and volume (nmac, f3442).
-Controllers: straight, ap-avoidance, geometric (the oracle with ``--oracle``), and, for a volume
-that has a shipped policy (``policies/general-<volume>``), ``service`` (the policy as daa-service
-flies it) and ``policy`` (the network every second); ``--models`` and ``--volumes`` choose parts.
+Controllers: straight, ap-avoidance, geometric (``--baselines``; the oracle with ``--oracle``),
+and, for a volume that has a shipped policy (``policies/general-<volume>``), ``service`` (the
+policy as daa-service flies it) and ``policy`` (the network every second; ``--policy-rows``);
+``--models`` and ``--volumes`` choose parts.
 Checks, per policy row: risk ratio (NMAC) ≤ 0.05 (the value, and the upper end of its 95 %
 interval) and ≤ half of AP_Avoidance's, loss-of-well-clear ratio ≤ half of AP_Avoidance's, alert
 rate no higher than AP_Avoidance's. One process, one thread (start it under ``nice -n 10``).
@@ -140,7 +141,7 @@ def throughput(encounters: int, block_size: int) -> dict:
         result["fixed_seconds"] = {"single_process": fixed_single, "workers_2": fixed_ray}
         denominator = 1 / single_rate - SPEEDUP_TARGET / ray_rate
         crossover = (SPEEDUP_TARGET * fixed_ray - fixed_single) / denominator if denominator > 0 else None
-        result["crossover_encounters_per_controller_for_1.8x"] = (
+        result["crossover_encounters_for_1.8x"] = (
             None if crossover is None else max(0.0, crossover) / len(THROUGHPUT_CONTROLLERS)
         )
     whole = rows[1]["speedup_vs_single"]
@@ -169,14 +170,22 @@ def _checks(row, baseline) -> dict:
     }
 
 
-def targets(encounters: int, block_size: int, models: list[str], volumes: list[str], oracle: bool) -> dict:
+def targets(
+    encounters: int,
+    block_size: int,
+    models: list[str],
+    volumes: list[str],
+    oracle: bool,
+    policy_rows: list[str],
+    baselines: list[str],
+) -> dict:
     """Every model and volume's figures and checks, by ``"<model> <volume>"``."""
     out = {}
     for model in models:
         for volume in volumes:
             policy = _shipped_policy(volume)
-            controllers = ["straight", "ap-avoidance", "geometric"] + (["oracle"] if oracle else [])
-            controllers += ["service", "policy"] if policy is not None else []
+            controllers = ["straight", *baselines] + (["oracle"] if oracle else [])
+            controllers += list(policy_rows) if policy is not None else []
             run = ModelRun(
                 model=model, encounters=encounters, seed=0, block_size=block_size,
                 controllers=tuple(controllers), policy=None if policy is None else str(policy),
@@ -197,7 +206,7 @@ def targets(encounters: int, block_size: int, models: list[str], volumes: list[s
             }
             if policy is not None:
                 entry["checks"] = {
-                    name: _checks(by_name[name], by_name["ap-avoidance"]) for name in ("service", "policy")
+                    name: _checks(by_name[name], by_name["ap-avoidance"]) for name in policy_rows
                 }
             out[f"{model} {volume}"] = entry
             print(
@@ -300,6 +309,8 @@ def main() -> None:
     parser.add_argument("--models", default="fwse,rotorcraft", help="Encounter models of the targets.")
     parser.add_argument("--volumes", default="nmac,f3442", help="Protected volumes of the targets.")
     parser.add_argument("--alerting", type=int, default=0, help="Encounters of the alerting study (0: skip).")
+    parser.add_argument("--baselines", default="ap-avoidance,geometric", help="Baselines beside straight.")
+    parser.add_argument("--policy-rows", default="service,policy", help="How the targets fly the policy.")
     parser.add_argument("--oracle", action="store_true", help="Also fly the oracle in the targets.")
     parser.add_argument("--block-size", type=int, default=1000)
     parser.add_argument("--record", action="store_true", help="Merge into bench/results.json and the docs.")
@@ -316,7 +327,11 @@ def main() -> None:
         report["alerting"] = alerting(args.alerting, args.block_size)
     if args.targets:
         models, volumes = args.models.split(","), args.volumes.split(",")
-        report["targets"] = targets(args.targets, args.block_size, models, volumes, args.oracle)
+        rows = args.policy_rows.split(",")
+        baselines = args.baselines.split(",")
+        report["targets"] = targets(
+            args.targets, args.block_size, models, volumes, args.oracle, rows, baselines
+        )
     report["load_average_at_end"] = os.getloadavg()
     if args.record:
         record(report)
