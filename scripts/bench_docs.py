@@ -48,6 +48,12 @@ HEADLINES: dict[str, list[tuple[str, str]]] = {
         ("forward pass alone allows", "network_bound_encounters_per_s"),
     ],
     "network_faults": [("restarts ending safe", "restart.safe")],
+    "general_targets": [
+        ("random collision rate, DQN", "random.dqn.collision_rate"),
+        ("imitation", "random.imitation.collision_rate"),
+        ("needed", "collision_rate_needed"),
+        ("better by the targets", "better"),
+    ],
     "geodesy": [
         ("CPU per call at 50 points, pyproj µs", "cost.50_points.pyproj_us"),
         ("flat shortcut µs", "cost.50_points.flat_us"),
