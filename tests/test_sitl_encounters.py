@@ -1,8 +1,9 @@
-"""ArduCopter and ArduPlane SITL with daa-service and its default policy: scripted intruders.
+"""ArduCopter and ArduPlane SITL with daa-service protecting the NMAC volume: scripted intruders.
 
 For each vehicle and geometry the same encounter (same seed) is flown twice on the real
 autopilot: without the service, where it must be a loss of separation (< 50 m: the encounter
-tests something), and with it, where separation must hold, every command must be accepted (but
+tests something), and with it (``--protection nmac``, the harness's default, and its shipped
+policy), where there must be neither a loss of 50 m nor an NMAC, every command must be accepted (but
 HEADING_TYPE_DEFAULT, which ArduPlane 4.5.7 denies: the hand-back then changes mode) and the
 vehicle must be handed back: AUTO again within 2 s of release (the issue's target) and the
 mission item it was flying to reached.
@@ -32,33 +33,16 @@ def test_unequipped_the_encounter_is_a_loss_of_separation(vehicle, geometry):
     assert result["min_range_m"] < LOSS_M
 
 
-PLANE_LOSSES = {("plane", "crossing"), ("plane", "climbing")}
-"""Seen on SITL: against 25–35 m/s intruders the service's plane avoidance (the envelope fallback:
-the plane's 23 m/s is outside the default policy's speeds) came within 9.8–35.5 m (docs/sitl.md)."""
-
-
-def _separation_case(vehicle, geometry):
-    if (vehicle, geometry) in PLANE_LOSSES:
-        reason = "known: the service loses 50 m on ArduPlane in this geometry (docs/sitl.md)"
-        return pytest.param(vehicle, geometry, marks=pytest.mark.xfail(reason=reason, strict=False))
-    return pytest.param(vehicle, geometry)
-
-
-@pytest.mark.parametrize(("vehicle", "geometry"), [_separation_case(v, g) for v, g in SCRIPTED])
-def test_the_service_keeps_separation(vehicle, geometry):
+@pytest.mark.parametrize(("vehicle", "geometry"), SCRIPTED)
+def test_the_service_keeps_separation_and_prevents_the_nmac(vehicle, geometry):
     result = result_of((vehicle, geometry, True))
     assert result["engaged_s"] is not None, result["service_events"]
-    assert not result["loss"], f"min range {result['min_range_m']} m"
+    closest = f"min range {result['min_range_m']} m, {result['min_horizontal_m']} m horizontally"
+    assert not result["loss"], closest
+    assert not result["nmac"], closest
 
 
-def _handback_case(vehicle, geometry):
-    if (vehicle, geometry) == ("plane", "climbing"):
-        reason = "known: after a loss here the plane once returned to AUTO 2.8 s after release (docs/sitl.md)"
-        return pytest.param(vehicle, geometry, marks=pytest.mark.xfail(reason=reason, strict=False))
-    return pytest.param(vehicle, geometry)
-
-
-@pytest.mark.parametrize(("vehicle", "geometry"), [_handback_case(v, g) for v, g in SCRIPTED])
+@pytest.mark.parametrize(("vehicle", "geometry"), SCRIPTED)
 def test_every_command_is_accepted_and_the_mission_handed_back(vehicle, geometry):
     result = result_of((vehicle, geometry, True))
     refused = {ack: n for ack, n in result["acks"].items() if not ack.endswith(":ACCEPTED")}

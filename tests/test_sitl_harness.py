@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import math
 import subprocess
 import sys
@@ -12,6 +13,7 @@ import pytest
 
 from sim.sitl import processes
 from sim.sitl.cli import main
+from sim.sitl.encounter import EncounterConfig, EncounterRun
 from sim.sitl.geometry import GEOMETRIES, MAX_MISS_M, TIME_TO_CPA_S, place
 
 
@@ -68,3 +70,25 @@ def test_missing_binaries_is_one_line_and_exit_2(tmp_path, capsys):
 def test_bad_speedup_is_refused(capsys):
     assert main(["--speedup", "0", "--json"]) == 2
     assert "speedup" in capsys.readouterr().err
+
+
+def test_a_port_taken_before_its_bind_starts_the_run_again(monkeypatch):
+    """EADDRINUSE while starting: what was started is stopped and the run starts again on new ports."""
+    attempts = []
+
+    def start_once(run):
+        attempts.append(run.tap)
+        if len(attempts) == 1:
+            raise OSError(errno.EADDRINUSE, "Address already in use")
+
+    monkeypatch.setattr(EncounterRun, "_start_once", start_once)
+    with EncounterRun(EncounterConfig(vehicle="copter", kind="head-on")) as run:
+        run.start()
+    assert len(attempts) == 2 and attempts[0] is not attempts[1]  # a fresh message log for the new start
+
+    def always_taken(run):
+        raise OSError(errno.EADDRINUSE, "Address already in use")
+
+    monkeypatch.setattr(EncounterRun, "_start_once", always_taken)
+    with EncounterRun(EncounterConfig(vehicle="copter", kind="head-on")) as run, pytest.raises(OSError):
+        run.start()

@@ -33,9 +33,9 @@ def test_sitl_simulated_traffic_reaches_the_service_and_every_command_is_accepte
 
 @pytest.mark.xfail(
     reason="known: once the copter climbs into SITL's own traffic (ten aircraft within 1 km at its "
-    "altitude, many faster than the default policy's 40 m/s), a fast one can appear HIGH only ~6 s "
-    "before the closest approach and come within 50 m (13.8 m and 17.8 m in two of three runs); "
-    "docs/sitl.md",
+    "altitude, some faster than the NMAC policy's 90 m/s envelope), a fast one can appear HIGH only "
+    "seconds before the closest approach and come within 50 m (26.6 m in a run with the NMAC volume; "
+    "13.8 m and 17.8 m in two of three with the paper volume); docs/sitl.md",
     strict=False,
 )
 def test_with_sitl_simulated_traffic_separation_holds():
@@ -57,8 +57,8 @@ def test_with_sitl_simulated_traffic_the_take_off_is_not_taken_over():
 
 
 @pytest.mark.xfail(
-    reason="known: SITL's own traffic (ten aircraft within 1 km, many faster than the default policy's "
-    "40 m/s) keeps a threat HIGH around the copter for minutes and late fast intruders come within 50 m, "
+    reason="known: SITL's own traffic (ten aircraft within 1 km, some faster than the NMAC policy's "
+    "90 m/s) keeps a threat HIGH around the copter for minutes and late fast intruders come within 50 m, "
     "so the 300 s flight does not reach the leg's waypoint (docs/sitl.md)",
     strict=False,
 )

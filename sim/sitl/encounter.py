@@ -10,7 +10,7 @@ message the service and the autopilot exchange (setpoints, mode changes, COMMAND
 stamped with the vehicle time of the latest GLOBAL_POSITION_INT the service had been given.
 With ``router="mavproxy"`` MAVProxy sits between SERIAL2 and the tap, as on a companion
 computer that shares one telemetry port. The service is started as ``python -m daa_service``
-with its defaults (the default shipped policy) plus ``service_args``.
+with its defaults plus ``service_args`` (by default the NMAC volume and its shipped policy).
 
 Measurements (vehicle time, SI): the smallest slant and horizontal range between the vehicle's
 true position (SIM_STATE) and the intruder's scripted position; a loss of separation below
@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import bisect
 import contextlib
+import errno
 import json
 import math
 import tempfile
@@ -102,8 +103,11 @@ HARNESS_PARAMS = {
 a copter may arm in AUTO and take off without raising the throttle, as a plane does."""
 SIM_ADSB_FLIGHT_S = 300.0
 """Vehicle seconds a run with SITL's own traffic may take, from take-off to the leg's waypoint."""
-DEFAULT_SERVICE_ARGS = ("--set-guided-mode",)
-"""An ArduPilot vehicle flying AUTO takes setpoints only in GUIDED: the service may switch it."""
+START_ATTEMPTS = 3
+DEFAULT_SERVICE_ARGS = ("--set-guided-mode", "--protection", "nmac")
+"""An ArduPilot vehicle flying AUTO takes setpoints only in GUIDED: the service may switch it. The
+NMAC volume, whose shipped policy's envelope holds ArduPlane's 23 m/s cruise and manned traffic
+up to 90 m/s (the paper volume's policy flies 10-20 m/s among intruders up to 40 m/s)."""
 SIM_ADSB_PARAMS = {"SIM_ADSB_COUNT": 10, "SIM_ADSB_RADIUS": 1000}
 """On top of ../shared/sitl/params/adsb.parm: more of SITL's own traffic, nearer; ``SIM_ADSB_ALT``
 (metres above mean sea level, ± SITL's random spread) is set to the vehicle's cruise altitude."""
@@ -167,13 +171,7 @@ class EncounterRun:
 
     def close(self) -> None:
         """Stop every process and thread started, newest first; remove the scratch directory."""
-        if self.relay is not None:
-            self.relay.stop()
-        if self.autopilot is not None:
-            self.autopilot.close()
-        for managed in reversed(self._started):
-            managed.stop()
-        self._started.clear()
+        self._stop_started()
         for path in self._scratch.glob("*"):
             path.unlink(missing_ok=True)
         with contextlib.suppress(OSError):
@@ -192,7 +190,32 @@ class EncounterRun:
         harness.write_text("".join(f"{name} {value}\n" for name, value in params.items()))
         return [*files, harness]
 
+    def _stop_started(self) -> None:
+        if self.relay is not None:
+            self.relay.stop()
+        if self.autopilot is not None:
+            self.autopilot.close()
+        for managed in reversed(self._started):
+            managed.stop()
+        self._started.clear()
+        self.relay = self.autopilot = self.service = self.sitl = None
+
     def start(self) -> None:
+        """Start everything. A free port can be taken by another socket before its user binds it
+        (three runs side by side start SITLs whose client sockets get kernel-chosen ports): then
+        everything is stopped and started again on new ports."""
+        for attempt in range(1, START_ATTEMPTS + 1):
+            try:
+                self._start_once()
+                return
+            except OSError as error:
+                if error.errno != errno.EADDRINUSE or attempt == START_ATTEMPTS:
+                    raise
+                self.log(f"a chosen port was taken ({error}); starting again on new ports")
+                self._stop_started()
+                self.tap = MessageLog()
+
+    def _start_once(self) -> None:
         c = self.config
         harness_port, front_port = processes.free_udp_port(), processes.free_udp_port()
         serials = {0: harness_port}
