@@ -9,12 +9,12 @@ for ``hold_s``.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
 
-from daa_service.core.geometry import closest_approach
 from daa_service.tracks import Projection
 
 
@@ -32,6 +32,7 @@ class Detection:
 
     time_s: np.ndarray  # (K,) time to closest approach, 0 when the range is opening
     distance_m: np.ndarray  # (K,) horizontal miss distance
+    range_m: np.ndarray  # (K,) horizontal range now
     vertical_m: np.ndarray  # (K,) |altitude difference| at closest approach; NaN unknown
     vertically_close: np.ndarray  # (K,) bool; unknown altitude counts as close
 
@@ -44,17 +45,19 @@ class CpaDetector:
     vertical_threshold_m: float = 300.0
 
     def detect(self, projection: Projection) -> Detection:
-        t, d = closest_approach(projection.position, projection.relative_velocity, self.horizon_s)
+        t, d = projection.closest_approach(self.horizon_s)
         vertical_now = projection.altitude_delta_m
         vertical_cpa = vertical_now + projection.vertical_rate_delta_mps * t
         closest = np.minimum(np.abs(vertical_now), np.abs(vertical_cpa))
         close = ~(closest > self.vertical_threshold_m)  # NaN (unknown) counts as close
-        return Detection(t, d, np.abs(vertical_cpa), close)
+        return Detection(
+            t, d, np.hypot(*np.moveaxis(projection.position, -1, 0)), np.abs(vertical_cpa), close
+        )
 
 
 @dataclass(frozen=True)
 class Threshold:
-    """A level is reached when the closest approach is within both limits."""
+    """The limits of a level (see :func:`levels_reached`)."""
 
     time_s: float
     distance_m: float
@@ -79,6 +82,21 @@ class Alerts:
         return ThreatLevel(int(self.level.max())) if len(self.keys) else ThreatLevel.NONE
 
 
+def levels_reached(thresholds: Iterable[tuple[ThreatLevel, Threshold]], detection: Detection) -> np.ndarray:
+    """The highest level whose threshold each detection (any shape) is within, vertically close only.
+
+    Within a threshold: the closest approach within its distance, and either within its time or
+    the intruder already within its distance (a slow overtaking intruder comes close long before
+    the time limit; DO-365's modified tau has the same distance modifier).
+    """
+    levels = np.full(np.shape(detection.time_s), int(ThreatLevel.NONE))
+    for level, limit in thresholds:
+        soon = (detection.time_s <= limit.time_s) | (detection.range_m <= limit.distance_m)
+        hit = soon & (detection.distance_m <= limit.distance_m)
+        levels = np.where(hit & detection.vertically_close, int(level), levels)
+    return levels
+
+
 class Alerter:
     """Threat level per track with hysteresis; ``update`` once per ownship state."""
 
@@ -97,11 +115,7 @@ class Alerter:
 
     def raw_levels(self, detection: Detection) -> np.ndarray:
         """Levels (K,) without hysteresis."""
-        levels = np.full(len(detection.time_s), int(ThreatLevel.NONE))
-        for level, limit in self.thresholds:
-            hit = (detection.time_s <= limit.time_s) & (detection.distance_m <= limit.distance_m)
-            levels = np.where(hit & detection.vertically_close, int(level), levels)
-        return levels
+        return levels_reached(self.thresholds, detection)
 
     def update(self, now_s: float, projection: Projection) -> Alerts:
         """A level rises at once; it falls once the lower level has held for ``hold_s``."""

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -155,11 +156,23 @@ def smaller_volume_problem(trained: ProtectedVolume, asked: ProtectedVolume) -> 
     )
 
 
-def alert_thresholds_m(volume: ProtectedVolume) -> tuple[float, float, float]:
-    """Default alerting distances for a volume: HIGH horizontal, LOW horizontal and vertical.
+@dataclass(frozen=True)
+class AlertDefaults:
+    """The alerting thresholds a volume gets unless the user sets them."""
 
-    HIGH within 3 radii and LOW within 6 (the paper volume's 150 m and 300 m); traffic is
+    high_time_s: float
+    high_distance_m: float
+    low_time_s: float
+    low_distance_m: float
+    vertical_m: float
+
+
+def alert_defaults(volume: ProtectedVolume) -> AlertDefaults:
+    """HIGH within 3 radii and LOW within 6 (the paper volume's 150 m and 300 m); traffic is
     vertically relevant within 4 half-heights (300 m without a vertical limit).
+
+    Within 30 s (HIGH) and 60 s (LOW) of the closest approach, or already within the distance
+    (the alerting applies both, as DO-365's distance modifier does).
     """
     vertical = 300.0 if volume.vertical_m is None else 4.0 * volume.vertical_m
-    return 3.0 * volume.horizontal_m, 6.0 * volume.horizontal_m, vertical
+    return AlertDefaults(30.0, 3.0 * volume.horizontal_m, 60.0, 6.0 * volume.horizontal_m, vertical)
