@@ -5,8 +5,9 @@ vertically separated close passes, the rest passing at 1 km and more; every one 
 ownship fix, 10 Hz instead of ADS-B's ~1 Hz: 5,000 reports/s). The service runs in process with
 a memory link and the default policy (policies/general). Reported: the largest track table and waiting room
 seen, how often the table held exactly the 50 most threatening (known from the geometry) before
-the first closest approach, decision latency (ownship fix → setpoint handled, engaged, decision
-instants: the whole handling of the fix, COLLISION reports included) and the cost of every fix,
+the first closest approach, decision latency (ownship fix → the setpoint's bytes, engaged,
+decision instants), the whole handling of those fixes (COLLISION reports, sent after the
+setpoint, included) and the cost of every fix,
 ADS-B reports decoded and put in the table per CPU second (pymavlink parsing, done by the memory
 link on injection, is not in it), memory, drops by
 reason — beside the same service with 50 intruders at 1 Hz. Usage: ``python bench/flood.py``.
@@ -29,8 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench._machine import machine_info
 from bench.fuzz import rss_kib
+from bench.service_latency import TimedLink
 from daa_service.cli import configure_logging
-from daa_service.link import MemoryLink
 from daa_service.policy import load_policy
 from daa_service.service import Service
 from daa_service.settings import ServiceSettings
@@ -56,7 +57,7 @@ def run(policy, intruders: int, reports_every: int, seconds: float, seed: int) -
         intruders=intruders, threats=min(10, intruders), apart=min(50, intruders // 5), seed=seed
     )
     clock = [0.0]
-    link = MemoryLink()
+    link = TimedLink()
     settings = ServiceSettings(setpoint_mode="velocity", log_level="error")
     service = Service(settings, policy, link, clock=lambda: clock[0])
     link.inject(flood.vehicle.heartbeat())
@@ -64,7 +65,7 @@ def run(policy, intruders: int, reports_every: int, seconds: float, seed: int) -
         service.handle(message)
     expected = flood.most_threatening(settings.max_tracks)
     first_cpa_s = 19.0  # the collision courses reach their closest approach 20-28 s in
-    decision_cpu, fix_cpu, report_cpu, reports = [], [], 0.0, 0
+    decision_cpu, decision_fix_cpu, fix_cpu, report_cpu, reports = [], [], [], 0.0, 0
     most_threatening_held, checked, max_tracks, max_waiting = 0, 0, 0, 0
     rss_start = rss_kib()
     for tick in range(int(seconds / TICK_S)):
@@ -73,12 +74,14 @@ def run(policy, intruders: int, reports_every: int, seconds: float, seed: int) -
         link.inject(flood.fix(t))
         (fix,) = link.recv(0.0)
         decisions = service.counters["decisions"]
+        link.setpoint_at = None
         begin = time.thread_time()
         service.handle(fix)
         spent = time.thread_time() - begin
         fix_cpu.append(spent)
-        if service.counters["decisions"] > decisions:
-            decision_cpu.append(spent)
+        if service.counters["decisions"] > decisions and link.setpoint_at is not None:
+            decision_cpu.append(link.setpoint_at[1] - begin)
+            decision_fix_cpu.append(spent)
         if tick % reports_every == 0:
             frames = flood.reports(t)[::-1]  # the collision courses report last
             for frame in frames:
@@ -105,6 +108,7 @@ def run(policy, intruders: int, reports_every: int, seconds: float, seed: int) -
         "max_waiting_seen": max_waiting,
         "held_the_most_threatening": f"{most_threatening_held}/{checked} fixes" if checked else None,
         "decision_latency_cpu": percentiles(decision_cpu),
+        "decision_fix_whole_cpu": percentiles(decision_fix_cpu),
         "every_fix_cpu": percentiles(fix_cpu),
         "reports_decoded_and_tracked_per_cpu_s": round(reports / report_cpu),
         "engagements": stats["counters"].get("engagements", 0),

@@ -7,7 +7,9 @@ setpoint's MAVLink bytes exist (COLLISION reports, sent after it, are not counte
 between fixes are not timed. With 1, 10 and 100 tracks every track is a threat (beyond 3, more
 than the general policy's envelope: the resolver decides, ``decided_by_resolver``); a fourth row
 has 100 tracks of which 3 are threats and the rest pass 4-8 km away (the policy decides, its
-observation built over all 100). Usage: ``python bench/service_latency.py [--decisions N]``.
+observation built over all 100). Usage: ``python bench/service_latency.py [--decisions N]
+[--policy NAME ...]`` (shipped policies only, e.g. ``--policy general``; default: all of them and
+the paper-sized untrained ones).
 """
 
 from __future__ import annotations
@@ -136,16 +138,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--decisions", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--policy", action="append", choices=SHIPPED, help="only these shipped policies")
     args = parser.parse_args()
     torch.set_num_threads(1)
     configure_logging(ServiceSettings(log_level="error"))  # logs to stderr; stdout is the JSON
     policies = {
         f"shipped policies/{name}": load_policy(POLICIES / name)
-        for name in SHIPPED
+        for name in args.policy or SHIPPED
         if (POLICIES / name / "policy.json").is_file()
     }
-    policies["paper-sized relative_state (3 slots), untrained"] = paper_sized_policy(RelativeStateSpec())
-    if not policies.keys() & {"shipped policies/head-on"}:
+    if not args.policy:
+        policies["paper-sized relative_state (3 slots), untrained"] = paper_sized_policy(RelativeStateSpec())
+    if not args.policy and not policies.keys() & {"shipped policies/head-on"}:
         policies["paper-sized relative_position, untrained"] = paper_sized_policy(RelativePositionSpec())
     results = {
         name: [measure(policy, n, args.decisions, args.seed) for n in (1, 10, 100)]

@@ -47,9 +47,10 @@ class CpaDetector:
         t, d = projection.closest_approach(self.horizon_s)
         vertical_now = projection.altitude_delta_m
         vertical_cpa = vertical_now + projection.vertical_rate_delta_mps * t
-        closest = np.minimum(np.abs(vertical_now), np.abs(vertical_cpa))
+        at_cpa = np.abs(vertical_cpa)
+        closest = np.minimum(np.abs(vertical_now), at_cpa)
         close = ~(closest > self.vertical_threshold_m)  # NaN (unknown) counts as close
-        return Detection(t, d, np.abs(vertical_cpa), close)
+        return Detection(t, d, at_cpa, close)
 
 
 @dataclass(frozen=True)

@@ -119,9 +119,9 @@ class EnvelopeMonitor:
         if len(intruder_speeds_mps) > envelope.max_intruders:
             return FallbackReason.INTRUDERS
         low, high = envelope.intruder_speed_mps
-        if np.any(intruder_speeds_mps < low * (1 - SPEED_MARGIN)) or np.any(
+        if (intruder_speeds_mps < low * (1 - SPEED_MARGIN)).any() or (
             intruder_speeds_mps > high * (1 + SPEED_MARGIN)
-        ):
+        ).any():
             return FallbackReason.INTRUDER_SPEED
         return None
 
@@ -132,11 +132,11 @@ class EnvelopeMonitor:
             return False
         own = speed_mps * heading_to_unit(heading_rad)
         time, miss = closest_approach(relative_position, intruder_velocity - own, self.resolver.horizon_s)
-        return bool(np.any((miss <= self.resolver.protected_radius_m) & (time <= self.late_s)))
+        return bool(((miss <= self.resolver.protected_radius_m) & (time <= self.late_s)).any())
 
     def unsafe(self, bands: Bands) -> bool:
         """Given a late heading: is there another that keeps clear (then the policy's choice is unsafe)?"""
-        return bool(np.any(bands.separation_m > self.resolver.protected_radius_m))
+        return bool((bands.separation_m > self.resolver.protected_radius_m).any())
 
 
 def _within(value: float, bounds: tuple[float, float]) -> bool:

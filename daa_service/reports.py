@@ -7,7 +7,6 @@ import math
 from pathlib import Path
 from typing import IO, Any
 
-import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from daa_service.actuation import Setpoint
@@ -41,9 +40,13 @@ class CollisionReporter:
 
     def due(self, now_s: float, alerts: Alerts) -> list[Any]:
         """The reports to send now; tracks that are gone are forgotten."""
-        index = {key: i for i, key in enumerate(alerts.keys)}
-        for i in np.flatnonzero(alerts.level > ThreatLevel.NONE):
-            self._last_threat[alerts.keys[i]] = now_s
+        keys = alerts.keys
+        for i in (alerts.level > ThreatLevel.NONE).nonzero()[0].tolist():
+            self._last_threat[keys[i]] = now_s
+        if not self._last_threat:
+            self._last_sent.clear()
+            return []
+        index = {key: i for i, key in enumerate(keys)}
         self._last_threat = {
             key: at for key, at in self._last_threat.items() if key in index and now_s - at <= self.linger_s
         }

@@ -291,8 +291,7 @@ class TrackTable:
             projection = _project(list(self._keys), self._rows[: len(self._keys)], ownship, self.horizon_s)
             return self._screen(projection, ownship)
         keys = [*self._keys, *newcomers]
-        new_rows = [_new_row(r) for r in newcomers.values()]
-        rows = np.concatenate([self._rows[: len(self._keys)], new_rows])
+        rows = np.concatenate([self._rows[: len(self._keys)], _new_rows(list(newcomers.values()))])
         projection = _project(keys, rows, ownship, self.horizon_s)
         scores = self._threat_scores(projection, now - rows[:, _JUMP_AT] < self.trust.distrust_s)
         keep = np.sort(np.argsort(scores, kind="stable")[: self.max_tracks])
@@ -308,10 +307,11 @@ class TrackTable:
         """Flag tracks whose newest report is not where the previous one's velocity puts it."""
         self.newly_flagged = []
         rows = self._rows[: len(self._keys)]
-        index = np.flatnonzero(rows[:, _UNCHECKED])
+        index = rows[:, _UNCHECKED].nonzero()[0]
         if not index.size:
             return
-        new, old = rows[index, : len(_FIELDS)], rows[index][:, _CHECKED]
+        checked = rows[index]
+        new, old = checked[:, : len(_FIELDS)], checked[:, _CHECKED]
         rows[index, _UNCHECKED] = 0.0
         interval = new[:, 0] - old[:, 0]
         east, north = nearby_offset(old[:, 1], old[:, 2], new[:, 1], new[:, 2])
@@ -375,10 +375,19 @@ def _row(r: TrafficReport) -> tuple[float, ...]:
     return (r.time_s, r.lat_deg, r.lon_deg, alt, r.v_east_mps, r.v_north_mps, r.v_up_mps)
 
 
-def _new_row(r: TrafficReport) -> tuple[float, ...]:
+def _new_row(r: TrafficReport) -> np.ndarray:
     """The row of a new track: its first report is where plausibility checks start; never jumped."""
-    row = _row(r)
-    return (*row, *(row[i] for i in _CHECKED_FROM), 0.0, -np.inf)
+    return _new_rows([r])[0]
+
+
+def _new_rows(reports: list[TrafficReport]) -> np.ndarray:
+    """:func:`_new_row` of each report, (len(reports), _WIDTH)."""
+    rows = np.empty((len(reports), _WIDTH))
+    rows[:, : len(_FIELDS)] = [_row(r) for r in reports]
+    rows[:, _CHECKED] = rows[:, _CHECKED_FROM]
+    rows[:, _UNCHECKED] = 0.0
+    rows[:, _JUMP_AT] = -np.inf
+    return rows
 
 
 def _rough_score(

@@ -16,7 +16,10 @@ except ImportError:  # numpy 1.x
 def heading_to_unit(heading_rad: np.ndarray | float) -> np.ndarray:
     """Unit vector (east, north) of a heading measured clockwise from north."""
     heading_rad = np.asarray(heading_rad, dtype=np.float64)
-    return np.stack([np.sin(heading_rad), np.cos(heading_rad)], axis=-1)
+    unit = np.empty((*heading_rad.shape, 2))
+    np.sin(heading_rad, out=unit[..., 0])
+    np.cos(heading_rad, out=unit[..., 1])
+    return unit
 
 
 def velocity_heading_rad(velocity: np.ndarray) -> np.ndarray:
