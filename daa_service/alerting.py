@@ -48,11 +48,11 @@ class CpaDetector:
         t, d = projection.closest_approach(self.horizon_s)
         vertical_now = projection.altitude_delta_m
         vertical_cpa = vertical_now + projection.vertical_rate_delta_mps * t
-        closest = np.minimum(np.abs(vertical_now), np.abs(vertical_cpa))
+        at_cpa = np.abs(vertical_cpa)
+        closest = np.minimum(np.abs(vertical_now), at_cpa)
         close = ~(closest > self.vertical_threshold_m)  # NaN (unknown) counts as close
-        return Detection(
-            t, d, np.hypot(*np.moveaxis(projection.position, -1, 0)), np.abs(vertical_cpa), close
-        )
+        position = projection.position
+        return Detection(t, d, np.hypot(position[..., 0], position[..., 1]), at_cpa, close)
 
 
 @dataclass(frozen=True)
