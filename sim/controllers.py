@@ -280,6 +280,40 @@ class _Flight:
         return tail_values(PlanState(**flat.a), climb_mps, self.dt_s, self.volume).reshape(shape)
 
 
+def _flight_of(situation: Situation) -> _Flight:
+    return _Flight.of(
+        situation.picture, situation.level_off_z, situation.dt_s, situation.protection,
+        situation.actions.altitude_limits_m,
+    )  # fmt: skip
+
+
+def _tail_climb(actions: ActionSet) -> float:
+    """The vertical speed of straight flight (NaN without vertical actions: keep the current one)."""
+    return float(actions.climbs_mps[actions.no_turn_index])
+
+
+def _hold_plans(situation: Situation, flight: _Flight, horizon_s: float) -> tuple[list, np.ndarray]:
+    """The plans "hold one action for m steps, then fly straight" and their minimum separations (N, plans)."""
+    candidates, holds = hold_candidates(situation.actions, situation.dt_s, horizon_s)
+    value = hold_values(
+        PlanState(**flight.a), situation.actions, holds, _tail_climb(situation.actions), situation.dt_s,
+        situation.protection,
+    )  # fmt: skip
+    return candidates, value
+
+
+def straight_separation(situation: Situation) -> np.ndarray:
+    """Nearest normalised separation (N,) over the future if every ownship of ``situation`` now flew
+    straight and level (at its current vertical speed without vertical actions)."""
+    return _flight_of(situation).straight_tail(_tail_climb(situation.actions))
+
+
+def best_hold_separation(situation: Situation, horizon_s: float = 60.0) -> np.ndarray:
+    """Largest minimum normalised separation (N,) over the future of the plans "hold one action for
+    m steps, then fly straight" (the teacher's plans, :func:`hold_candidates`)."""
+    return _hold_plans(situation, _flight_of(situation), horizon_s)[1].max(axis=1)
+
+
 class OracleController:
     """Plans with perfect knowledge of the intruders' futures (see the module docstring)."""
 
@@ -544,12 +578,9 @@ class TeacherOracle(ReplanningOracle):
 
     def _decide(self, situation: Situation) -> np.ndarray:
         picture, actions, dt_s = situation.picture, situation.actions, situation.dt_s
-        protection, level_off_z = situation.protection, situation.level_off_z
         n = len(picture.own_position)
-        flight = _Flight.of(picture, level_off_z, dt_s, protection, actions.altitude_limits_m)
-        tail_climb = float(actions.climbs_mps[actions.no_turn_index])
-        candidates, holds = hold_candidates(actions, dt_s, self.horizon_s)
-        value = hold_values(PlanState(**flight.a), actions, holds, tail_climb, dt_s, protection)
+        flight = _flight_of(situation)
+        candidates, value = _hold_plans(situation, flight, self.horizon_s)
         pick = pick_hold(value, candidates, self.clearance)
         action = np.array([candidates[c][1] for c in range(len(candidates))])[pick]
         straight = np.nonzero((pick == 0) & (value[np.arange(n), 0] >= self.clearance))[0]
@@ -561,7 +592,9 @@ class TeacherOracle(ReplanningOracle):
                 intended_z=picture.intended_z[straight],
             )
             steps = _return_steps(actions, dt_s, self.horizon_s, np.abs(rows.a["own_z"] - state.intended_z))
-            back, first = return_values(state, actions, steps, tail_climb, dt_s, protection)
+            back, first = return_values(
+                state, actions, steps, _tail_climb(actions), dt_s, situation.protection
+            )
             action[straight] = np.where(back >= self.clearance, first, action[straight])
         return action
 

@@ -66,6 +66,24 @@ def test_labels_do_not_depend_on_how_the_encounters_are_split():
     assert not whole.outcomes.collision.any() and whole.outcomes.resolved.all()  # the teacher flew them
 
 
+def test_conflict_weight_falls_on_the_states_where_straight_flight_loses_the_clearance():
+    # Head-on: flying straight collides, so the first states are conflicts; once the teacher has
+    # turned away and the intruder has passed, straight flight keeps 80 m and the weight is 1.
+    encounters = sample_encounters(HEAD_ON, 4, seed=2)
+    imitation = ImitationConfig(conflict_weight=5.0)
+    job = _Job(HEAD_ON, ActionSet(), RewardConfig(), SPEC, imitation, encounters, None, None)
+    flights = fly_and_label(job)
+    assert set(np.unique(flights.weights).tolist()) == {1.0, 5.0}
+    assert flights.weights.shape == flights.labels.shape
+    first_states = flights.weights[: len(encounters)]  # every encounter's first step, all live
+    assert (first_states == 5.0).all()
+    unweighted = fly_and_label(
+        _Job(HEAD_ON, ActionSet(), RewardConfig(), SPEC, ImitationConfig(), encounters, None, None)
+    )
+    assert (unweighted.weights == 1.0).all()
+    assert np.array_equal(unweighted.labels, flights.labels)  # the weight does not change the teacher
+
+
 def test_short_dagger_run_learns_to_avoid_head_on():
     config = build_config(
         scenario="head-on",

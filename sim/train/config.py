@@ -49,6 +49,12 @@ class ImitationConfig(BaseModel):
         default=30.0, ge=0, description="Seconds flown (and labelled) after each encounter is resolved."
     )
     workers: int = Field(default=1, ge=1, description="Processes that fly and label the encounters.")
+    conflict_weight: float = Field(
+        default=1.0,
+        gt=0,
+        description="Loss weight of the states where straight flight would not keep the clearance "
+        "(the teacher must manoeuvre); every other state weighs 1.",
+    )
 
 
 class TrainConfig(BaseModel):

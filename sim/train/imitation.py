@@ -14,7 +14,10 @@ intended course, and replans from whatever state it is shown. Each episode:
    mistakes lead to, not only in the teacher's);
 3. train the network afresh on the whole data set: ``epochs`` passes of cross-entropy between its
    outputs (the action scores the policy flies greedily) and the teacher's action, Adam at
-   ``learning_rate`` with a cosine decay, minibatches of ``batch_size``.
+   ``learning_rate`` with a cosine decay, minibatches of ``batch_size``. With ``conflict_weight``
+   the states where straight flight from now would not keep the teacher's clearance (where it
+   must manoeuvre, a fifth of the states of ``random-3d``, and where the learner's mistakes cost
+   separation) weigh that much more than the others.
 
 With ``checkpoint_every_episodes`` the best network of the episodes (on fixed encounters) is kept,
 as DAgger's guarantee is for the best of its iterates. The episode rewards in metrics.csv are the
@@ -39,7 +42,7 @@ from daa_service.core.actions import ActionSet
 from daa_service.core.observation import ObservationSpec
 from daa_service.core.protection import ProtectedVolume
 from daa_service.policy.network import NetworkSpec, QNetwork
-from sim.controllers import ReplanningOracle, Situation, TeacherOracle
+from sim.controllers import ReplanningOracle, Situation, TeacherOracle, straight_separation
 from sim.evaluate import Outcomes, rollout
 from sim.scenarios import Encounters, Scenario
 from sim.simulator import EncounterSimulator, RewardConfig, default_protection
@@ -53,6 +56,7 @@ class _Flights:
 
     observations: np.ndarray  # (M, size) every state visited
     labels: np.ndarray  # (M,) the teacher's action in each
+    weights: np.ndarray  # (M,) each state's loss weight
     outcomes: Outcomes  # per encounter, as daa-eval measures them (returns under the config's reward)
     tracks: np.ndarray  # (T + 1, n, 1 + K, 2)
     present: np.ndarray  # (n, K)
@@ -83,7 +87,8 @@ class _LabellingController:
         self.job = job
         volume = job.protection or default_protection(job.scenario)
         teacher = TeacherOracle if job.imitation.teacher == "oracle-teacher" else ReplanningOracle
-        self.teacher = teacher(job.imitation.clearance_m / volume.horizontal_m)
+        self.clearance = job.imitation.clearance_m / volume.horizontal_m
+        self.teacher = teacher(self.clearance)
         self.network = None
         if job.network is not None:
             self.network = QNetwork(job.network)
@@ -91,6 +96,7 @@ class _LabellingController:
             self.network.eval()
         self.observations: list[np.ndarray] = []
         self.labels: list[np.ndarray] = []
+        self.weights: list[np.ndarray] = []
 
     def reset(self, sim: EncounterSimulator) -> None:
         pass
@@ -102,6 +108,8 @@ class _LabellingController:
         label = self.teacher.actions_for(situation)
         self.observations.append(observation)
         self.labels.append(label)
+        conflict = straight_separation(situation) < self.clearance
+        self.weights.append(np.where(conflict, self.job.imitation.conflict_weight, 1.0).astype(np.float32))
         action = np.full(sim.num_encounters, sim.actions.no_turn_index, dtype=np.int64)
         if self.network is None:
             action[live] = label
@@ -129,6 +137,7 @@ def fly_and_label(job: _Job) -> _Flights:
     return _Flights(
         np.concatenate(controller.observations),
         np.concatenate(controller.labels),
+        np.concatenate(controller.weights),
         outcomes,
         np.stack(tracks),
         present[0],
@@ -139,13 +148,15 @@ def fit(
     network: QNetwork,
     observations: np.ndarray,
     labels: np.ndarray,
+    weights: np.ndarray,
     epochs: int,
     batch_size: int,
     learning_rate: float,
     generator: torch.Generator,
 ) -> tuple[float, int]:
-    """Cross-entropy of the network's scores against ``labels``; (last epoch's mean loss, updates)."""
-    x, y = torch.from_numpy(observations), torch.from_numpy(labels)
+    """Cross-entropy of the network's scores against ``labels``, each state weighted by ``weights``
+    (a minibatch's loss is its weighted mean); (last epoch's weighted mean loss, updates)."""
+    x, y, w = torch.from_numpy(observations), torch.from_numpy(labels), torch.from_numpy(weights)
     optimiser = torch.optim.Adam(network.parameters(), lr=learning_rate)
     per_epoch = math.ceil(len(x) / batch_size)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=epochs * per_epoch)
@@ -155,14 +166,15 @@ def fit(
         total = 0.0
         for first in range(0, len(x), batch_size):
             rows = order[first : first + batch_size]
-            loss = F.cross_entropy(network(x[rows]), y[rows])
+            per_state = F.cross_entropy(network(x[rows]), y[rows], reduction="none")
+            loss = (per_state * w[rows]).sum() / w[rows].sum()
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
             schedule.step()
-            total += loss.item() * len(rows)
+            total += loss.item() * float(w[rows].sum())
     network.eval()
-    return total / len(x), epochs * per_epoch
+    return total / float(w.sum()), epochs * per_epoch
 
 
 def train_by_imitation(
@@ -189,6 +201,7 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
     record = RunRecord(begun, config, (0, config.episodes - 1) if track_episodes is None else track_episodes)
     data_x: list[np.ndarray] = []
     data_y: list[np.ndarray] = []
+    data_w: list[np.ndarray] = []
     env_steps = updates = 0
     bar = tqdm(range(config.episodes), desc="daa-train (DAgger)", unit="ep", disable=not progress)
     for episode in bar:
@@ -211,12 +224,15 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
         flights = pool.map(fly_and_label, jobs) if pool is not None else [fly_and_label(job) for job in jobs]
         data_x += [f.observations for f in flights]
         data_y += [f.labels for f in flights]
+        data_w += [f.weights for f in flights]
         env_steps += sum(len(f.labels) for f in flights)
 
         torch.manual_seed(config.seed + episode)
         network = QNetwork(spec)
-        x, y = np.concatenate(data_x), np.concatenate(data_y)
-        loss, steps = fit(network, x, y, imitation.epochs, config.batch_size, config.learning_rate, generator)
+        x, y, w = np.concatenate(data_x), np.concatenate(data_y), np.concatenate(data_w)
+        loss, steps = fit(
+            network, x, y, w, imitation.epochs, config.batch_size, config.learning_rate, generator
+        )
         updates += steps
         visited = sum(len(f.labels) for f in flights)
         with torch.no_grad():
