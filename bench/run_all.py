@@ -2,8 +2,9 @@
 
 Each benchmark is a script that prints one JSON object. They run one after another (never side
 by side, so they do not disturb each other); a failing benchmark is recorded with its error and
-the others still run. Usage: ``python bench/run_all.py [NAME ...]`` (default: all); naming some
-replaces only their entries, the others' stay. Each entry records when and on which machine it
+the others still run. Usage: ``python bench/run_all.py [NAME ...] [-- ARGS]`` (default: all);
+naming some replaces only their entries, the others' stay; ARGS go to each named benchmark and
+are recorded in its entry (``arguments``). Each entry records when and on which machine it
 ran. Then
 docs/benchmarks.md is regenerated from the file (``scripts/bench_docs.py``).
 """
@@ -32,11 +33,15 @@ def benchmarks(names: list[str]) -> list[Path]:
     return found
 
 
-def run(script: Path) -> dict[str, object]:
+def run(script: Path, args: tuple[str, ...] | list[str] = ()) -> dict[str, object]:
     start = time.perf_counter()
     try:
         done = subprocess.run(
-            [sys.executable, str(script)], capture_output=True, text=True, timeout=TIMEOUT_S, check=False
+            [sys.executable, str(script), *args],
+            capture_output=True,
+            text=True,
+            timeout=TIMEOUT_S,
+            check=False,
         )
     except subprocess.TimeoutExpired:
         return {"error": f"timed out after {TIMEOUT_S} s"}
@@ -49,16 +54,20 @@ def run(script: Path) -> dict[str, object]:
         return {"error": "did not print one JSON object", "stdout": done.stdout[-2000:], "seconds": seconds}
     result.setdefault("machine", machine_info())  # entries are rerun one at a time, maybe elsewhere
     result["wall_seconds"] = seconds
+    if args:
+        result["arguments"] = list(args)
     return result
 
 
 def main() -> None:
     out = BENCH_DIR / "results.json"
-    names = sys.argv[1:]
+    names, args = sys.argv[1:], []
+    if "--" in names:
+        names, args = names[: names.index("--")], names[names.index("--") + 1 :]
     results: dict[str, object] = json.loads(out.read_text()) if names and out.exists() else {}
     for script in benchmarks(names):
         print(f"running {script.name} ...", file=sys.stderr, flush=True)
-        results[script.stem] = run(script) | {"ran": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        results[script.stem] = run(script, args) | {"ran": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     out.write_text(json.dumps(results, indent=2) + "\n")
     print(json.dumps(results, indent=2))
     print(f"wrote {out}", file=sys.stderr)

@@ -31,7 +31,10 @@ HEADLINES: dict[str, list[tuple[str, str]]] = {
     ],
     "train_speed": [("paper protocol wall clock, s", "wall_clock_s"), ("env steps/s", "env_steps_per_s")],
     "eval_speed": [("policy on 10,000 head-on encounters, s", "results.head-on.policy.seconds")],
-    "service_latency": [("p99 at 100 tracks, ms", "p99_ms_at_100_tracks")],
+    "service_latency": [
+        ("p99 at 100 tracks, ms", "p99_ms_at_100_tracks"),
+        ("service-thread CPU p99 at 100 tracks, ms", "cpu_p99_ms_at_100_tracks"),
+    ],
     "service_ingest": [
         ("highest offered rate with none lost, msgs/s", "service_max_lossless_offered_per_s"),
         ("pymavlink decoding alone, msgs/s", "pymavlink_raw_decode_per_s"),
@@ -41,7 +44,7 @@ HEADLINES: dict[str, list[tuple[str, str]]] = {
         ("frames/s", "in_process.frames_per_s"),
         ("handler errors", "in_process.handler_errors"),
     ],
-    "flood": [("decision CPU p99 under the flood, ms", "decision_p99_ms_under_flood")],
+    "flood": [("decision (fix → setpoint) CPU p99 under the flood, ms", "decision_p99_ms_under_flood")],
     "policy_throughput": [
         (
             "general-nmac encounters per CPU s as the service flies it (fwse)",
@@ -70,7 +73,7 @@ HEADLINES: dict[str, list[tuple[str, str]]] = {
 }
 """Figures shown first for each known benchmark: (label, dotted path into its JSON)."""
 
-PROSE_KEYS = ("benchmark", "what", "target", "note", "machine", "ran")
+PROSE_KEYS = ("benchmark", "what", "target", "note", "machine", "ran", "arguments")
 
 
 def render(results: dict[str, Any]) -> str:
@@ -96,8 +99,9 @@ def render(results: dict[str, Any]) -> str:
             f"{entry.get('target', '')} | {met(entry)} |"
         )
     for name in names:
-        lines += ["", f"## {name.replace('_', '-')}", "", f"`python bench/{name}.py`", ""]
         entry = results[name]
+        command = " ".join([f"python bench/{name}.py", *entry.get("arguments", [])])
+        lines += ["", f"## {name.replace('_', '-')}", "", f"`{command}`", ""]
         if "error" in entry:
             lines.append(f"Failed: {entry['error']}")
             continue
