@@ -160,8 +160,10 @@ def test_the_service_picture_is_3d_from_heights_above_home():
     assert flat.own_vertical.tolist() == [[0.0, 0.0]]  # horizontal policies see what they always saw
 
 
-def test_the_nmac_volume_flies_its_shipped_3d_policy():
-    """daa-service and daa-eval pick policies/general-nmac for --protection nmac; it reads heights."""
+@pytest.mark.parametrize("name", ["nmac", "f3442"])
+def test_each_3d_volume_flies_its_shipped_3d_policy(name):
+    """daa-service and daa-eval pick policies/general-NAME for --protection NAME; it reads heights
+    in units of that volume."""
     import json
     import subprocess
     import sys
@@ -169,19 +171,21 @@ def test_the_nmac_volume_flies_its_shipped_3d_policy():
     from daa_service.cli import shipped_policy
     from daa_service.policy import load_policy
 
-    path = shipped_policy("nmac")
-    assert path.name == "general-nmac"
+    volume = PRESETS[name]
+    path = shipped_policy(name)
+    assert path.name == f"general-{name}"
     policy = load_policy(path)
-    assert policy.metadata.protection == NMAC and policy.actions.vertical is not None
+    assert policy.metadata.protection == volume and policy.actions.vertical is not None
     assert (
         isinstance(policy.observation, VolumeStateSpec)
-        and policy.observation.vertical_unit_m == NMAC.vertical_m
+        and policy.observation.vertical_unit_m == volume.vertical_m
+        and policy.observation.horizontal_unit_m == volume.horizontal_m
     )
     run = subprocess.run(
-        [sys.executable, "-m", "sim.eval_cli", "--scenario", "random-3d", "--protection", "nmac",
+        [sys.executable, "-m", "sim.eval_cli", "--scenario", "random-3d", "--protection", name,
          "--controller", "policy", "--encounters", "20", "--json"],
         capture_output=True, text=True, timeout=300, check=True,
     )  # fmt: skip
     report = json.loads(run.stdout)
-    assert report["protection"] == "nmac" and report["encounters"] == 20
+    assert report["protection"] == name and report["encounters"] == 20
     assert report["altitude_limit_crossings"] == 0

@@ -15,7 +15,7 @@ from daa_service.policy.network import NetworkSpec, QNetwork
 from daa_service.policy.policy_file import PolicyOutputs
 
 POLICIES = Path(__file__).resolve().parents[2] / "policies"
-SHIPPED = ("general", "general-dqfd", "general-nmac", "head-on", "head-on-crossing")
+SHIPPED = ("general", "general-dqfd", "general-f3442", "general-nmac", "head-on", "head-on-crossing")
 RIGHT_TURN = 4  # +10° in the paper's action set
 
 
