@@ -368,6 +368,7 @@ class EncounterRun:
             "released_s": released,
             "reaction_s": _reaction(truth, engaged),
             "handback": self._handback(released),
+            "service_lag_s": _service_lag_s(exchange["commands"], (engaged, released)),
             "modes": ap.record.modes,
             "mission_current": ap.record.mission_current,
             "reached": ap.record.reached,
@@ -519,6 +520,19 @@ class EncounterRun:
             "resume_delay_s": None if auto is None else round(max(auto - released_s, 0.0), 2),
             "reached_leg_item_s": reached,
         }
+
+
+def _service_lag_s(commands: list, decided_s: tuple[float | None, ...]) -> float | None:
+    """How far the vehicle had flown on (vehicle s) when the service's commands for its engagement
+    and its release reached the tap: the tap stamps each with the latest fix it had passed on, the
+    service's log with the fix it decided on. Near 0 normally; seconds when the service falls
+    behind its link (a starved CPU at SITL's speedup), which makes the run's figures the machine's."""
+    lags = []
+    for t in decided_s:
+        later = [stamp for stamp, *_ in commands if t is not None and stamp >= t]
+        if later:
+            lags.append(min(later) - t)
+    return round(max(lags), 2) if lags else None
 
 
 def _reaction(truth: np.ndarray, engaged_s: float | None) -> float | None:
