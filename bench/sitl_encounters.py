@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench._machine import machine_info
 from sim.sitl import processes
-from sim.sitl.encounter import DEFAULT_SERVICE_ARGS, EncounterConfig, run_encounter
+from sim.sitl.encounter import DEFAULT_SERVICE_ARGS, EncounterConfig, run_encounter, service_lag_s
 from sim.sitl.geometry import GEOMETRIES
 from sim.sitl.parity import fly_twin, parity
 
@@ -105,7 +105,14 @@ def summarise(runs: list[dict]) -> dict:
             "loopback_minus_sitl_m": _quantiles([t["difference_m"] for t in twins]),
         },
         "wall_s_per_run": _quantiles([r["bench_wall_s"] for r in equipped]),
+        "service_lag_s": _quantiles(lags := [_lag(r) for r in equipped if _lag(r) is not None]),
+        "service_lagged_over_1s": sum(lag > 1.0 for lag in lags),
     }
+
+
+def _lag(run: dict) -> float | None:
+    """The run's service lag (recomputed from the kept commands, so older result files have it too)."""
+    return service_lag_s(run["service_commands"], (run["engaged_s"], run["released_s"]))
 
 
 def targets(summary: dict) -> dict:
@@ -130,6 +137,7 @@ COLUMNS = (
     "vehicle", "geometry", "runs", "losses < 50 m", "NMACs", "min range: min / median (m)",
     "unequipped: losses / runs", "AUTO ≤ 2 s after release", "next waypoint reached",
     "reaction: median / p95 (s)", "loopback − SITL: median / max abs (m)", "same verdict",
+    "service lagged > 1 s",
 )  # fmt: skip
 
 
@@ -149,6 +157,7 @@ def markdown(summary: dict) -> str:
                 f"{reaction.get('median')} / {reaction.get('p95')}",
                 f"{twins['loopback_minus_sitl_m'].get('median')} / {twins['abs_difference_m'].get('max')}",
                 f"{twins['same_verdict']} / {twins['twins']}",
+                c["service_lagged_over_1s"],
             ))  # fmt: skip
     return "".join("| " + " | ".join(str(v) for v in row) + " |\n" for row in rows)
 

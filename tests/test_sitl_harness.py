@@ -13,7 +13,7 @@ import pytest
 
 from sim.sitl import processes
 from sim.sitl.cli import main
-from sim.sitl.encounter import EncounterConfig, EncounterRun, _service_lag_s
+from sim.sitl.encounter import EncounterConfig, EncounterRun, service_lag_s
 from sim.sitl.geometry import GEOMETRIES, MAX_MISS_M, TIME_TO_CPA_S, place
 
 
@@ -96,5 +96,5 @@ def test_a_port_taken_before_its_bind_starts_the_run_again(monkeypatch):
 
 def test_service_lag_is_how_late_its_commands_reached_the_link():
     commands = [(0.0, "SET_MESSAGE_INTERVAL", []), (13.5, "DO_SET_MODE", []), (40.2, "DO_SET_MODE", [])]
-    assert _service_lag_s(commands, (10.0, 40.0)) == 3.5  # engaged at 10 s, its mode change stamped 13.5 s
-    assert _service_lag_s(commands, (None, None)) is None
+    assert service_lag_s(commands, (10.0, 40.0)) == 3.5  # engaged at 10 s, its mode change stamped 13.5 s
+    assert service_lag_s(commands, (None, None)) is None

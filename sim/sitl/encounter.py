@@ -368,7 +368,7 @@ class EncounterRun:
             "released_s": released,
             "reaction_s": _reaction(truth, engaged),
             "handback": self._handback(released),
-            "service_lag_s": _service_lag_s(exchange["commands"], (engaged, released)),
+            "service_lag_s": service_lag_s(exchange["commands"], (engaged, released)),
             "modes": ap.record.modes,
             "mission_current": ap.record.mission_current,
             "reached": ap.record.reached,
@@ -522,7 +522,7 @@ class EncounterRun:
         }
 
 
-def _service_lag_s(commands: list, decided_s: tuple[float | None, ...]) -> float | None:
+def service_lag_s(commands: list, decided_s: tuple[float | None, ...]) -> float | None:
     """How far the vehicle had flown on (vehicle s) when the service's commands for its engagement
     and its release reached the tap: the tap stamps each with the latest fix it had passed on, the
     service's log with the fix it decided on. Near 0 normally; seconds when the service falls
