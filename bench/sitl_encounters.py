@@ -112,7 +112,7 @@ def summarise(runs: list[dict]) -> dict:
 
 def _lag(run: dict) -> float | None:
     """The run's service lag (recomputed from the kept commands, so older result files have it too)."""
-    return service_lag_s(run["service_commands"], (run["engaged_s"], run["released_s"]))
+    return service_lag_s(run["service_commands"], run["engaged_s"], run["released_s"])
 
 
 def targets(summary: dict) -> dict:

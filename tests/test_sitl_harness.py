@@ -94,7 +94,12 @@ def test_a_port_taken_before_its_bind_starts_the_run_again(monkeypatch):
         run.start()
 
 
-def test_service_lag_is_how_late_its_commands_reached_the_link():
-    commands = [(0.0, "SET_MESSAGE_INTERVAL", []), (13.5, "DO_SET_MODE", []), (40.2, "DO_SET_MODE", [])]
-    assert service_lag_s(commands, (10.0, 40.0)) == 3.5  # engaged at 10 s, its mode change stamped 13.5 s
-    assert service_lag_s(commands, (None, None)) is None
+def test_service_lag_is_how_late_its_statustext_reached_the_link():
+    commands = [
+        (0.0, "SET_MESSAGE_INTERVAL", [33.0, 1e5]),
+        (13.5, "STATUSTEXT", list("DAA engaged: 1 threat, CPA 330m in 30s")),
+        (13.5, "DO_SET_MODE", [1.0, 15.0]),
+        (40.2, "STATUSTEXT", list("DAA released (clear): resuming 000")),
+    ]
+    assert service_lag_s(commands, 10.0, 40.0) == 3.5  # engaged at 10 s by its log, told at 13.5 s
+    assert service_lag_s(commands, None, None) is None

@@ -17,8 +17,9 @@ true position (SIM_STATE) and the intruder's scripted position; a loss of separa
 ``LOSS_M``; an NMAC (152.4 m horizontally and 30.5 m vertically at once); the service's
 engagement, release, its commands and the autopilot's answers; the reaction time from the
 engagement (the first ADS-B report that made the threat HIGH arrived just before the fix that
-engaged) to a measurable change of the true track (course by more than ``TRACK_CHANGE_DEG`` or
-ground speed by more than ``TRACK_CHANGE_MPS``); the hand-back: the mode the vehicle returns to,
+engaged) to a measurable change of the true track (course by more than ``TRACK_CHANGE_DEG``,
+ground speed by more than ``TRACK_CHANGE_MPS`` or vertical speed by more than
+``TRACK_CHANGE_VERTICAL_MPS``); the hand-back: the mode the vehicle returns to,
 the delay from release to AUTO, and whether it then reaches the mission item it was flying to.
 """
 
@@ -53,6 +54,7 @@ MAX_LISTED = 500
 HANDBACK_SLACK_S = 1.0
 """A log line's vehicle time is that of the next fix the harness heard: up to this much late."""
 TRACK_CHANGE_DEG = 5.0
+TRACK_CHANGE_VERTICAL_MPS = 1.0
 TRACK_CHANGE_MPS = 2.0
 SIM_ADSB = "sim-adsb"
 _LOG_KEYS_DROPPED = frozenset({"timestamp", "event", "level", "vehicle_time_s"})
@@ -368,7 +370,7 @@ class EncounterRun:
             "released_s": released,
             "reaction_s": _reaction(truth, engaged),
             "handback": self._handback(released),
-            "service_lag_s": service_lag_s(exchange["commands"], (engaged, released)),
+            "service_lag_s": service_lag_s(exchange["commands"], engaged, released),
             "modes": ap.record.modes,
             "mission_current": ap.record.mission_current,
             "reached": ap.record.reached,
@@ -522,16 +524,21 @@ class EncounterRun:
         }
 
 
-def service_lag_s(commands: list, decided_s: tuple[float | None, ...]) -> float | None:
-    """How far the vehicle had flown on (vehicle s) when the service's commands for its engagement
-    and its release reached the tap: the tap stamps each with the latest fix it had passed on, the
-    service's log with the fix it decided on. Near 0 normally; seconds when the service falls
-    behind its link (a starved CPU at SITL's speedup), which makes the run's figures the machine's."""
+def service_lag_s(commands: list, engaged_s: float | None, released_s: float | None) -> float | None:
+    """How far the vehicle had flown on (vehicle s) when the service's "DAA engaged" and "DAA
+    released" STATUSTEXT reached the tap: the tap stamps each message with the latest fix it had
+    passed on, the service's log the fix it decided on. Near 0 normally; seconds when the service
+    falls behind its link (a starved CPU at SITL's speedup), and then the run's figures are the
+    machine's."""
     lags = []
-    for t in decided_s:
-        later = [stamp for stamp, *_ in commands if t is not None and stamp >= t]
-        if later:
-            lags.append(min(later) - t)
+    for decided, text in ((engaged_s, "DAA engaged"), (released_s, "DAA released")):
+        stamps = [
+            stamp
+            for stamp, name, params in commands
+            if decided is not None and name == "STATUSTEXT" and "".join(params).startswith(text)
+        ]
+        if stamps:
+            lags.append(max(min(stamps) - decided, 0.0))
     return round(max(lags), 2) if lags else None
 
 
@@ -542,12 +549,13 @@ def _reaction(truth: np.ndarray, engaged_s: float | None) -> float | None:
     k0 = int(np.searchsorted(truth[:, 0], engaged_s))
     if k0 >= len(truth):
         return None
-    v0 = truth[k0, 4:6]
-    course0, speed0 = math.atan2(v0[0], v0[1]), float(np.hypot(*v0))
+    v0 = truth[k0, 4:7]
+    course0, speed0 = math.atan2(v0[0], v0[1]), float(np.hypot(v0[0], v0[1]))
     for row in truth[k0:]:
         course, speed = math.atan2(row[4], row[5]), float(np.hypot(row[4], row[5]))
         turned = abs(math.degrees(math.remainder(course - course0, 2 * math.pi))) > TRACK_CHANGE_DEG
-        if (turned and speed > 1.0) or abs(speed - speed0) > TRACK_CHANGE_MPS:
+        climbed = abs(row[6] - v0[2]) > TRACK_CHANGE_VERTICAL_MPS
+        if (turned and speed > 1.0) or abs(speed - speed0) > TRACK_CHANGE_MPS or climbed:
             return round(float(row[0] - engaged_s), 2)
     return None
 
