@@ -13,7 +13,7 @@ import pytest
 
 from sim.sitl import processes
 from sim.sitl.cli import main
-from sim.sitl.encounter import EncounterConfig, EncounterRun
+from sim.sitl.encounter import EncounterConfig, EncounterRun, service_lag_s
 from sim.sitl.geometry import GEOMETRIES, MAX_MISS_M, TIME_TO_CPA_S, place
 
 
@@ -92,3 +92,14 @@ def test_a_port_taken_before_its_bind_starts_the_run_again(monkeypatch):
     monkeypatch.setattr(EncounterRun, "_start_once", always_taken)
     with EncounterRun(EncounterConfig(vehicle="copter", kind="head-on")) as run, pytest.raises(OSError):
         run.start()
+
+
+def test_service_lag_is_how_late_its_statustext_reached_the_link():
+    commands = [
+        (0.0, "SET_MESSAGE_INTERVAL", [33.0, 1e5]),
+        (13.5, "STATUSTEXT", list("DAA engaged: 1 threat, CPA 330m in 30s")),
+        (13.5, "DO_SET_MODE", [1.0, 15.0]),
+        (40.2, "STATUSTEXT", list("DAA released (clear): resuming 000")),
+    ]
+    assert service_lag_s(commands, 10.0, 40.0) == 3.5  # engaged at 10 s by its log, told at 13.5 s
+    assert service_lag_s(commands, None, None) is None
