@@ -105,7 +105,7 @@ def summarise(runs: list[dict]) -> dict:
             "loopback_minus_sitl_m": _quantiles([t["difference_m"] for t in twins]),
         },
         "wall_s_per_run": _quantiles([r["bench_wall_s"] for r in equipped]),
-        "service_lag_s": _quantiles(lags := [_lag(r) for r in equipped if _lag(r) is not None]),
+        "service_lag_s": _quantiles(lags := [lag for r in equipped if (lag := _lag(r)) is not None]),
         "service_lagged_over_1s": sum(lag > 1.0 for lag in lags),
     }
 
