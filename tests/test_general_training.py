@@ -65,23 +65,24 @@ def test_n_step_returns_discount_and_flush_at_the_end():
     returns = NStepReturns(n=3, gamma=0.5, num_slots=2, observation_size=2)
     assert len(step(returns, [True, True], [1.0, 10.0])[2]) == 0
     assert len(step(returns, [True, True], [2.0, 20.0])[2]) == 0
-    _, _, ret, _, term = step(returns, [True, True], [4.0, 40.0])
+    _, _, ret, _, term, _ = step(returns, [True, True], [4.0, 40.0])
     assert ret.tolist() == [1.0 + 1.0 + 1.0, 10.0 + 10.0 + 10.0] and term.tolist() == [0.0, 0.0]
     # slot 0 terminates: all three pending transitions leave, with the rewards up to the end.
-    _, _, ret, _, term = step(returns, [True, True], [8.0, 80.0], ended=[0], terminal=[0])
+    _, _, ret, _, term, _ = step(returns, [True, True], [8.0, 80.0], ended=[0], terminal=[0])
     assert sorted(ret.tolist()) == [2.0 + 2.0 + 2.0, 4.0 + 4.0, 8.0, 20.0 + 20.0 + 20.0]
     assert sorted(term.tolist()) == [0.0, 1.0, 1.0, 1.0]
     assert returns.length.tolist() == [0, 2]
     # a done slot pushes nothing; a truncated one flushes without the terminal flag
-    _, _, ret, _, term = step(returns, [False, True], [0.0, 160.0], ended=[1])
+    _, _, ret, _, term, _ = step(returns, [False, True], [0.0, 160.0], ended=[1])
     assert sorted(ret.tolist()) == [40.0 + 40.0 + 40.0, 80.0 + 80.0, 160.0] and term.tolist() == [0.0] * 3
     assert returns.length.tolist() == [0, 0]
 
 
 def test_one_step_returns_are_the_transitions():
     returns = NStepReturns(n=1, gamma=0.9, num_slots=2, observation_size=2)
-    obs, _, ret, nxt, term = step(returns, [True, True], [3.0, -1.0], ended=[1], terminal=[1])
+    obs, _, ret, nxt, term, slot = step(returns, [True, True], [3.0, -1.0], ended=[1], terminal=[1])
     assert ret.tolist() == [3.0, -1.0] and term.tolist() == [0.0, 1.0] and (nxt == obs + 100).all()
+    assert slot.tolist() == [0, 1]
 
 
 def test_large_margin_loss_is_zero_only_when_the_expert_action_leads_by_the_margin():

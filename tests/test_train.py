@@ -16,7 +16,7 @@ from sim.evaluate import evaluate
 from sim.simulator import RewardConfig
 from sim.train import ConfigError, build_config, train
 from sim.train.cli import main
-from sim.train.dqn import DQNLearner, ReplayBuffer, epsilon_at, td_target, update_target
+from sim.train.dqn import Batch, DQNLearner, ReplayBuffer, epsilon_at, td_target, update_target
 from sim.train.report import as_policy, convergence_episode
 
 
@@ -49,6 +49,36 @@ def test_replay_buffer_samples_stored_transitions_whole_and_uniformly():
     assert counts.min() > 400 and counts.max() < 600
     with pytest.raises(ValueError, match="empty"):
         ReplayBuffer(3, 1, np.random.default_rng(0)).sample(1)
+
+
+def test_replay_buffer_oversamples_marked_encounters_with_importance_weights():
+    buffer = ReplayBuffer(100, 1, np.random.default_rng(2), marked_weight=9.0, importance_exponent=1.0)
+    values = np.arange(100, dtype=np.float32)
+    encounter = np.arange(100) // 10  # ten encounters of ten transitions
+    buffer.add(values[:, None], values.astype(np.int64), values, values[:, None], np.zeros(100), encounter)
+    assert buffer.sample(4).weight is None  # nothing marked: uniform, unweighted
+    buffer.mark(np.array([3]))
+    batch = buffer.sample(20000)
+    lost = (batch.reward.numpy() // 10) == 3
+    # 10 transitions weighted 9 against 90 weighted 1: half the draws, each 9 times as likely
+    assert 0.48 < lost.mean() < 0.52
+    # (N·P)^-1 over the batch's largest: 1 for the others, 1/9 for the oversampled ones
+    np.testing.assert_allclose(batch.weight.numpy()[lost], 1 / 9, rtol=1e-6)
+    np.testing.assert_allclose(batch.weight.numpy()[~lost], 1.0)
+    _fill(buffer, 0, 100)  # overwritten transitions are no longer marked
+    assert buffer.sample(8).weight is None
+
+
+def test_importance_weights_scale_the_td_loss():
+    spec = NetworkSpec(input_size=1, output_size=2, hidden_layers=(4,))
+    torch.manual_seed(0)
+    learner = DQNLearner(QNetwork(spec), learning_rate=0.0, gamma=0.9)
+    buffer = ReplayBuffer(4, 1, np.random.default_rng(0))
+    buffer.add(np.ones((4, 1), np.float32), np.zeros(4, np.int64), np.ones(4), np.ones((4, 1)), np.ones(4))
+    batch = buffer.sample(4)
+    plain = learner.update(batch)
+    halved = learner.update(Batch(**{**batch.__dict__, "weight": torch.full((4,), 0.5)}))
+    assert halved == pytest.approx(plain / 2)
 
 
 def test_epsilon_falls_linearly_in_steps_of_five_episodes_and_holds():

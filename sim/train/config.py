@@ -128,6 +128,19 @@ class TrainConfig(BaseModel):
         default="mse", description="TD loss: squared error (the paper's eq. 9) or Huber."
     )
     double_dqn: bool = Field(default=False, description="Double DQN targets (beyond the paper).")
+    collision_replay_weight: float = Field(
+        default=1.0,
+        ge=1,
+        description="Replay the transitions of an encounter that lost separation this many times as "
+        "often as the others (sim.train.dqn.ReplayBuffer; 1: uniform replay).",
+    )
+    replay_importance_exponent: float = Field(
+        default=1.0,
+        ge=0,
+        le=1,
+        description="Importance weights (N·P)^-exponent of the oversampled replay in the TD loss: 1 "
+        "undoes the oversampling's bias, 0 keeps it (collisions priced higher).",
+    )
     max_grad_norm: float | None = Field(
         default=None, gt=0, description="Clip the gradient norm to this (unset: no clipping)."
     )

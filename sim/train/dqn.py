@@ -7,7 +7,7 @@ to the simulator.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Literal
 
 import numpy as np
@@ -39,14 +39,33 @@ class Batch:
     reward: torch.Tensor  # (B,) float32
     next_observation: torch.Tensor  # (B, size) float32
     terminal: torch.Tensor  # (B,) float32, 1 where the episode ended (no bootstrap)
+    weight: torch.Tensor | None = None  # (B,) float32 importance weights of the TD loss (None: all 1)
 
 
 class ReplayBuffer:
-    """A ring buffer of the last ``capacity`` transitions, sampled uniformly with replacement."""
+    """A ring buffer of the last ``capacity`` transitions, sampled with replacement.
 
-    def __init__(self, capacity: int, observation_size: int, rng: np.random.Generator) -> None:
+    Uniformly, unless some transitions are marked (:meth:`mark`: those of an encounter that lost
+    separation) and ``marked_weight`` > 1: then a marked transition is drawn ``marked_weight`` times
+    as often as another, and each sampled transition carries the importance weight
+    ``(N·P(i))^-importance_exponent`` divided by the batch's largest (prioritised replay, Schaul et
+    al. 2016): 1 undoes the oversampling's bias in the TD loss, 0 keeps it.
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        observation_size: int,
+        rng: np.random.Generator,
+        marked_weight: float = 1.0,
+        importance_exponent: float = 1.0,
+    ) -> None:
         self.capacity = capacity
         self.rng = rng
+        self.marked_weight = marked_weight
+        self.importance_exponent = importance_exponent
+        self.encounter = np.full(capacity, -1, dtype=np.int64)
+        self.marked = np.zeros(capacity, dtype=bool)
         self.observation = np.zeros((capacity, observation_size), dtype=np.float32)
         self.next_observation = np.zeros((capacity, observation_size), dtype=np.float32)
         self.action = np.zeros(capacity, dtype=np.int64)
@@ -65,15 +84,23 @@ class ReplayBuffer:
         reward: np.ndarray,
         next_observation: np.ndarray,
         terminal: np.ndarray,
+        encounter: np.ndarray | None = None,
     ) -> None:
-        """Append a batch of transitions (first axis), overwriting the oldest when full."""
+        """Append a batch of transitions (first axis), overwriting the oldest when full.
+
+        ``encounter``: an id per transition of the encounter it was flown in (for :meth:`mark`).
+        """
         count = len(action)
+        if encounter is None:
+            encounter = np.full(count, -1, dtype=np.int64)
         if count > self.capacity:  # only the newest ``capacity`` would survive
             keep = slice(count - self.capacity, count)
             observation, action, reward = observation[keep], action[keep], reward[keep]
-            next_observation, terminal = next_observation[keep], terminal[keep]
+            next_observation, terminal, encounter = next_observation[keep], terminal[keep], encounter[keep]
             count = self.capacity
         index = (self._next + np.arange(count)) % self.capacity
+        self.encounter[index] = encounter
+        self.marked[index] = False
         self.observation[index] = observation
         self.action[index] = action
         self.reward[index] = reward
@@ -82,17 +109,38 @@ class ReplayBuffer:
         self._next = (self._next + count) % self.capacity
         self._size = min(self.capacity, self._size + count)
 
+    def mark(self, encounters: np.ndarray) -> None:
+        """Mark every stored transition of these encounter ids."""
+        stored = slice(0, self._size)
+        self.marked[stored] |= np.isin(self.encounter[stored], encounters) & (self.encounter[stored] >= 0)
+
     def sample(self, batch_size: int) -> Batch:
-        """``batch_size`` transitions drawn uniformly (with replacement) from those stored."""
+        """``batch_size`` transitions drawn (with replacement) from those stored, as the class says."""
         if self._size == 0:
             raise ValueError("cannot sample an empty replay buffer")
-        index = self.rng.integers(0, self._size, size=batch_size)
+        marked = np.flatnonzero(self.marked[: self._size]) if self.marked_weight > 1 else np.zeros(0)
+        weight = None
+        if len(marked) == 0:
+            index = self.rng.integers(0, self._size, size=batch_size)
+        else:
+            others = np.flatnonzero(~self.marked[: self._size])
+            marked_share = self.marked_weight * len(marked)
+            total = marked_share + len(others)
+            from_marked = self.rng.random(batch_size) * total < marked_share
+            pick = self.rng.random(batch_size)
+            index = marked[(pick * len(marked)).astype(np.int64)]
+            if len(others):
+                index = np.where(from_marked, index, others[(pick * len(others)).astype(np.int64)])
+            probability = np.where(from_marked, self.marked_weight, 1.0) / total
+            importance = (self._size * probability) ** -self.importance_exponent
+            weight = torch.from_numpy((importance / importance.max()).astype(np.float32))
         return Batch(
             observation=torch.from_numpy(self.observation[index]),
             action=torch.from_numpy(self.action[index]),
             reward=torch.from_numpy(self.reward[index]),
             next_observation=torch.from_numpy(self.next_observation[index]),
             terminal=torch.from_numpy(self.terminal[index]),
+            weight=weight,
         )
 
 
@@ -164,16 +212,17 @@ class DQNLearner:
                 raise ValueError("an update needs a batch or demonstrations")
             batch = demonstrations
         elif demonstrations is not None:
-            batch = Batch(
-                *(torch.cat([getattr(batch, f.name), getattr(demonstrations, f.name)]) for f in fields(Batch))
-            )
+            batch = _joined(batch, demonstrations)
         with torch.no_grad():
             next_q_target = self.target(batch.next_observation)
             next_q_online = self.online(batch.next_observation) if self.double_dqn else None
             target = td_target(batch.reward, batch.terminal, next_q_target, self.gamma, next_q_online)
         q_all = self.online(batch.observation)
         q = q_all.gather(1, batch.action[:, None]).squeeze(1)
-        loss = self.loss_fn(q, target)
+        if batch.weight is None:
+            loss = self.loss_fn(q, target)
+        else:
+            loss = (batch.weight * self.loss_fn(q, target, reduction="none")).mean()
         if demonstrations is not None:
             expert = q_all[len(batch.action) - len(demonstrations.action) :]
             loss = loss + margin_weight * large_margin_loss(expert, demonstrations.action, margin)
@@ -191,3 +240,16 @@ class DQNLearner:
     def q_values(self, observation: np.ndarray) -> np.ndarray:
         """Online Q-values (N, actions) of observations (N, size)."""
         return self.online(torch.from_numpy(observation)).numpy()
+
+
+def _joined(first: Batch, second: Batch) -> Batch:
+    """The two minibatches as one; a batch without importance weights has weights 1."""
+    if first.weight is not None or second.weight is not None:
+        first, second = (
+            b if b.weight is not None else replace(b, weight=torch.ones(len(b.action)))
+            for b in (first, second)
+        )
+        names = [f.name for f in fields(Batch)]
+    else:
+        names = [f.name for f in fields(Batch) if f.name != "weight"]
+    return Batch(**{name: torch.cat([getattr(first, name), getattr(second, name)]) for name in names})

@@ -66,9 +66,12 @@ class _Agent:
         self.epsilon = config.epsilon_start
         self.losses: list[float] = []
         self.sim_steps = 0
+        self.slots = slots
+        self.episodes_begun = 0  # encounter id of slot ``j`` this episode: (episodes_begun - 1) · slots + j
 
     def begin(self, sim: EncounterSimulator) -> None:
         """Called once the episode's encounters are loaded into ``sim``."""
+        self.episodes_begun += 1
         if self.demonstrator is not None:
             self.demonstrator.begin(sim)
 
@@ -78,11 +81,14 @@ class _Agent:
         return action if self.demonstrator is None else self.demonstrator.override(action)
 
     def _store(self, buffer, n_step, live, obs, action, reward, next_obs, result: StepResult) -> None:
+        first_id = (self.episodes_begun - 1) * self.slots
         if self.config.n_step == 1:
-            buffer.add(obs[live], action[live], reward[live], next_obs[live], result.terminated[live])
+            ids = first_id + np.flatnonzero(live)
+            buffer.add(obs[live], action[live], reward[live], next_obs[live], result.terminated[live], ids)
         else:
             ended = result.terminated | result.truncated
-            buffer.add(*n_step.push(live, obs, action, reward, next_obs, ended, result.terminated))
+            *transitions, slot = n_step.push(live, obs, action, reward, next_obs, ended, result.terminated)
+            buffer.add(*transitions, first_id + slot)
 
     def _reward(self, obs, next_obs, result: StepResult) -> np.ndarray:
         """The step's reward, plus the shaping term if configured."""
@@ -132,6 +138,9 @@ class _Agent:
             self._store(
                 self.demo_buffer, self.demo_n_step, live & shown, obs, action, reward, next_obs, result
             )
+        lost = np.flatnonzero(live & result.collision)
+        if len(lost) and config.collision_replay_weight > 1:
+            self.buffer.mark((self.episodes_begun - 1) * self.slots + lost)
         self.sim_steps += 1
         if len(self.buffer) >= config.learning_starts and self.sim_steps % config.train_frequency == 0:
             for _ in range(config.updates_per_train):
@@ -214,7 +223,13 @@ def train_dqn(
         target_update_period=config.target_update_period,
         tau=config.tau,
     )
-    buffer = ReplayBuffer(config.replay_capacity, observation.size, rng)
+    buffer = ReplayBuffer(
+        config.replay_capacity,
+        observation.size,
+        rng,
+        marked_weight=config.collision_replay_weight,
+        importance_exponent=config.replay_importance_exponent,
+    )
     agent = _Agent(config, learner, buffer, rng, observation, config.simulations_per_episode)
     sim = EncounterSimulator(
         scenario, config.simulations_per_episode, config.actions, config.reward, config.volume

@@ -34,11 +34,12 @@ class NStepReturns:
         next_observation: np.ndarray,
         ended: np.ndarray,
         terminal: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Add one step of every ``live`` slot (arrays over all slots); return the transitions that leave.
 
         ``ended``: the slot's episode ended at this step (terminated or truncated); ``terminal``:
-        it terminated (no bootstrap). Returns ``(obs, action, n-step reward, next_obs, terminal)``.
+        it terminated (no bootstrap). Returns ``(obs, action, n-step reward, next_obs, terminal,
+        slot)``.
         """
         rows = np.nonzero(live)[0]
         at = self.length[rows]
@@ -67,9 +68,10 @@ class NStepReturns:
         if not out:
             size = self.observation.shape[2]
             empty = np.zeros((0, size), dtype=np.float32)
-            return empty, np.zeros(0, np.int64), np.zeros(0, np.float32), empty, np.zeros(0, np.float32)
-        obs, act, ret, nxt, term = (np.concatenate(parts) for parts in zip(*out, strict=True))
-        return obs, act, ret, nxt, term
+            nothing = np.zeros(0, np.int64)
+            return empty, nothing, np.zeros(0, np.float32), empty, np.zeros(0, np.float32), nothing
+        obs, act, ret, nxt, term, slot = (np.concatenate(parts) for parts in zip(*out, strict=True))
+        return obs, act, ret, nxt, term, slot
 
     def _leave(self, rows: np.ndarray, first: int, next_observation: np.ndarray, terminal: np.ndarray):
         """The transition at window position ``first`` of ``rows``, its return up to the window's end."""
@@ -83,4 +85,5 @@ class NStepReturns:
             ret,
             next_observation[rows].astype(np.float32),
             terminal,
+            rows,
         )
