@@ -145,3 +145,10 @@ def param_request(target_system: int, name: str) -> Any:
     return mavlink2.MAVLink_param_request_read_message(
         target_system, AUTOPILOT_COMPONENT, name.encode("ascii"), -1
     )
+
+
+def mission_request(target_system: int, sequence: int) -> Any:
+    """MISSION_REQUEST_INT: ask for one item of the mission (the answer is MISSION_ITEM_INT)."""
+    return mavlink2.MAVLink_mission_request_int_message(
+        target_system, AUTOPILOT_COMPONENT, sequence, mavlink2.MAV_MISSION_TYPE_MISSION
+    )

@@ -4,8 +4,11 @@
   (retried until accepted, a few times);
 * the actuator: velocity, course (plane) or yaw commands, chosen from the heartbeat, with the
   plane's lateral acceleration from the setting or the autopilot's own roll limit;
-* taking control: the mode held before is remembered; with ``set_guided_mode`` the vehicle is
-  switched to GUIDED (PX4: OFFBOARD once setpoints have streamed for a second);
+* the mission: the item the autopilot flies to (MISSION_CURRENT) and, asked for with
+  MISSION_REQUEST_INT whenever it changes (retried a few times), its position: where a mission
+  resumed after avoidance leads (:attr:`Commander.resume_waypoint`);
+* taking control: the mode and mission item held before are remembered; with ``set_guided_mode``
+  the vehicle is switched to GUIDED (PX4: OFFBOARD once setpoints have streamed for a second);
 * the pilot taking over: once the vehicle has been in GUIDED during an engagement, a HEARTBEAT in
   any other mode is the pilot's (or the GCS's) choice: from then on nothing is commanded until the
   engagement ends, and the hand-back leaves the mode to the pilot (:attr:`Commander.pilot_mode`);
@@ -28,10 +31,11 @@ from daa_service.actuation import (
     SetpointMode,
     default_mode,
     message_interval,
+    mission_request,
     param_request,
 )
 from daa_service.autopilots import Autopilot, Mode, autopilot_for
-from daa_service.decode import CommandAck, Heartbeat, ParamValue
+from daa_service.decode import CommandAck, Heartbeat, MissionWaypoint, ParamValue
 from daa_service.handback import HandBack, Outcome
 from daa_service.reports import MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO, MAV_SEVERITY_WARNING
 from daa_service.settings import ServiceSettings
@@ -55,11 +59,21 @@ STREAMS_HZ = {
 STREAM_RETRY_S = 3.0
 STREAM_ATTEMPTS = 3
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+WAYPOINT_RETRY_S = 1.5
+WAYPOINT_ATTEMPTS = 3
 REFUSAL_REPORT_PERIOD_S = 5.0
 RESULT_NAMES = {
     0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED", 5: "IN_PROGRESS",
     6: "CANCELLED", 7: "COMMAND_LONG_ONLY", 8: "COMMAND_INT_ONLY", 9: "UNSUPPORTED_MAV_FRAME",
 }  # fmt: skip
+
+
+@dataclass
+class _WaypointRequest:
+    sequence: int
+    sent_at: float
+    attempts: int = 1
+    settled: bool = False
 
 
 @dataclass
@@ -90,6 +104,10 @@ class Commander:
         self.autopilot: Autopilot | None = None
         self.target_system: int = settings.autopilot_system_id or 1
         self.mission_item: int | None = None
+        self.waypoint: MissionWaypoint | None = None
+        """The autopilot's answer for the current mission item (None: not known yet)."""
+        self._waypoint_request: _WaypointRequest | None = None
+        self._waypoint_before: MissionWaypoint | None = None
         self.roll_limit_deg: float | None = None
         self.handback: HandBack | None = None
         self.last_setpoint: Setpoint | None = None
@@ -144,8 +162,34 @@ class Commander:
             self.roll_limit_deg = param.value * scale
             self.log.info("roll_limit", param=param.name, degrees=round(self.roll_limit_deg, 1))
 
-    def on_mission_item(self, sequence: int) -> None:
+    def on_mission_item(self, sequence: int, now_wall_s: float) -> None:
+        """MISSION_CURRENT: the item flown to; its position is asked for when it is a new one."""
         self.mission_item = sequence
+        known = self.waypoint is not None and self.waypoint.sequence == sequence
+        request = self._waypoint_request
+        if not known and (request is None or request.sequence != sequence):
+            self._waypoint_request = _WaypointRequest(sequence, now_wall_s)
+            self._send(mission_request(self.target_system, sequence), "mission_requests")
+
+    def on_waypoint(self, waypoint: MissionWaypoint) -> None:
+        """MISSION_ITEM_INT: kept when it is the item flown to."""
+        request = self._waypoint_request
+        if request is not None and request.sequence == waypoint.sequence:
+            request.settled = True
+        if waypoint.sequence == self.mission_item:
+            self.waypoint = waypoint
+
+    @property
+    def resume_waypoint(self) -> tuple[float, float] | None:
+        """Latitude and longitude (deg) the vehicle flies to once handed back: the waypoint of the
+        mission item held when the service took control, when the hand-back resumes the mission;
+        None when it does not, or the position is not known."""
+        waypoint, before, autopilot = self._waypoint_before, self._mode_before, self.autopilot
+        if waypoint is None or waypoint.lat_deg is None or before is None or autopilot is None:
+            return None
+        if self.pilot_mode is not None or not autopilot.is_mission(before):
+            return None
+        return waypoint.lat_deg, waypoint.lon_deg
 
     def on_ack(self, ack: CommandAck, now_wall_s: float) -> None:
         result = RESULT_NAMES.get(ack.result, str(ack.result))
@@ -213,6 +257,9 @@ class Commander:
             autopilot.mode(hb.custom_mode) if hb is not None and autopilot is not None else None
         )
         self._mission_item_before = self.mission_item
+        waypoint = self.waypoint
+        known = waypoint is not None and waypoint.sequence == self.mission_item
+        self._waypoint_before = waypoint if known else None
         self._guided_due_s = None
         self._in_control, self.pilot_mode = True, None
         self._guided_seen = hb is not None and autopilot is not None and autopilot.is_guided(hb.custom_mode)
@@ -273,11 +320,20 @@ class Commander:
         self._after_handback_step()
 
     def poll(self, now_wall_s: float) -> None:
-        """Wall-clock duties: hand-back timeouts, stream requests not yet answered."""
+        """Wall-clock duties: hand-back timeouts, stream and mission item requests not yet answered."""
         if self.handback is not None:
             for message in self.handback.poll(now_wall_s):
                 self._send(message, "handback_messages")
             self._after_handback_step()
+        request = self._waypoint_request
+        if request is not None and not request.settled and now_wall_s - request.sent_at >= WAYPOINT_RETRY_S:
+            if request.attempts >= WAYPOINT_ATTEMPTS:
+                request.settled = True
+                self.log.warning("mission_item_unanswered", sequence=request.sequence)
+            else:
+                request.attempts += 1
+                request.sent_at = now_wall_s
+                self._send(mission_request(self.target_system, request.sequence), "mission_requests")
         for request in self._streams.values():
             if request.settled or now_wall_s - request.sent_at < STREAM_RETRY_S:
                 continue
@@ -299,6 +355,7 @@ class Commander:
         self._in_control, self.pilot_mode = False, None
         self._streams.clear()
         self.heartbeat = None
+        self.mission_item = self.waypoint = self._waypoint_request = self._waypoint_before = None
 
     # ---- helpers ------------------------------------------------------------------------
 

@@ -45,6 +45,11 @@ MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_IN_PROGRESS = 5
 MAV_LANDED_STATE_ON_GROUND = 1
 MAV_LANDED_STATE_TAKEOFF = 3
+MAV_MISSION_TYPE_MISSION = 0
+NAV_COMMANDS_WITH_POSITION = frozenset({16, 17, 18, 19, 21, 31, 82})
+"""MAV_CMD_NAV_WAYPOINT, LOITER_UNLIM, LOITER_TURNS, LOITER_TIME, LAND, LOITER_TO_ALT, SPLINE_WAYPOINT."""
+GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
+"""MAV_FRAME_GLOBAL, GLOBAL_RELATIVE_ALT, their _INT forms, GLOBAL_TERRAIN_ALT and its _INT form."""
 NON_VEHICLE_TYPES = frozenset({6, 18, 26, 27})  # GCS, onboard controller, gimbal, ADS-B
 FIXED_WING_TYPES = frozenset({1, 19, 20, 21, 22, 23, 24, 25})  # fixed wing and VTOL planes
 
@@ -187,6 +192,17 @@ class MissionCurrent:
 
 
 @dataclass(frozen=True, slots=True)
+class MissionWaypoint:
+    """A mission item of the autopilot (MISSION_ITEM_INT) and where it leads; ``lat_deg`` and
+    ``lon_deg`` None: an item without a position of its own (a command, a local frame, 0/0 for
+    "here")."""
+
+    sequence: int
+    lat_deg: float | None
+    lon_deg: float | None
+
+
+@dataclass(frozen=True, slots=True)
 class ParamValue:
     name: str
     value: float
@@ -203,6 +219,7 @@ Decoded = (
     | CommandAck
     | AutopilotText
     | MissionCurrent
+    | MissionWaypoint
     | ParamValue
     | Pressure
 )
@@ -244,6 +261,7 @@ class Decoder:
             "COMMAND_ACK": self._command_ack,
             "STATUSTEXT": self._statustext,
             "MISSION_CURRENT": self._mission_current,
+            "MISSION_ITEM_INT": self._mission_item_int,
             "PARAM_VALUE": self._param_value,
             "SCALED_PRESSURE": self._scaled_pressure,
             "TIMESYNC": self._timesync,
@@ -381,6 +399,16 @@ class Decoder:
     def _mission_current(self, m: Any, _now_s: float | None) -> MissionCurrent:
         self._require_autopilot(m)
         return MissionCurrent(int(m.seq))
+
+    def _mission_item_int(self, m: Any, _now_s: float | None) -> MissionWaypoint:
+        self._require_autopilot(m)
+        ours = self.own_system is None or m.target_system in (0, self.own_system)
+        if not ours or getattr(m, "mission_type", 0) != MAV_MISSION_TYPE_MISSION:
+            raise Rejected("not_ours")  # an answer to someone else, or a fence or rally point
+        if m.command not in NAV_COMMANDS_WITH_POSITION or m.frame not in GLOBAL_FRAMES or m.x == m.y == 0:
+            return MissionWaypoint(int(m.seq), None, None)
+        lat, lon = _lat_lon(m.x, m.y)
+        return MissionWaypoint(int(m.seq), lat, lon)
 
     def _param_value(self, m: Any, _now_s: float | None) -> ParamValue:
         self._require_autopilot(m)

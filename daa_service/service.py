@@ -43,6 +43,7 @@ from daa_service.decode import (
     Heartbeat,
     LandedState,
     MissionCurrent,
+    MissionWaypoint,
     OwnshipFix,
     ParamValue,
     Pressure,
@@ -50,8 +51,9 @@ from daa_service.decode import (
     TrafficReport,
     VfrHud,
 )
-from daa_service.engagement import Engagement, EngagementEvent
-from daa_service.guidance import course_is_clear, heading_command
+from daa_service.engagement import Engagement, EngagementEvent, Phase
+from daa_service.geodesy import east_north_offset
+from daa_service.guidance import Clearance, heading_command, return_turn, turn_is_clear
 from daa_service.link import Link
 from daa_service.monitor import EnvelopeMonitor, FallbackReason, HeadingBandsResolver
 from daa_service.policy import Policy
@@ -76,6 +78,9 @@ MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
 _EPS = 1e-9
+TWO_PI = 2.0 * math.pi
+WAYPOINT_REACHED_M = 1.0
+"""Nearer its waypoint than this, the vehicle's resume course is the one held before avoidance."""
 NO_POLICY_DT_S = 1.0
 PRESSURE_STALE_S = 5.0
 """The ownship's pressure altitude is used this long (wall time) after its last SCALED_PRESSURE."""
@@ -116,7 +121,7 @@ class Service:
             high=Threshold(s.high_time_s, s.high_distance_m),
             hold_s=s.hold_s,
         )
-        self.engagement = Engagement(s.hold_s)
+        self.engagement = Engagement(s.hold_s, s.hold_limit_s)
         self.decider = Decider(policy) if policy is not None else None
         self.dt_s = policy.metadata.dt_s if policy is not None else NO_POLICY_DT_S
         envelope = policy.metadata.envelope if policy is not None else None
@@ -183,7 +188,9 @@ class Service:
         elif isinstance(value, AutopilotText):
             self._log_event({"event": "autopilot_statustext", "severity": value.severity, "text": value.text})
         elif isinstance(value, MissionCurrent):
-            self.commander.on_mission_item(value.sequence)
+            self.commander.on_mission_item(value.sequence, self.clock())
+        elif isinstance(value, MissionWaypoint):
+            self.commander.on_waypoint(value)
         elif isinstance(value, ParamValue):
             self.commander.on_param(value)
         elif isinstance(value, Pressure):
@@ -235,11 +242,16 @@ class Service:
         elif self._takeoff_told and not self._taking_off():
             self._takeoff_told = False
         level = self.alerts.worst if flying else ThreatLevel.NONE
-        event = self.engagement.update(now, level, lambda: not flying or self._resume_clear(projection))
+        event = self.engagement.update(now, level, lambda: not flying or self._resume_clear(own, projection))
         if event is EngagementEvent.ENGAGE:
             self._engage(own)
         elif event is EngagementEvent.RELEASE:
             self._release(own, "clear")
+        elif event is EngagementEvent.HOLD_LIMIT:
+            self.counters["hold_limit_releases"] += 1
+            self.log.warning("hold_limit", vehicle_time_s=now, hold_limit_s=self.settings.hold_limit_s)
+            self._status(MAV_SEVERITY_WARNING, "DAA: hold limit reached, way back not clear")
+            self._release(own, "hold limit")
         elif event is EngagementEvent.RESUME_BLOCKED:
             self.counters["release_held"] += 1
             self.log.info("release_held", vehicle_time_s=now, reason="resume course in conflict")
@@ -321,6 +333,7 @@ class Service:
         )
         self.commander.take_control(own.time_s)
         self._engaged_wall = self.clock()
+        self._intended_course = self._resume_course(own)  # the mission's way, when it is resumed
 
     def _slowest_avoidance_mps(self) -> float:
         """Velocity setpoints (a copter) are flown at least this fast: a copter engaged while hovering
@@ -333,20 +346,46 @@ class Service:
         envelope = self.monitor.envelope
         return envelope.ownship_speed_mps[0] if envelope is not None else 0.0
 
-    def _resume_clear(self, projection: Projection) -> bool:
-        """Is the intended course, at the intended speed, clear of every vertically close track?"""
+    def _resume_course(self, own: OwnshipState) -> float:
+        """The course flown once handed back: to the mission's waypoint when the hand-back resumes
+        the mission and the waypoint is known (as AUTO flies from where the vehicle is), else the
+        course held before avoidance."""
+        waypoint = self.commander.resume_waypoint
+        if waypoint is None:
+            return self._intended_course
+        east, north = east_north_offset(own.lat_deg, own.lon_deg, *waypoint)
+        if math.hypot(east, north) < WAYPOINT_REACHED_M:
+            return self._intended_course
+        return math.atan2(float(east), float(north)) % TWO_PI
+
+    def _way_back(self, own: OwnshipState, projection: Projection) -> tuple[float, Clearance]:
+        """The resume course and what a course is checked against: the intended speed, the vertically
+        close tracks, the horizon and the HIGH distance (a course clear of it raises no HIGH again)."""
         close = self.alerts.vertically_close
-        return course_is_clear(
-            self._intended_course,
+        clearance = Clearance(
             self._intended_speed,
             projection.position[close],
             projection.velocity[close],
             self.settings.horizon_s,
             self.settings.high_distance_m,
         )
+        return self._resume_course(own), clearance
+
+    def _resume_clear(self, own: OwnshipState, projection: Projection) -> bool:
+        """Are the resume course and the turn onto it clear of every vertically close track?"""
+        return turn_is_clear(own.course_rad, *self._way_back(own, projection))
+
+    def _return_heading(self, own: OwnshipState, projection: Projection) -> float:
+        """While holding: towards the resume course through clear courses (the heading held when no
+        course is clear), leading the observed course by at most ``max_heading_lead_deg``."""
+        turn = return_turn(own.course_rad, *self._way_back(own, projection))
+        if turn is None:
+            return self._commanded_heading
+        lead = math.radians(self.settings.max_heading_lead_deg)
+        return (own.course_rad + max(-lead, min(lead, turn))) % TWO_PI
 
     def _release(self, own: OwnshipState | None, reason: str) -> None:
-        """Resume the course held before avoidance (``release = resume``), then hand control back."""
+        """Command the resume course (``release = resume``), then hand control back."""
         self.engagement.reset()
         pilot = self.commander.pilot_mode
         if pilot is not None:
@@ -355,12 +394,11 @@ class Service:
             self.commander.hand_back(self.clock())
             return
         resume = self.settings.release == "resume"
+        course = self._intended_course if own is None else self._resume_course(own)
         if resume and own is not None:
-            self._send_setpoint(
-                Setpoint(self.commander.actuator.mode, self._intended_course, self._intended_speed),
-                own.time_s,
-            )
-        heading = f"resuming {math.degrees(self._intended_course):03.0f}" if resume else "override cancelled"
+            setpoint = Setpoint(self.commander.actuator.mode, course, self._intended_speed)
+            self._send_setpoint(setpoint, own.time_s)
+        heading = f"resuming {math.degrees(course):03.0f}" if resume else "override cancelled"
         self.log.info("released", reason=reason, release=self.settings.release, heading=heading)
         self._status(MAV_SEVERITY_INFO, f"DAA released ({reason}): {heading}")
         self.commander.hand_back(self.clock(), at_once=reason == "shutdown")
@@ -421,6 +459,8 @@ class Service:
             self._climb(own, decision.climb_mps if reason is None else 0.0)
             self.counters["decisions"] += 1
             self._report_fallback(reason)
+        elif self.engagement.phase is Phase.HOLDING:
+            self._commanded_heading = self._return_heading(own, projection)
         setpoint = Setpoint(
             self.commander.actuator.mode,
             self._commanded_heading,

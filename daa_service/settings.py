@@ -169,6 +169,11 @@ class ServiceSettings(BaseSettings):
     hold_s: Positive = Field(
         default=2.0, description="A threat level falls, and the service releases, only after this long."
     )
+    hold_limit_s: Positive = Field(
+        default=120.0,
+        description="Holding (no threat HIGH, the way back not clear: the service steers towards it) ends "
+        "after this long (vehicle time): the service hands back anyway and says so.",
+    )
     setpoint_period_s: Positive = Field(
         default=0.5, le=0.5, description="Repeat period of velocity setpoints (vehicle time)."
     )

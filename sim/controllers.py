@@ -672,7 +672,9 @@ class ServiceController:
     once nothing has been HIGH for ``hold_s`` and the intended course is clear of every vertically
     close intruder over the horizon (``resume``), after which the ownship turns back to its course
     and height as the autopilot's mission would.
-    The envelope monitor's fallback to the heading-bands resolver is not modelled. The network
+    The envelope monitor's fallback to the heading-bands resolver is not modelled, nor the
+    service's steering while holding (towards the resume course through clear courses), its check of
+    the turn onto the resume course and its hold limit: here the heading is held until release. The network
     runs only on the rows that are engaged with a HIGH threat.
     """
 

@@ -10,6 +10,7 @@ from daa_service.decode import (
     CommandAck,
     Decoder,
     Heartbeat,
+    MissionWaypoint,
     OwnshipFix,
     TrafficReport,
     TrafficSource,
@@ -194,3 +195,25 @@ def test_corrupt_and_unknown_frames_counted(decoder):
         assert decoder.decode(message, 1.0) is None
     assert decoder.dropped["BAD_DATA"] >= 1
     assert set(decoder.dropped) <= {"BAD_DATA", "UNKNOWN"}
+
+
+def mission_item(seq=3, command=16, frame=6, x=474_100_000, y=85_450_000, target_system=1, mission_type=0):
+    """A MISSION_ITEM_INT frame from the autopilot (system 1, component 1) to system 1."""
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    message = mav.mission_item_int_encode(
+        target_system, 196, seq, frame, command, 0, 1, 0.0, 0.0, 0.0, 0.0, x, y, 60.0, mission_type
+    )
+    return message.pack(mav)
+
+
+def test_a_mission_waypoint_is_decoded_in_degrees_and_items_without_a_position_have_none():
+    d = Decoder(own_system=1)
+    d.autopilot_system = 1
+    assert d.decode(parse(mission_item()), None) == MissionWaypoint(3, 47.41, 8.545)
+    assert d.decode(parse(mission_item(command=178)), None) == MissionWaypoint(3, None, None)  # a DO_ item
+    assert d.decode(parse(mission_item(frame=1)), None) == MissionWaypoint(3, None, None)  # local frame
+    assert d.decode(parse(mission_item(x=0, y=0)), None) == MissionWaypoint(3, None, None)  # "here"
+    assert d.decode(parse(mission_item(target_system=9)), None) is None  # an answer to someone else
+    assert d.decode(parse(mission_item(mission_type=1)), None) is None  # a fence item
+    assert d.decode(parse(mission_item(x=INT32_MAX)), None) is None
+    assert d.dropped == {"MISSION_ITEM_INT.not_ours": 2, "MISSION_ITEM_INT.position_invalid": 1}

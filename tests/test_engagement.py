@@ -42,3 +42,25 @@ def test_reset_forgets_the_engagement():
     e.update(0.0, ThreatLevel.HIGH)
     e.reset()
     assert not e.engaged and e.update(0.5, ThreatLevel.NONE) is None
+
+
+def test_holding_ends_at_the_hold_limit_with_a_release_of_its_own():
+    """Traffic that never clears the way back does not keep the vehicle off its mission for ever."""
+    e = Engagement(hold_s=1.0, hold_limit_s=30.0)
+    e.update(0.0, ThreatLevel.HIGH)
+    assert e.update(1.0, ThreatLevel.LOW, lambda: False) is None
+    assert e.update(2.0, ThreatLevel.LOW, lambda: False) is EngagementEvent.RESUME_BLOCKED
+    assert e.update(31.9, ThreatLevel.LOW, lambda: False) is None and e.phase is Phase.HOLDING
+    assert e.update(32.0, ThreatLevel.LOW, lambda: False) is EngagementEvent.HOLD_LIMIT and not e.engaged
+
+
+def test_a_high_threat_while_holding_starts_the_hold_limit_again():
+    e = Engagement(hold_s=1.0, hold_limit_s=30.0)
+    e.update(0.0, ThreatLevel.HIGH)
+    e.update(1.0, ThreatLevel.LOW, lambda: False)
+    e.update(2.0, ThreatLevel.LOW, lambda: False)  # holding from 2 s
+    e.update(20.0, ThreatLevel.HIGH)  # avoiding again
+    e.update(21.0, ThreatLevel.LOW, lambda: False)
+    assert e.update(22.0, ThreatLevel.LOW, lambda: False) is EngagementEvent.RESUME_BLOCKED  # from 22 s
+    assert e.update(40.0, ThreatLevel.LOW, lambda: False) is None and e.engaged
+    assert e.update(52.0, ThreatLevel.LOW, lambda: False) is EngagementEvent.HOLD_LIMIT

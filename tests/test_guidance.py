@@ -7,7 +7,14 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from daa_service.guidance import course_is_clear, heading_command
+from daa_service.guidance import (
+    Clearance,
+    course_is_clear,
+    heading_command,
+    return_turn,
+    turn_courses,
+    turn_is_clear,
+)
 
 LEAD = math.radians(30.0)
 
@@ -65,3 +72,41 @@ def test_resume_course_clear_only_when_every_intruder_passes_outside_the_distanc
     far = np.array([[6000.0, 0.0]])
     assert course_is_clear(math.pi / 2, 12.0, far, velocity, 60.0, 150.0)
     assert course_is_clear(0.0, 12.0, np.zeros((0, 2)), np.zeros((0, 2)), 60.0, 150.0)
+
+
+# A plane at 23 m/s flying east, handed back to a waypoint to the north-west (330°), with a faster
+# intruder (26 m/s on 79°) 200 m west and 650 m north of it: SITL's plane crossing, seeds 10 and 18.
+CHASER_COURSE = math.radians(79.0)
+CHASER = (np.array([[-200.0, 650.0]]), 26.0 * np.array([[math.sin(CHASER_COURSE), math.cos(CHASER_COURSE)]]))
+HIGH_DISTANCE_M = 457.2  # 3 NMAC radii
+
+
+def test_a_turn_onto_a_clear_course_through_a_conflict_is_not_clear():
+    """Handed back on 330°, the autopilot turns left through north, across the intruder's path."""
+    against = Clearance(23.0, *CHASER, 60.0, HIGH_DISTANCE_M)
+    assert course_is_clear(math.radians(330), *against)
+    assert not course_is_clear(0.0, *against)
+    assert not turn_is_clear(math.radians(90), math.radians(330), against)
+    assert turn_is_clear(math.radians(270), math.radians(330), against)  # from the west: a short clear turn
+
+
+def test_the_way_back_is_steered_round_the_long_way_when_the_short_one_is_in_conflict():
+    against = Clearance(23.0, *CHASER, 60.0, HIGH_DISTANCE_M)
+    assert return_turn(math.radians(90), math.radians(330), against) == pytest.approx(math.pi)  # right
+    assert return_turn(math.radians(270), math.radians(330), against) == pytest.approx(math.radians(60))
+    # the current course in conflict: the smallest turn out of it (right, away from the intruder)
+    assert return_turn(math.radians(30), math.radians(330), against) == pytest.approx(math.radians(40))
+    # no course clear at all (the intruder already within the distance): nothing to steer to
+    near = Clearance(23.0, np.array([[-100.0, 100.0]]), CHASER[1], 60.0, HIGH_DISTANCE_M)
+    assert return_turn(0.0, 1.0, near) is None
+    no_traffic = Clearance(23.0, np.zeros((0, 2)), np.zeros((0, 2)), 60.0, HIGH_DISTANCE_M)
+    assert return_turn(0.0, 1.0, no_traffic) == pytest.approx(math.radians(55))  # the candidate nearest
+
+
+def test_turn_courses_take_the_shorter_turn_in_steps_of_at_most_5_degrees():
+    right = np.degrees(turn_courses(math.radians(350), math.radians(10)))
+    assert right == pytest.approx([350, 355, 360, 365, 370])
+    assert len(turn_courses(1.0, 1.0)) == 1
+    left = np.degrees(turn_courses(math.radians(90), math.radians(10)))
+    assert left[0] == pytest.approx(90) and left[-1] == pytest.approx(10)
+    assert np.all(np.diff(left) < 0) and np.all(np.diff(left) >= -5 - 1e-9)

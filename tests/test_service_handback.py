@@ -23,11 +23,17 @@ def mission_current(h, seq):
     h.send(message.pack(h.vehicle.autopilot))
 
 
-def test_copter_in_auto_is_switched_to_guided_and_back_to_its_mission(policy):
+def copter_in_auto(policy, seq):
+    """A copter flying its mission to item ``seq`` in AUTO, meeting a head-on; the service may take GUIDED."""
     h = Harness(policy, HEAD_ON, set_guided_mode=True)
     h.vehicle_mode = COPTER_AUTO
     h.send(h.vehicle.heartbeat(COPTER_AUTO))
-    mission_current(h, 7)
+    mission_current(h, seq)
+    return h
+
+
+def test_copter_in_auto_is_switched_to_guided_and_back_to_its_mission(policy):
+    h = copter_in_auto(policy, 7)
     h.run(60.0)
     modes = [int(m.param2) for m in h.sent("COMMAND_LONG") if m.command == 176]
     assert modes == [4, 3]  # GUIDED on engaging, AUTO on release
@@ -39,6 +45,40 @@ def test_copter_in_auto_is_switched_to_guided_and_back_to_its_mission(policy):
     assert order.index("MISSION_SET_CURRENT") < len(order) - 1  # before the AUTO mode change
     assert h.vehicle_mode == COPTER_AUTO and h.service.counters["handback.mode_restored"] == 1
     assert any(m.text == "DAA mode restored auto" for m in h.sent("STATUSTEXT"))
+
+
+def mission_waypoint(h, seq, east_north):
+    lat, lon = h.lat_lon(np.asarray(east_north, float))
+    item = h.vehicle.autopilot.mission_item_int_encode(
+        1, 196, seq, 6, 16, 0, 1, 0.0, 0.0, 0.0, 0.0, round(lat * 1e7), round(lon * 1e7), 50.0, 0
+    )
+    h.send(item.pack(h.vehicle.autopilot))
+
+
+def test_the_mission_waypoint_is_asked_for_and_the_release_resumes_the_course_to_it(policy):
+    """A copter in AUTO flies east to waypoint 7, 1500 m east and 400 m south of it; it avoids a
+    head-on to the north. The release resumes the course to the waypoint (as AUTO flies it from
+    where the vehicle is), not the course held before."""
+    h = copter_in_auto(policy, 7)
+    (request,) = h.sent("MISSION_REQUEST_INT")
+    assert (request.seq, request.target_system, request.mission_type) == (7, 1, 0)
+    mission_waypoint(h, 7, (1500.0, -400.0))
+    mission_current(h, 7)
+    assert len(h.sent("MISSION_REQUEST_INT")) == 1  # known: not asked again
+    h.run(60.0)
+    (released,) = [m.text for m in h.sent("STATUSTEXT") if m.text.startswith("DAA released")]
+    course = float(released.rsplit(" ", 1)[1])
+    east, north = 1500.0 - h.own[0], -400.0 - h.own[1]
+    assert course != 90 and abs(course - math.degrees(math.atan2(east, north)) % 360) < 5.0
+    assert h.sent("MISSION_SET_CURRENT")[0].seq == 7 and h.vehicle_mode == COPTER_AUTO
+
+
+def test_an_unanswered_mission_item_request_is_retried_then_given_up(policy):
+    """Without the waypoint, the release resumes the course held before (east)."""
+    h = copter_in_auto(policy, 7)
+    h.run(60.0)
+    assert [m.seq for m in h.sent("MISSION_REQUEST_INT")] == [7, 7, 7]  # three attempts, 1.5 s apart
+    assert any(m.text == "DAA released (clear): resuming 090" for m in h.sent("STATUSTEXT"))
 
 
 def test_copter_setpoints_stream_until_the_mode_change_is_accepted(policy):
