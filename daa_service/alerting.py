@@ -9,6 +9,7 @@ for ``hold_s``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import IntEnum
@@ -61,6 +62,7 @@ class Threshold:
 
     time_s: float
     distance_m: float
+    vertical_m: float = math.inf  # altitude difference at the closest approach
 
 
 @dataclass(frozen=True)
@@ -85,14 +87,15 @@ class Alerts:
 def levels_reached(thresholds: Iterable[tuple[ThreatLevel, Threshold]], detection: Detection) -> np.ndarray:
     """The highest level whose threshold each detection (any shape) is within, vertically close only.
 
-    Within a threshold: the closest approach within its distance, and either within its time or
-    the intruder already within its distance (a slow overtaking intruder comes close long before
-    the time limit; DO-365's modified tau has the same distance modifier).
+    Within a threshold: the closest approach within its distance and its vertical limit (an
+    unknown altitude is within), and either within its time or the intruder already within its
+    distance (a slow overtaking intruder comes close long before the time limit; DO-365's
+    modified tau has the same distance modifier).
     """
     levels = np.full(np.shape(detection.time_s), int(ThreatLevel.NONE))
     for level, limit in thresholds:
         soon = (detection.time_s <= limit.time_s) | (detection.range_m <= limit.distance_m)
-        hit = soon & (detection.distance_m <= limit.distance_m)
+        hit = soon & (detection.distance_m <= limit.distance_m) & ~(detection.vertical_m > limit.vertical_m)
         levels = np.where(hit & detection.vertically_close, int(level), levels)
     return levels
 

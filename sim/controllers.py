@@ -686,12 +686,15 @@ class ServiceController:
         label: str = "service",
         high_time_s: float | None = None,
         high_distance_m: float | None = None,
+        high_vertical_m: float | None = None,
     ) -> None:
-        """``high_time_s`` and ``high_distance_m`` replace the service's HIGH threshold (to study it)."""
+        """``high_time_s``, ``high_distance_m`` and ``high_vertical_m`` replace the service's HIGH
+        threshold (to study it)."""
         self.policy = PolicyController(policy, label)
         defaults = ServiceSettings.model_fields
         self.high_time_s = high_time_s
         self.high_distance_m = high_distance_m
+        self.high_vertical_m = high_vertical_m
         self.horizon_s = defaults["horizon_s"].default
         self.hold_s = defaults["hold_s"].default
 
@@ -704,7 +707,9 @@ class ServiceController:
         alerting = alert_defaults(sim.protection)
         self.detector = CpaDetector(self.horizon_s, alerting.vertical_m)
         self.high = Threshold(
-            self.high_time_s or alerting.high_time_s, self.high_distance_m or alerting.high_distance_m
+            self.high_time_s or alerting.high_time_s,
+            self.high_distance_m or alerting.high_distance_m,
+            self.high_vertical_m or alerting.high_vertical_m,
         )
         n, k = sim.present.shape
         self.level = np.zeros((n, k), dtype=np.int64)  # held threat level of each intruder

@@ -74,6 +74,21 @@ def test_levels_from_thresholds():
     assert levels.tolist() == [2, 1, 0, 0, 1]
 
 
+def test_a_vertical_limit_counts_the_altitude_difference_at_the_closest_approach():
+    """HIGH with a 61 m vertical limit: 50 m above at the closest approach is within it, 100 m is not
+    (a LOW without a limit still reports it), converging from 200 m to 0 m is, unknown altitude is."""
+    a = Alerter(
+        CpaDetector(60.0, 300.0), low=Threshold(60.0, 300.0), high=Threshold(30.0, 150.0, 61.0), hold_s=2.0
+    )
+    head_on = ([500.0, 0.0], [-20.0, 0.0])  # closest approach in 25 s
+    cases = {50.0: (50.0, 0.0), 100.0: (100.0, 0.0), "converging": (200.0, -8.0), "unknown": (math.nan, 0.0)}
+    levels = {
+        name: int(a.raw_levels(a.detector.detect(projection(*head_on, dz=dz, dvz=dvz)))[0])
+        for name, (dz, dvz) in cases.items()
+    }
+    assert levels == {50.0: 2, 100.0: 1, "converging": 2, "unknown": 2}
+
+
 def level(alerter, now_s, projection):
     (value,) = alerter.update(now_s, projection).level
     return ThreatLevel(int(value))

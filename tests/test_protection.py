@@ -95,6 +95,10 @@ def test_alert_thresholds_derive_from_the_volume():
         (3 * 609.6, 6 * 609.6, 4 * 76.2)
     )
     assert (f3442.high_time_s, f3442.low_time_s) == (30, 60)
+    assert (paper.high_vertical_m, f3442.high_vertical_m) == (math.inf, pytest.approx(2 * 76.2))
+    nmac = alert_defaults(PRESETS["nmac"])  # DAIDALUS's 25 s warning time, 1.5 radii, 2 half-heights
+    assert (nmac.high_time_s, nmac.high_distance_m, nmac.high_vertical_m) == pytest.approx((25, 228.6, 60.96))
+    assert (nmac.low_time_s, nmac.low_distance_m, nmac.vertical_m) == pytest.approx((60, 6 * 152.4, 121.92))
 
 
 def _one(own, own_vertical, intruder, intruder_vertical, level_off_z=np.nan):

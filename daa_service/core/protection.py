@@ -162,17 +162,29 @@ class AlertDefaults:
 
     high_time_s: float
     high_distance_m: float
+    high_vertical_m: float
     low_time_s: float
     low_distance_m: float
     vertical_m: float
 
 
-def alert_defaults(volume: ProtectedVolume) -> AlertDefaults:
-    """HIGH within 3 radii and LOW within 6 (the paper volume's 150 m and 300 m); traffic is
-    vertically relevant within 4 half-heights (300 m without a vertical limit).
+NMAC_HIGH_TIME_S = 25.0
+"""HIGH time of the NMAC volume: DAIDALUS's DO-365 warning-alert time."""
 
-    Within 30 s (HIGH) and 60 s (LOW) of the closest approach, or already within the distance
-    (the alerting applies both, as DO-365's distance modifier does).
+
+def alert_defaults(volume: ProtectedVolume) -> AlertDefaults:
+    """The thresholds of ``volume``'s alerting; each level is reached within its time of the closest
+    approach, or with the intruder already within its distance (DO-365's distance modifier).
+
+    LOW within 60 s and 6 radii; traffic is vertically relevant within 4 half-heights (300 m
+    without a vertical limit). HIGH, where the service acts: within 30 s and 3 radii (the paper
+    volume's 150 m), vertically within 2 half-heights at the closest approach; for ``nmac``
+    within 25 s and 1.5 radii (228.6 m), which on the encounter model alerts less than
+    AP_Avoidance for the same risk ratio ([encounter-model.md](docs/encounter-model.md#alerting)).
     """
     vertical = 300.0 if volume.vertical_m is None else 4.0 * volume.vertical_m
-    return AlertDefaults(30.0, 3.0 * volume.horizontal_m, 60.0, 6.0 * volume.horizontal_m, vertical)
+    high_vertical = math.inf if volume.vertical_m is None else 2.0 * volume.vertical_m
+    high_time, high_radii = (NMAC_HIGH_TIME_S, 1.5) if volume == NMAC else (30.0, 3.0)
+    return AlertDefaults(
+        high_time, high_radii * volume.horizontal_m, high_vertical, 60.0, 6.0 * volume.horizontal_m, vertical
+    )
