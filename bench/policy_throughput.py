@@ -8,9 +8,11 @@ evaluation with its 30 s recovery flight) as ``policy``. ``policies/general`` (t
 turns only) and ``policies/general-nmac`` (the NMAC volume, turns and climbs, the volume_state
 observation with its 20 × 3 heading-and-climb bands) each. OpenBLAS and OpenMP run one thread, so
 CPU seconds are one core's. Besides the rates: the CPU cost per decision of the observation and of
-the network's forward pass, each on a batch of 1000, the decisions per encounter each controller
-asked for, and ``network_bound_encounters_per_s``, the rate the forward pass alone would allow at
-one decision a second. Usage: ``python bench/policy_throughput.py [--encounters N]``.
+the network's forward pass, each on a batch of 1000 (the observation as the simulator builds it
+and, for ``volume_state``, as the runtime's numpy definition does: ``runtime_observation_us``), the
+decisions per encounter each controller asked for, and ``network_bound_encounters_per_s``, the rate
+the forward pass alone would allow at one decision a second.
+Usage: ``python bench/policy_throughput.py [--encounters N]``.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from sim.controllers import make_controller
 from sim.encounter_model.run import BlockFlyer, ModelRun, load_run_policy, run_blocks_here
 from sim.evaluate import evaluate_outcomes, sample_encounters
 from sim.scenarios import make_scenario
+from sim.separation import build_observation
 from sim.simulator import EncounterSimulator
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -53,9 +56,9 @@ class _Counting:
     def __getattr__(self, name: str):
         return getattr(self.spec, name)
 
-    def build(self, picture):
+    def build(self, picture, **options):
         self.decisions += len(picture.present)
-        return self.spec.build(picture)
+        return self.spec.build(picture, **options)
 
 
 def encounter_model_rate(encounters: int, policy_dir: Path, controller: str) -> dict:
@@ -116,8 +119,11 @@ def per_decision_costs(policy, name: str) -> dict:
             call()
         return (time.process_time() - began) / repeats / BLOCK * 1e6
 
+    costs = {"observation_us": round(cpu_us(lambda: build_observation(policy.observation, picture)), 2)}
+    if policy.observation.kind == "volume_state":  # the simulator's separations are compiled
+        costs["runtime_observation_us"] = round(cpu_us(lambda: policy.observation.build(picture)), 2)
     return {
-        "observation_us": round(cpu_us(lambda: policy.observation.build(picture)), 2),
+        **costs,
         "forward_us": round(cpu_us(lambda: policy.scores(observation)), 2),
         "intruders": int(picture.present.shape[1]),
     }

@@ -80,6 +80,7 @@ from daa_service.settings import ServiceSettings
 from daa_service.tracks import Projection
 from sim.ap_avoidance import ApAvoidanceController
 from sim.planning import PlanState, hold_values, return_values, tail_values
+from sim.separation import build_observation
 from sim.simulator import EncounterSimulator
 
 CONTROLLER_NAMES = (
@@ -656,7 +657,9 @@ class PolicyController:
         action = np.full(sim.num_encounters, sim.actions.no_turn_index, dtype=np.int64)
         live = np.nonzero(~sim.done)[0]
         if len(live):
-            action[live] = self.policy.act(self.policy.observation.build(sim.picture().take(live)))
+            action[live] = self.policy.act(
+                build_observation(self.policy.observation, sim.picture().take(live))
+            )
         return action
 
 
@@ -751,7 +754,7 @@ class ServiceController:
         if len(deciding):
             shown = dataclasses.replace(picture, present=close).take(deciding)
             policy = self.policy.policy
-            action[deciding] = policy.act(policy.observation.build(shown))
+            action[deciding] = policy.act(build_observation(policy.observation, shown))
         return action
 
     def _update_levels(self, detection, present: np.ndarray, now: np.ndarray) -> np.ndarray:

@@ -345,7 +345,9 @@ class VolumeStateSpec(_SpecBase):
             raise ValueError("volume_state needs its volume and altitude band (horizontal_unit_m, ...)")
         return self.horizontal_unit_m, self.vertical_unit_m, (self.floor_m, self.ceiling_m)
 
-    def build(self, picture: TrafficPicture) -> np.ndarray:
+    def build(self, picture: TrafficPicture, separation=min_normalised_separation) -> np.ndarray:
+        """The observation of ``picture``; ``separation`` computes the predicted separations (the
+        numpy definition; the simulator passes its compiled twin, :mod:`sim.separation`)."""
         radius, half_height, limits = self._units()
         own_z, own_vz = picture.own_vertical[:, 0], picture.own_vertical[:, 1]
         rel_pos = picture.intruder_position - picture.own_position[:, None, :]
@@ -358,7 +360,7 @@ class VolumeStateSpec(_SpecBase):
             """(N, ..., K) predicted separation, own velocity (N, ..., 2) and climb (N, ...)."""
             extra = own_climb.ndim - 1
             at = (slice(None),) + (None,) * extra
-            sep = min_normalised_separation(
+            sep = separation(
                 rel_pos[at], picture.intruder_velocity[at] - own_velocity[..., None, :],
                 rel_z[at], intr_vz[at], own_z[at][..., None], own_climb[..., None],
                 self.horizon_s, radius, half_height, limits,
