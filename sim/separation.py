@@ -16,6 +16,9 @@ import numba
 import numpy as np
 
 from daa_service.core.observation import TrafficPicture
+from daa_service.core.separation import piece_terms
+
+_piece_terms = numba.njit(cache=True, inline="always")(piece_terms)
 
 
 @numba.njit(cache=True, inline="always")
@@ -43,11 +46,7 @@ def _value_at(t, t0, t1, px, py, vx, vy, z0, w, r2, h2):
 @numba.njit(cache=True, error_model="numpy")
 def _piece_min(px, py, vx, vy, z0, w, r2, h2, t0, t1):
     """``daa_service.core.separation._piece_min`` of one element."""
-    speed_sq = vx * vx + vy * vy
-    closing = px * vx + py * vy
-    qa = speed_sq * r2 - w * w * h2
-    qb = 2.0 * (closing * r2 - z0 * w * h2)
-    qc = (px * px + py * py) * r2 - z0 * z0 * h2
+    speed_sq, closing, qa, qb, qc = _piece_terms(px, py, vx, vy, z0, w, r2, h2)
     root = np.sqrt(qb * qb - 4.0 * qa * qc)
     if abs(qa) <= 1e-18:
         upper, lower = -qc / qb, np.nan
@@ -81,28 +80,15 @@ def _min_separation(px, py, vx, vy, dz, iw, z, c, horizon_s, r2, h2, floor, ceil
     return np.sqrt(_minimum(moving, held))
 
 
-def min_normalised_separation(
-    relative_position: np.ndarray,
-    relative_velocity: np.ndarray,
-    relative_height_m: np.ndarray,
-    intruder_climb_mps: np.ndarray,
-    own_height_m: np.ndarray,
-    own_climb_mps: np.ndarray,
-    horizon_s: float,
-    radius_m: float,
-    half_height_m: float,
-    altitude_limits_m: tuple[float, float] = (-np.inf, np.inf),
-) -> np.ndarray:
-    """:func:`daa_service.core.separation.min_normalised_separation`, compiled (same arguments)."""
-    p = np.asarray(relative_position, dtype=np.float64)
-    v = np.asarray(relative_velocity, dtype=np.float64)
-    r2 = 1.0 / radius_m**2
-    h2 = 0.0 if np.isinf(half_height_m) else 1.0 / half_height_m**2
-    floor, ceiling = altitude_limits_m
+def min_normalised_separation(p, v, dz, iw, z, c, horizon_s, radius_m, half_height_m, limits):
+    """:func:`daa_service.core.separation.min_normalised_separation` compiled, its arguments in order
+    (relative position and velocity, relative height, intruder climb, own height and climb, ...)."""
+    p, v = np.asarray(p, dtype=np.float64), np.asarray(v, dtype=np.float64)
+    inv_h2 = 0.0 if np.isinf(half_height_m) else 1.0 / half_height_m**2
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         return _min_separation(
-            p[..., 0], p[..., 1], v[..., 0], v[..., 1], relative_height_m, intruder_climb_mps,
-            own_height_m, own_climb_mps, float(horizon_s), r2, h2, float(floor), float(ceiling),
+            p[..., 0], p[..., 1], v[..., 0], v[..., 1], dz, iw, z, c,
+            float(horizon_s), 1.0 / radius_m**2, inv_h2, float(limits[0]), float(limits[1]),
         )  # fmt: skip
 
 

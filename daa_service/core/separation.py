@@ -13,13 +13,22 @@ from __future__ import annotations
 import numpy as np
 
 
-def _piece_min(px, py, vx, vy, z0, w, r2, h2, t0, t1):
-    """min over t in [t0, t1] of max(|p + t v|² / R², (z0 + t w)² / H²), elementwise (arrays broadcast)."""
+def piece_terms(px, py, vx, vy, z0, w, r2, h2):
+    """|v|², p·v and the coefficients of ``qa t² + qb t + qc``, zero where the two terms are equal.
+
+    Plain arithmetic, so that arrays (here) and floats (the simulator's compiled twin) share it.
+    """
     speed_sq = vx * vx + vy * vy
     closing = px * vx + py * vy
     qa = speed_sq * r2 - w * w * h2
     qb = 2.0 * (closing * r2 - z0 * w * h2)
     qc = (px * px + py * py) * r2 - z0 * z0 * h2
+    return speed_sq, closing, qa, qb, qc
+
+
+def _piece_min(px, py, vx, vy, z0, w, r2, h2, t0, t1):
+    """min over t in [t0, t1] of max(|p + t v|² / R², (z0 + t w)² / H²), elementwise (arrays broadcast)."""
+    speed_sq, closing, qa, qb, qc = piece_terms(px, py, vx, vy, z0, w, r2, h2)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         root = np.sqrt(qb * qb - 4.0 * qa * qc)
         linear = np.abs(qa) <= 1e-18
