@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import IntEnum
+from functools import cached_property
 
 import numpy as np
 
@@ -51,8 +52,7 @@ class CpaDetector:
         at_cpa = np.abs(vertical_cpa)
         closest = np.minimum(np.abs(vertical_now), at_cpa)
         close = ~(closest > self.vertical_threshold_m)  # NaN (unknown) counts as close
-        position = projection.position
-        return Detection(t, d, np.hypot(position[..., 0], position[..., 1]), at_cpa, close)
+        return Detection(t, d, projection.horizontal_range_m(), at_cpa, close)
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,7 @@ class Alerts:
     def __len__(self) -> int:
         return len(self.keys)
 
-    @property
+    @cached_property
     def worst(self) -> ThreatLevel:
         return ThreatLevel(int(self.level.max())) if len(self.keys) else ThreatLevel.NONE
 

@@ -1,4 +1,4 @@
-"""Deciding: the live tracks as a :class:`TrafficPicture`, the policy's observation and action.
+"""Deciding: the live tracks as an :class:`Encounter`, the policy's observation and action.
 
 The observation is built by the policy's own spec (``daa_service.core.observation``), the same
 code the simulator trains with, so the spec chooses and orders the intruders. The ownship sits
@@ -7,13 +7,12 @@ at the origin of the picture; its intended course is the course it held when avo
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from daa_service.core.geometry import wrap_angle_rad
-from daa_service.core.observation import TrafficPicture, VolumeStateSpec
+from daa_service.core.observation import Encounter, VolumeStateSpec
 from daa_service.policy import Policy
 from daa_service.tracks import OwnshipState
 
@@ -28,7 +27,7 @@ class Decision:
     climb_mps: float = 0.0  # commanded vertical speed, up positive (0 for a heading-only policy)
 
 
-def traffic_picture(
+def encounter(
     ownship: OwnshipState,
     intruder_position: np.ndarray,
     intruder_velocity: np.ndarray,
@@ -36,32 +35,33 @@ def traffic_picture(
     altitude_delta_m: np.ndarray | None = None,
     vertical_rate_delta_mps: np.ndarray | None = None,
     intended_height_m: float | None = None,
-) -> TrafficPicture:
-    """One encounter: the ownship at the origin, intruders at their relative east/north positions.
+    *,
+    cpa_distance_m: np.ndarray | None = None,
+    cpa_horizon_s: float | None = None,
+) -> Encounter:
+    """The ownship at the origin, intruders at their relative east/north positions (float64 (K, 2)).
 
-    With the intruders' altitude above the ownship and vertical rate relative to it, the picture is
-    3-D: the ownship at its height above home (above ground) and vertical speed, an intruder of
+    With the intruders' altitude above the ownship and vertical rate relative to it, the encounter
+    is 3-D: the ownship at its height above home (above ground) and vertical speed, an intruder of
     unknown altitude at the ownship's height and vertical speed (unknown counts as close), the
-    intended height ``intended_height_m`` (default: the current one).
+    intended height ``intended_height_m`` (default: the current one). ``cpa_distance_m``: the
+    intruders' closest approach within ``cpa_horizon_s``, when already known.
     """
-    picture = TrafficPicture.single(
-        own_position=np.zeros(2),
-        own_velocity=ownship.velocity,
-        intruder_position=intruder_position,
-        intruder_velocity=intruder_velocity,
-        intended_course_rad=intended_course_rad,
-    )
+    known = {"cpa_distance_m": cpa_distance_m, "cpa_horizon_s": cpa_horizon_s}
     if altitude_delta_m is None:
-        return picture
+        return Encounter(ownship.velocity, intended_course_rad, intruder_position, intruder_velocity, **known)
     height = 0.0 if ownship.height_m is None else ownship.height_m
     delta = np.nan_to_num(np.asarray(altitude_delta_m, dtype=np.float64), nan=0.0)
     rate = np.nan_to_num(np.asarray(vertical_rate_delta_mps, dtype=np.float64), nan=0.0)
-    intruder_vertical = np.stack([height + delta, ownship.v_up_mps + rate], axis=-1)[None]
-    return dataclasses.replace(
-        picture,
-        own_vertical=np.array([[height, ownship.v_up_mps]]),
-        intruder_vertical=intruder_vertical,
-        intended_z=np.array([height if intended_height_m is None else intended_height_m]),
+    return Encounter(
+        ownship.velocity,
+        intended_course_rad,
+        intruder_position,
+        intruder_velocity,
+        own_vertical=np.array([height, ownship.v_up_mps]),
+        intruder_vertical=np.stack([height + delta, ownship.v_up_mps + rate], axis=-1),
+        intended_z=height if intended_height_m is None else intended_height_m,
+        **known,
     )
 
 
@@ -78,12 +78,12 @@ class Decider:
         self._heading_change_rad = actions.heading_change_rad(np.arange(actions.size)).tolist()
         self._climb_mps = np.nan_to_num(actions.climbs_mps).tolist()
 
-    def decide(self, picture: TrafficPicture) -> Decision:
-        observation = self.spec.build(picture)
-        scores = self.policy.scores(observation)[0]
-        action = int(np.argmax(scores))
+    def decide(self, encounter: Encounter) -> Decision:
+        observation = self.spec.build_encounter(encounter)
+        scores = self.policy.scores(observation[None])[0]
+        action = int(scores.argmax())
         return Decision(
-            observation[0],
+            observation,
             scores,
             self.policy.metadata.outputs,
             action,

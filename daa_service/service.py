@@ -34,7 +34,7 @@ from daa_service.actuation import Setpoint, SetpointMode
 from daa_service.alerting import Alerter, Alerts, CpaDetector, ThreatLevel, Threshold
 from daa_service.commanding import Commander
 from daa_service.core.geometry import wrap_angle_rad
-from daa_service.decision import Decider, traffic_picture
+from daa_service.decision import Decider, encounter
 from daa_service.decode import (
     Attitude,
     AutopilotText,
@@ -394,8 +394,11 @@ class Service:
                         (projection.altitude_delta_m[close], projection.vertical_rate_delta_mps[close],
                          self._intended_height_m) if self.decider.vertical else ()
                     )  # fmt: skip
-                    picture = traffic_picture(own, position, velocity, self._intended_course, *vertical)
-                    decision = self.decider.decide(picture)
+                    seen = encounter(
+                        own, position, velocity, self._intended_course, *vertical,
+                        cpa_distance_m=alerts.distance_m[close], cpa_horizon_s=self.settings.horizon_s,
+                    )  # fmt: skip
+                    decision = self.decider.decide(seen)
                 except Exception as error:  # a policy that raises is replaced, never fatal
                     self._log_once("policy_failed", error)
                     reason = FallbackReason.POLICY_ERROR

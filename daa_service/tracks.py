@@ -130,9 +130,16 @@ class Projection:
     cpa_time_s: np.ndarray | None = None  # (K,)
     cpa_distance_m: np.ndarray | None = None  # (K,)
     cpa_horizon_s: float | None = None
+    range_m: np.ndarray | None = None  # (K,) horizontal range; None when not computed
 
     def __len__(self) -> int:
         return len(self.keys)
+
+    def horizontal_range_m(self) -> np.ndarray:
+        """(K,) horizontal range now (computed once by the track table)."""
+        if self.range_m is not None:
+            return self.range_m
+        return np.hypot(self.position[:, 0], self.position[:, 1])
 
     def closest_approach(self, horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Time and distance of closest approach within ``horizon_s`` (computed once per horizon)."""
@@ -154,6 +161,7 @@ class Projection:
             cpa_time_s=self.cpa_time_s[index] if cpa else None,
             cpa_distance_m=self.cpa_distance_m[index] if cpa else None,
             cpa_horizon_s=self.cpa_horizon_s,
+            range_m=None if self.range_m is None else self.range_m[index],
         )
 
 
@@ -331,16 +339,18 @@ class TrackTable:
         """Drop ownship echoes from the table; leave untrusted tracks out (rows align with keys)."""
         rule = self.trust
         rows = self._rows[: len(self._keys)]
-        echo = (
-            (np.hypot(*projection.position.T) <= rule.echo_distance_m)
-            & (np.hypot(*projection.relative_velocity.T) <= rule.echo_speed_mps)
-            & ~(np.abs(projection.altitude_delta_m) > rule.echo_vertical_m)
-        )
-        if echo.any():
-            self.dropped["ownship_echo"] += int(echo.sum())
-            kept = np.flatnonzero(~echo)
-            self._keep(rows[kept], [self._keys[i] for i in kept.tolist()])
-            projection, rows = projection.take(kept), self._rows[: len(self._keys)]
+        near = projection.horizontal_range_m() <= rule.echo_distance_m
+        if near.any():  # the rest of the test only for tracks that near
+            echo = (
+                near
+                & (np.hypot(*projection.relative_velocity.T) <= rule.echo_speed_mps)
+                & ~(np.abs(projection.altitude_delta_m) > rule.echo_vertical_m)
+            )
+            if echo.any():
+                self.dropped["ownship_echo"] += int(echo.sum())
+                kept = np.flatnonzero(~echo)
+                self._keep(rows[kept], [self._keys[i] for i in kept.tolist()])
+                projection, rows = projection.take(kept), self._rows[: len(self._keys)]
         if rule.use_untrusted:
             return projection
         trusted = ~(ownship.time_s - rows[:, _JUMP_AT] < rule.distrust_s)
@@ -437,4 +447,5 @@ def _project(
         cpa_time_s=cpa_time,
         cpa_distance_m=cpa_distance,
         cpa_horizon_s=horizon_s,
+        range_m=np.hypot(position[:, 0], position[:, 1]),
     )

@@ -46,8 +46,8 @@ class _Recorded(Service):
         if self.decider is not None:
             decide = self.decider.decide
 
-            def recorded(picture):
-                decision = decide(picture)
+            def recorded(encounter):
+                decision = decide(encounter)
                 self.policy_io.update(decision.observation.tobytes() + decision.scores.tobytes())
                 return decision
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from daa_service.core.observation import RelativePositionSpec, RelativeStateSpec, TrafficPicture
+from daa_service.core.observation import Encounter, RelativePositionSpec, RelativeStateSpec
 from daa_service.decision import Decider
 from daa_service.policy import Policy, PolicyMetadata, load_policy
 from daa_service.policy.network import NetworkSpec, QNetwork
@@ -43,21 +43,20 @@ def _networks() -> dict[str, tuple[QNetwork, PolicyMetadata]]:
 NETWORKS = _networks()
 
 
-def _pictures(rng: np.random.Generator, count: int) -> list[TrafficPicture]:
+def _encounters(rng: np.random.Generator, count: int) -> list[Encounter]:
     """Encounters like the scenarios': intruders within 2 km, closing or passing, 1-3 of them."""
-    pictures = []
+    encounters = []
     for _ in range(count):
         k = int(rng.integers(1, 4))
-        pictures.append(
-            TrafficPicture.single(
-                own_position=np.zeros(2),
+        encounters.append(
+            Encounter(
                 own_velocity=rng.uniform(-15, 15, 2),
+                intended_course_rad=float(rng.uniform(0, 2 * np.pi)),
                 intruder_position=rng.uniform(-2000, 2000, (k, 2)),
                 intruder_velocity=rng.uniform(-20, 20, (k, 2)),
-                intended_course_rad=float(rng.uniform(0, 2 * np.pi)),
             )
         )
-    return pictures
+    return encounters
 
 
 @pytest.mark.parametrize("name", list(NETWORKS))
@@ -65,7 +64,7 @@ def test_numpy_q_values_match_torch(name):
     network, metadata = NETWORKS[name]
     policy = Policy.from_network(network, metadata)
     rng = np.random.default_rng(1)
-    observations = np.concatenate([metadata.observation.build(p) for p in _pictures(rng, 2000)])
+    observations = np.concatenate([metadata.observation.build(e.picture()) for e in _encounters(rng, 2000)])
     wide = rng.normal(0.0, 3.0, observations.shape).astype(np.float32)  # beyond the usual ranges too
     for batch in (observations, wide):
         with torch.inference_mode():
@@ -75,10 +74,11 @@ def test_numpy_q_values_match_torch(name):
         # float32 sums in another order: a few ulps of the largest |Q| (measured ≤ 1.2e-5)
         assert (np.abs(got - expected) / scale).max() < 5e-5
     decider = Decider(policy)
-    for picture in _pictures(rng, 100):
-        decision = decider.decide(picture)
+    for one in _encounters(rng, 100):
+        decision = decider.decide(one)
         assert decision.action == int(np.argmax(decision.scores))
-        np.testing.assert_array_equal(decision.scores, policy.scores(metadata.observation.build(picture))[0])
+        expected = policy.scores(metadata.observation.build(one.picture()))[0]
+        np.testing.assert_array_equal(decision.scores, expected)
 
 
 def test_the_numpy_network_refuses_weights_of_another_shape():

@@ -1,5 +1,7 @@
 """The observation specs: values, ordering and padding rules."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -9,6 +11,7 @@ from pydantic import TypeAdapter, ValidationError
 from daa_service.core import geometry
 from daa_service.core.geometry import rotate_clockwise, velocity_heading_rad, wrap_angle_rad
 from daa_service.core.observation import (
+    Encounter,
     HeadingBands,
     ObservationSpec,
     RelativePositionSpec,
@@ -16,6 +19,8 @@ from daa_service.core.observation import (
     TrafficPicture,
     VolumeStateSpec,
 )
+
+POLICIES = Path(__file__).resolve().parent.parent / "policies"
 
 
 def picture(intruders, own=((0.0, 0.0), (0.0, 10.0)), course_deg=0.0, present=None):
@@ -233,3 +238,56 @@ def test_nearest_approach_is_the_argmin_of_every_pair(seed, candidates, k):
             t[np.arange(candidates), miss.argmin(axis=1)] if present.any() else np.zeros(candidates)
         )
         np.testing.assert_array_equal(time, expected_time)
+
+
+SHIPPED_SPECS = {
+    name: TypeAdapter(ObservationSpec).validate_python(
+        __import__("json").loads((POLICIES / name / "policy.json").read_text())["observation"]
+    )
+    for name in sorted(p.name for p in POLICIES.iterdir() if (p / "policy.json").is_file())
+}
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        *SHIPPED_SPECS.values(),
+        RelativeStateSpec(),
+        RelativeStateSpec(max_intruders=5, ownship_speed=True, bands=HeadingBands(course=False)),
+        RelativePositionSpec(max_intruders=3),
+    ],
+    ids=[*SHIPPED_SPECS, "relative_state", "relative_state-5-no-course", "relative_position"],
+)
+@pytest.mark.parametrize("k", [1, 2, 3, 7, 8, 40])
+def test_one_encounter_is_built_bit_identically_to_its_row_of_a_batch(spec, k):
+    """The service builds one encounter (``build_encounter``), the simulator batches: the same vector
+    to the last bit, every intruder count (fewer than the slots, the many-intruder path from 8),
+    absent intruders of the batch left out of the encounter, far ones beyond the band cap."""
+    rng = np.random.default_rng(k)
+    n = 300
+    pictures = TrafficPicture(
+        own_position=rng.uniform(-100.0, 100.0, (n, 2)),
+        own_velocity=rng.uniform(-30.0, 30.0, (n, 2)),
+        intended_course_rad=rng.uniform(0.0, 2 * np.pi, n),
+        intruder_position=rng.uniform(-4000.0, 4000.0, (n, k, 2)),
+        intruder_velocity=rng.uniform(-40.0, 40.0, (n, k, 2)),
+        present=np.concatenate([np.ones((n, 1), bool), rng.random((n, k - 1)) < 0.7], axis=1),
+        own_vertical=rng.uniform(0.0, 300.0, (n, 2)),
+        intruder_vertical=rng.uniform(0.0, 300.0, (n, k, 2)),
+        intended_z=rng.uniform(0.0, 300.0, n),
+    )
+    batch = spec.build(pictures)
+    for row in range(n):
+        present = pictures.present[row]
+        one = Encounter(
+            pictures.own_velocity[row],
+            float(pictures.intended_course_rad[row]),
+            pictures.intruder_position[row][present] - pictures.own_position[row],
+            pictures.intruder_velocity[row][present],
+            pictures.own_vertical[row],
+            pictures.intruder_vertical[row][present],
+            float(pictures.intended_z[row]),
+        )
+        built = spec.build_encounter(one)
+        assert built.dtype == np.float32 and built.shape == (spec.size,)
+        np.testing.assert_array_equal(built.view(np.uint32), batch[row].view(np.uint32))

@@ -8,7 +8,7 @@ from daa_service.core.actions import ActionSet, VerticalActions
 from daa_service.core.observation import TrafficPicture, VolumeBands, VolumeStateSpec
 from daa_service.core.protection import PRESETS
 from daa_service.core.separation import min_normalised_separation
-from daa_service.decision import traffic_picture
+from daa_service.decision import encounter
 from daa_service.tracks import OwnshipState
 from sim.controllers import ReplanningOracle, Situation, TeacherOracle
 from sim.evaluate import sample_encounters
@@ -144,19 +144,19 @@ def test_a_descent_under_traffic_is_not_resolved_before_the_traffic_passes():
 
 def test_the_service_picture_is_3d_from_heights_above_home():
     own = OwnshipState(10.0, 47.0, 8.0, 480.0, np.array([0.0, 15.0]), -1.0, 0.0, height_m=60.0)
-    picture = traffic_picture(
+    picture = encounter(
         own, np.array([[0.0, 900.0]]), np.array([[0.0, -30.0]]), 0.0,
         np.array([25.0, np.nan])[:1], np.array([2.0]), intended_height_m=65.0,
-    )  # fmt: skip
+    ).picture()  # fmt: skip
     assert picture.own_vertical.tolist() == [[60.0, -1.0]]
     assert picture.intruder_vertical.tolist() == [[[85.0, 1.0]]]
     assert picture.intended_z.tolist() == [65.0]
-    unknown = traffic_picture(
+    unknown = encounter(
         own, np.array([[0.0, 900.0]]), np.array([[0.0, -30.0]]), 0.0, np.array([np.nan]), np.array([np.nan])
-    )
+    ).picture()
     assert unknown.intruder_vertical.tolist() == [[[60.0, -1.0]]]  # unknown altitude: at the ownship's
     assert unknown.intended_z.tolist() == [60.0]
-    flat = traffic_picture(own, np.array([[0.0, 900.0]]), np.array([[0.0, -30.0]]), 0.0)
+    flat = encounter(own, np.array([[0.0, 900.0]]), np.array([[0.0, -30.0]]), 0.0).picture()
     assert flat.own_vertical.tolist() == [[0.0, 0.0]]  # horizontal policies see what they always saw
 
 

@@ -134,6 +134,50 @@ class TrafficPicture:
         )
 
 
+@dataclass(frozen=True, slots=True)
+class Encounter:
+    """One encounter seen from the ownship (the service's picture): intruder positions relative to
+    it, everyone's velocity absolute; the vertical arrays as in :class:`TrafficPicture`, or left out.
+    Every spec builds its vector of it (``build_encounter``) exactly as of the batch of one,
+    :meth:`picture`."""
+
+    own_velocity: np.ndarray  # (2,) m/s
+    intended_course_rad: float
+    intruder_position: np.ndarray  # (K, 2) m, intruder minus ownship
+    intruder_velocity: np.ndarray  # (K, 2) m/s
+    own_vertical: np.ndarray | None = None  # (2,) [z m, ż m/s]
+    intruder_vertical: np.ndarray | None = None  # (K, 2) [z m, ż m/s]
+    intended_z: float | None = None  # m
+    cpa_distance_m: np.ndarray | None = None
+    """(K,) when known: :func:`~daa_service.core.geometry.closest_approach` distances of the
+    intruders relative to the ownship within ``cpa_horizon_s`` (the track table's, computed once)."""
+    cpa_horizon_s: float | None = None
+
+    def picture(self) -> TrafficPicture:
+        """The encounter as a batch of one (N = 1), every intruder present, the ownship at the origin."""
+        k = len(self.intruder_position)
+        vertical = self.intruder_vertical
+        return TrafficPicture(
+            own_position=np.zeros((1, 2)),
+            own_velocity=self.own_velocity.reshape(1, 2),
+            intended_course_rad=np.array([self.intended_course_rad], dtype=np.float64),
+            intruder_position=self.intruder_position.reshape(1, k, 2),
+            intruder_velocity=self.intruder_velocity.reshape(1, k, 2),
+            present=np.ones((1, k), dtype=bool),
+            own_vertical=None if self.own_vertical is None else self.own_vertical.reshape(1, 2),
+            intruder_vertical=None if vertical is None else vertical.reshape(1, k, 2),
+            intended_z=None if self.intended_z is None else np.array([self.intended_z], dtype=np.float64),
+        )
+
+    def closest_approach_m(self, horizon_s: float) -> np.ndarray:
+        """(K,) distance of each intruder's closest approach within ``horizon_s`` (the given one when
+        it is for that horizon)."""
+        if self.cpa_horizon_s == horizon_s:
+            return self.cpa_distance_m
+        rel_vel = self.intruder_velocity - self.own_velocity
+        return closest_approach(self.intruder_position, rel_vel, horizon_s=horizon_s)[1]
+
+
 class _SpecBase(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -143,6 +187,10 @@ class _SpecBase(BaseModel):
     )
     max_intruders: int = Field(default=1, ge=1, le=16, description="Intruder slots in the vector.")
     position_scale_m: float = Field(default=1000.0, gt=0, description="Metres per unit.")
+
+    def build_encounter(self, encounter: Encounter) -> np.ndarray:
+        """The (size,) vector of one encounter: ``build`` of it as a batch of one."""
+        return self.build(encounter.picture())[0]
 
 
 class RelativePositionSpec(_SpecBase):
@@ -186,27 +234,13 @@ class HeadingBands(BaseModel):
 
     def build(self, picture: TrafficPicture, horizon_s: float) -> np.ndarray:
         """The (N, size) band values of ``picture``."""
-        # The candidates: the velocity turned clockwise by each offset (cosines of the fixed ones once).
-        cos, sin = np.empty((2, len(picture.own_velocity), self.size))
-        fixed_cos, fixed_sin = _cos_sin(self.offsets_deg)
-        cos[:, : len(fixed_cos)], sin[:, : len(fixed_sin)] = fixed_cos, fixed_sin
-        if self.course:
-            heading = velocity_heading_rad(picture.own_velocity)
-            to_course = wrap_angle_rad(picture.intended_course_rad - heading)
-            cos[:, -1], sin[:, -1] = np.cos(to_course), np.sin(to_course)
-        east, north = picture.own_velocity[:, 0:1], picture.own_velocity[:, 1:2]
-        v_east, v_north = east * cos + north * sin, north * cos - east * sin  # (N, B)
+        heading = velocity_heading_rad(picture.own_velocity)
+        v_east, v_north = self._candidates(picture.own_velocity, picture.intended_course_rad, heading)
         rel = picture.intruder_position - picture.own_position[:, None, :]
         velocity, present = picture.intruder_velocity, picture.present
         if present.shape[1] >= MANY_INTRUDERS:  # leave out those that no candidate brings within the cap
-            far = beyond_reach(
-                np.hypot(rel[..., 0], rel[..., 1]),
-                np.hypot(velocity[..., 0], velocity[..., 1]),
-                np.hypot(east, north),
-                horizon_s,
-                self.range_cap_m,
-            )
-            present = present & ~far
+            own_speed = np.hypot(picture.own_velocity[:, 0:1], picture.own_velocity[:, 1:2])
+            present = present & self._within_reach(rel, velocity, own_speed, horizon_s)
             kept = present.any(axis=0).nonzero()[0]
             rel, velocity, present = rel[:, kept], velocity[:, kept], present[:, kept]
         _, nearest = nearest_approach_xy(
@@ -220,6 +254,47 @@ class HeadingBands(BaseModel):
         )  # (N, K, B) pairs, candidates last: the nearest intruder's miss for each of the N × B
         nearest = nearest.reshape(v_east.shape)
         return np.minimum(nearest, self.range_cap_m) / self.range_cap_m
+
+    def build_encounter(
+        self, encounter: Encounter, horizon_s: float, heading_rad: np.ndarray, own_speed_mps: np.ndarray
+    ) -> np.ndarray:
+        """The (size,) band values of one encounter (the ownship's heading and speed given): those of
+        :meth:`build`, candidates × intruders."""
+        v_east, v_north = self._candidates(encounter.own_velocity, encounter.intended_course_rad, heading_rad)
+        rel, velocity = encounter.intruder_position, encounter.intruder_velocity
+        if len(rel) >= MANY_INTRUDERS:
+            near = self._within_reach(rel, velocity, own_speed_mps, horizon_s)
+            rel, velocity = rel[near], velocity[near]
+        _, nearest = nearest_approach_xy(
+            rel[:, 0], rel[:, 1], velocity[:, 0] - v_east[:, None], velocity[:, 1] - v_north[:, None],
+            horizon_s,
+        )  # (B, K) pairs, intruders last  # fmt: skip
+        return np.minimum(nearest, self.range_cap_m) / self.range_cap_m
+
+    def _candidates(self, own_velocity: np.ndarray, intended_course_rad, heading_rad: np.ndarray):
+        """East and north velocities (..., B) of the candidates: ``own_velocity`` (..., 2), of heading
+        ``heading_rad``, turned clockwise by each offset (cosines of the fixed ones once), then
+        towards the intended course."""
+        cos, sin = np.empty((2, *own_velocity.shape[:-1], self.size))
+        fixed_cos, fixed_sin = _cos_sin(self.offsets_deg)
+        cos[..., : len(fixed_cos)], sin[..., : len(fixed_sin)] = fixed_cos, fixed_sin
+        if self.course:
+            to_course = wrap_angle_rad(intended_course_rad - heading_rad)
+            cos[..., -1], sin[..., -1] = np.cos(to_course), np.sin(to_course)
+        east, north = own_velocity[..., 0:1], own_velocity[..., 1:2]
+        return east * cos + north * sin, north * cos - east * sin
+
+    def _within_reach(
+        self, rel: np.ndarray, velocity: np.ndarray, own_speed_mps: np.ndarray | float, horizon_s: float
+    ) -> np.ndarray:
+        """(..., K) the intruders some candidate may bring within the cap (:func:`beyond_reach`)."""
+        return ~beyond_reach(
+            np.hypot(rel[..., 0], rel[..., 1]),
+            np.hypot(velocity[..., 0], velocity[..., 1]),
+            own_speed_mps,
+            horizon_s,
+            self.range_cap_m,
+        )
 
 
 class RelativeStateSpec(_SpecBase):
@@ -251,24 +326,53 @@ class RelativeStateSpec(_SpecBase):
         rows = np.arange(n)[:, None]
         # (N, slots, [position, velocity], [east, north]) of the chosen intruders
         state = np.concatenate([rel_pos, rel_vel], axis=-1)[rows, chosen].reshape(n, slots, 2, 2)
-        east, north = state[..., 0], state[..., 1]
-        scale = np.array([self.position_scale_m, self.velocity_scale_mps])
         values = np.empty((n, slots, 5))
-        values[..., 0:4:2] = (east * cos + north * sin) / scale  # right: position, velocity
-        values[..., 1:4:2] = (north * cos - east * sin) / scale  # forward
+        values[..., 0:4:2], values[..., 1:4:2] = self._frame(state, cos, sin)
         values[..., 4] = present
         values[~present] = 0.0
         observation = np.empty((n, self.size), dtype=np.float32)
         observation[:, : 5 * slots] = values.reshape(n, -1)
-        observation[:, 5 * slots] = wrap_angle_rad(heading - picture.intended_course_rad) / np.pi
-        column = 5 * slots + 1
-        if self.ownship_speed:
-            speed = np.hypot(picture.own_velocity[:, 0], picture.own_velocity[:, 1])
-            observation[:, column] = speed / self.velocity_scale_mps
-            column += 1
+        speed = np.hypot(picture.own_velocity[:, 0], picture.own_velocity[:, 1])
+        self._own(observation.T[5 * slots :], heading, picture.intended_course_rad, speed)
         if self.bands is not None:
-            observation[:, column:] = self.bands.build(picture, self.horizon_s)
+            observation[:, self.size - self.bands.size :] = self.bands.build(picture, self.horizon_s)
         return observation
+
+    def build_encounter(self, encounter: Encounter) -> np.ndarray:
+        """:meth:`build` of one encounter, the same arithmetic on its intruders alone."""
+        slots, own_velocity = self.max_intruders, encounter.own_velocity
+        min_range = encounter.closest_approach_m(self.horizon_s)
+        chosen = min_range.argsort(kind="stable")[:slots]
+        chosen = chosen[np.isfinite(min_range[chosen])]
+        heading = velocity_heading_rad(own_velocity)
+        cos, sin = np.cos(-heading), np.sin(-heading)
+        rel_vel = encounter.intruder_velocity[chosen] - own_velocity
+        state = np.concatenate([encounter.intruder_position[chosen], rel_vel], axis=-1)
+        observation = np.zeros(self.size, dtype=np.float32)
+        values = observation[: 5 * slots].reshape(slots, 5)
+        values[: len(chosen), 0:4:2], values[: len(chosen), 1:4:2] = self._frame(
+            state.reshape(len(chosen), 2, 2), cos, sin
+        )
+        values[: len(chosen), 4] = 1.0
+        speed = np.hypot(own_velocity[0], own_velocity[1])
+        self._own(observation[5 * slots :], heading, encounter.intended_course_rad, speed)
+        if self.bands is not None:
+            bands = self.bands.build_encounter(encounter, self.horizon_s, heading, speed)
+            observation[self.size - self.bands.size :] = bands
+        return observation
+
+    def _frame(self, state: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Right and forward components (..., 2) of ``state`` (..., [position, velocity], [east, north])
+        rotated clockwise by -heading (``cos``, ``sin`` of it), over the scales."""
+        east, north = state[..., 0], state[..., 1]
+        scale = np.array([self.position_scale_m, self.velocity_scale_mps])
+        return (east * cos + north * sin) / scale, (north * cos - east * sin) / scale
+
+    def _own(self, out: np.ndarray, heading: np.ndarray, intended_course_rad, speed_mps: np.ndarray) -> None:
+        """Write the ownship's elements into ``out`` (rows): heading offset, then its ground speed."""
+        out[0] = wrap_angle_rad(heading - intended_course_rad) / np.pi
+        if self.ownship_speed:
+            out[1] = speed_mps / self.velocity_scale_mps
 
 
 class VolumeBands(BaseModel):
