@@ -12,7 +12,6 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import IntEnum
-from functools import cached_property
 
 import numpy as np
 
@@ -73,13 +72,10 @@ class Alerts:
     distance_m: np.ndarray  # (K,)
     vertical_m: np.ndarray  # (K,) at closest approach; NaN when unknown
     vertically_close: np.ndarray  # (K,) bool
+    worst: ThreatLevel  # the highest level, NONE without tracks
 
     def __len__(self) -> int:
         return len(self.keys)
-
-    @cached_property
-    def worst(self) -> ThreatLevel:
-        return ThreatLevel(int(self.level.max())) if len(self.keys) else ThreatLevel.NONE
 
 
 def levels_reached(thresholds: Iterable[tuple[ThreatLevel, Threshold]], detection: Detection) -> np.ndarray:
@@ -133,6 +129,7 @@ class Alerter:
             detection.distance_m,
             detection.vertical_m,
             detection.vertically_close,
+            ThreatLevel(int(level.max())) if len(keys) else ThreatLevel.NONE,
         )
 
     def _previous(self, keys: list[tuple[int, int]], now_s: float) -> tuple[np.ndarray, np.ndarray]:

@@ -26,7 +26,7 @@ import numpy as np
 from daa_service.core.geometry import (
     MANY_INTRUDERS,
     beyond_reach,
-    closest_approach,
+    closest_approach_xy,
     heading_to_unit,
     nearest_approach_xy,
     wrap_angle_rad,
@@ -130,8 +130,11 @@ class EnvelopeMonitor:
         """Does ``heading_rad``, flown straight, reach the protected radius within ``late_s``?"""
         if not len(relative_position):
             return False
-        own = speed_mps * heading_to_unit(heading_rad)
-        time, miss = closest_approach(relative_position, intruder_velocity - own, self.resolver.horizon_s)
+        own_east, own_north = speed_mps * np.sin(heading_rad), speed_mps * np.cos(heading_rad)
+        time, miss = closest_approach_xy(
+            relative_position[:, 0], relative_position[:, 1],
+            intruder_velocity[:, 0] - own_east, intruder_velocity[:, 1] - own_north, self.resolver.horizon_s,
+        )  # fmt: skip
         return bool(((miss <= self.resolver.protected_radius_m) & (time <= self.late_s)).any())
 
     def unsafe(self, bands: Bands) -> bool:

@@ -26,9 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daa_service.core.geometry import closest_approach, velocity_heading_rad
+from daa_service.core.geometry import closest_approach, heading_of
 from daa_service.decode import Attitude, OwnshipFix, TrafficReport, VfrHud
-from daa_service.geodesy import east_north_offset, metres_per_degree, nearby_offset, wrap_lon_deg
+from daa_service.geodesy import metres_per_degree, nearby_offset, offsets_from, wrap_lon_deg
 
 MIN_COURSE_SPEED_MPS = 0.5
 """Below this ground speed the velocity gives no course; the heading is used instead."""
@@ -88,7 +88,7 @@ class OwnshipEstimator:
         if heading is None and self._vfr_hud is not None:
             heading = self._vfr_hud.heading_rad
         if speed >= MIN_COURSE_SPEED_MPS or heading is None:
-            course = float(velocity_heading_rad(velocity))
+            course = float(heading_of(fix.v_east_mps, fix.v_north_mps))
         else:
             course = heading
             if self._vfr_hud is not None and self._vfr_hud.groundspeed_mps >= MIN_COURSE_SPEED_MPS:
@@ -428,7 +428,7 @@ def _project(
     """Tracks (rows of ``_FIELDS``) at the ownship's time, relative to the ownship, with their
     closest approach within ``horizon_s``; the projection shares no memory with ``rows``."""
     age = ownship.time_s - rows[:, 0]
-    east, north = east_north_offset(ownship.lat_deg, ownship.lon_deg, rows[:, 1], rows[:, 2])
+    east, north = offsets_from(ownship.lat_deg, ownship.lon_deg, rows[:, 1], rows[:, 2])
     velocity = rows[:, 4:6].copy()
     position = velocity * age[:, None]
     position[:, 0] += east

@@ -25,7 +25,13 @@ def heading_to_unit(heading_rad: np.ndarray | float) -> np.ndarray:
 def velocity_heading_rad(velocity: np.ndarray) -> np.ndarray:
     """Heading (clockwise from north, in [0, 2π)) of velocity vectors (..., 2)."""
     velocity = np.asarray(velocity, dtype=np.float64)
-    return np.mod(np.arctan2(velocity[..., 0], velocity[..., 1]), 2.0 * np.pi)
+    return heading_of(velocity[..., 0], velocity[..., 1])
+
+
+def heading_of(east: np.ndarray | float, north: np.ndarray | float) -> np.ndarray:
+    """:func:`velocity_heading_rad` of components (arrays that broadcast, or floats: then a numpy
+    scalar, computed by the same ufuncs)."""
+    return np.mod(np.arctan2(east, north), 2.0 * np.pi)
 
 
 def wrap_angle_rad(angle_rad: np.ndarray | float) -> np.ndarray:

@@ -46,6 +46,7 @@ from daa_service.core.geometry import (
     MANY_INTRUDERS,
     beyond_reach,
     closest_approach,
+    heading_of,
     nearest_approach_xy,
     rotate_clockwise,
     velocity_heading_rad,
@@ -344,7 +345,8 @@ class RelativeStateSpec(_SpecBase):
         min_range = encounter.closest_approach_m(self.horizon_s)
         chosen = min_range.argsort(kind="stable")[:slots]
         chosen = chosen[np.isfinite(min_range[chosen])]
-        heading = velocity_heading_rad(own_velocity)
+        own_east, own_north = own_velocity.tolist()  # the ownship's scalars: numpy's ufuncs on floats
+        heading = heading_of(own_east, own_north)
         cos, sin = np.cos(-heading), np.sin(-heading)
         rel_vel = encounter.intruder_velocity[chosen] - own_velocity
         state = np.concatenate([encounter.intruder_position[chosen], rel_vel], axis=-1)
@@ -354,7 +356,7 @@ class RelativeStateSpec(_SpecBase):
             state.reshape(len(chosen), 2, 2), cos, sin
         )
         values[: len(chosen), 4] = 1.0
-        speed = np.hypot(own_velocity[0], own_velocity[1])
+        speed = np.hypot(own_east, own_north)
         self._own(observation[5 * slots :], heading, encounter.intended_course_rad, speed)
         if self.bands is not None:
             bands = self.bands.build_encounter(encounter, self.horizon_s, heading, speed)
