@@ -85,7 +85,7 @@ def levels_reached(thresholds: Iterable[tuple[ThreatLevel, Threshold]], detectio
     the intruder already within its distance (a slow overtaking intruder comes close long before
     the time limit; DO-365's modified tau has the same distance modifier).
     """
-    levels = np.full(np.shape(detection.time_s), int(ThreatLevel.NONE))
+    levels = np.zeros(np.shape(detection.time_s), dtype=np.int64)  # NONE
     for level, limit in thresholds:
         soon = (detection.time_s <= limit.time_s) | (detection.range_m <= limit.distance_m)
         hit = soon & (detection.distance_m <= limit.distance_m)

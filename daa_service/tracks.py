@@ -199,7 +199,8 @@ class TrackTable:
         self._rows = np.empty((max_tracks, _WIDTH))
         self._keys: list[tuple[int, int]] = []
         self._row_of: dict[tuple[int, int], int] = {}
-        self._newcomers: dict[tuple[int, int], TrafficReport] = {}
+        self._waiting_rows = np.empty((max_tracks, _WIDTH))  # the newcomers' latest reports
+        self._newcomers: dict[tuple[int, int], int] = {}  # newcomer -> its row of _waiting_rows
         self._rough: dict[tuple[int, int], float] = {}  # rough threat score of each newcomer
         self._least: tuple[tuple[int, int], float] | None = None  # the least threatening waiting
         self._own: OwnshipState | None = None
@@ -241,7 +242,8 @@ class TrackTable:
         key = report.key
         row = self._row_of.get(key)
         if row is None and len(self._keys) < self.max_tracks:
-            self._rows[len(self._keys)] = _new_row(report)
+            self._rows[len(self._keys), : len(_FIELDS)] = _row(report)
+            _start(self._rows[len(self._keys) : len(self._keys) + 1])
             self._row_of[key] = len(self._keys)
             self._keys.append(key)
             return True
@@ -260,7 +262,7 @@ class TrackTable:
     def _wait(self, key: tuple[int, int], report: TrafficReport) -> bool:
         """A report of a new aircraft while the table is full: wait for the next projection."""
         waiting = self._newcomers.get(key)
-        if waiting is not None and report.time_s < waiting.time_s:
+        if waiting is not None and report.time_s < self._waiting_rows[waiting, 0]:
             self.dropped["out_of_order"] += 1
             return False
         if self._own_scale is None and self._own is not None:  # once per projection, when one waits
@@ -274,9 +276,13 @@ class TrackTable:
             self.dropped["table_full"] += 1  # the newcomer's report, or the one it displaces
             if score >= least_score:
                 return False
-            del self._newcomers[least], self._rough[least]
+            waiting = self._newcomers.pop(least)  # its row takes the newcomer's report
+            del self._rough[least]
             self._least = None
-        self._newcomers[key] = report
+        elif waiting is None:
+            waiting = len(self._newcomers)
+        self._newcomers[key] = waiting
+        self._waiting_rows[waiting, : len(_FIELDS)] = _row(report)
         self._rough[key] = score
         if self._least is not None and (key == self._least[0] or score > self._least[1]):
             self._least = None
@@ -293,13 +299,12 @@ class TrackTable:
             self.dropped["stale"] += int((~fresh).sum())
             self._keep(rows[fresh], [key for key, ok in zip(self._keys, fresh.tolist(), strict=True) if ok])
         self._check_plausibility()
-        newcomers = {k: r for k, r in self._newcomers.items() if now - r.time_s <= self.stale_s}
-        self._clear_newcomers()
+        newcomers, arrived = self._take_newcomers(now)
         if not newcomers:
             projection = _project(list(self._keys), self._rows[: len(self._keys)], ownship, self.horizon_s)
             return self._screen(projection, ownship)
         keys = [*self._keys, *newcomers]
-        rows = np.concatenate([self._rows[: len(self._keys)], _new_rows(list(newcomers.values()))])
+        rows = np.concatenate([self._rows[: len(self._keys)], arrived])
         projection = _project(keys, rows, ownship, self.horizon_s)
         scores = self._threat_scores(projection, now - rows[:, _JUMP_AT] < self.trust.distrust_s)
         keep = np.sort(np.argsort(scores, kind="stable")[: self.max_tracks])
@@ -310,6 +315,18 @@ class TrackTable:
         self.dropped["table_full"] += int((~kept[held:]).sum())
         self._keep(rows[keep], [keys[i] for i in keep.tolist()])
         return self._screen(projection.take(keep), ownship)
+
+    def _take_newcomers(self, now_s: float) -> tuple[list[tuple[int, int]], np.ndarray]:
+        """The newcomers whose report is not stale and their rows, made rows of new tracks; the
+        waiting room emptied."""
+        if not self._newcomers:
+            self._clear_newcomers()
+            return [], self._waiting_rows[:0]
+        waiting = self._waiting_rows[list(self._newcomers.values())]
+        fresh = now_s - waiting[:, 0] <= self.stale_s
+        keys = [key for key, ok in zip(self._newcomers, fresh.tolist(), strict=True) if ok]
+        self._clear_newcomers()
+        return keys, _start(waiting[fresh])
 
     def _check_plausibility(self) -> None:
         """Flag tracks whose newest report is not where the previous one's velocity puts it."""
@@ -366,7 +383,7 @@ class TrackTable:
     def _threat_scores(self, projection: Projection, untrusted: np.ndarray) -> np.ndarray:
         """Predicted miss distance within the horizon; vertically separated, then untrusted, score higher."""
         _, miss = projection.closest_approach(self.horizon_s)
-        apart = np.abs(np.nan_to_num(projection.altitude_delta_m)) > self.vertical_threshold_m
+        apart = np.abs(projection.altitude_delta_m) > self.vertical_threshold_m  # NaN (unknown): not apart
         return miss + VERTICAL_PENALTY_M * apart + UNTRUSTED_PENALTY_M * untrusted
 
 
@@ -385,15 +402,9 @@ def _row(r: TrafficReport) -> tuple[float, ...]:
     return (r.time_s, r.lat_deg, r.lon_deg, alt, r.v_east_mps, r.v_north_mps, r.v_up_mps)
 
 
-def _new_row(r: TrafficReport) -> np.ndarray:
-    """The row of a new track: its first report is where plausibility checks start; never jumped."""
-    return _new_rows([r])[0]
-
-
-def _new_rows(reports: list[TrafficReport]) -> np.ndarray:
-    """:func:`_new_row` of each report, (len(reports), _WIDTH)."""
-    rows = np.empty((len(reports), _WIDTH))
-    rows[:, : len(_FIELDS)] = [_row(r) for r in reports]
+def _start(rows: np.ndarray) -> np.ndarray:
+    """``rows`` (holding their first report's fields) made rows of new tracks, in place: the first
+    report is where plausibility checks start; never jumped."""
     rows[:, _CHECKED] = rows[:, _CHECKED_FROM]
     rows[:, _UNCHECKED] = 0.0
     rows[:, _JUMP_AT] = -np.inf

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import itertools
 import json
 import sys
 import tempfile
@@ -37,9 +38,10 @@ class _Recorded(Service):
 
     log_dir: Path
     last: _Recorded | None = None
+    made = itertools.count()  # one log file per service (an id() may be reused once one is freed)
 
     def __init__(self, settings, policy, link, clock) -> None:
-        path = self.log_dir / f"decisions-{id(self)}.jsonl"
+        path = self.log_dir / f"decisions-{next(self.made)}.jsonl"
         super().__init__(settings.model_copy(update={"decision_log": path}), policy, link, clock)
         self.log_path = path
         self.policy_io = hashlib.sha256()  # the exact observation and network outputs
