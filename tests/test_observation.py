@@ -234,6 +234,13 @@ def test_nearest_approach_is_the_argmin_of_every_pair(seed, candidates, k):
                 position[:, 0], position[:, 1], pairs[..., 0], pairs[..., 1], 60.0, present
             )
         np.testing.assert_array_equal(nearest, miss.min(axis=1, initial=np.inf))
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(geometry, "HYPOT_EVERYWHERE", everywhere)
+            kept = present.nonzero()[0]
+            alone = geometry.nearest_miss_xy(
+                position[kept, 0], position[kept, 1], pairs[:, kept, 0], pairs[:, kept, 1], 60.0
+            )
+        np.testing.assert_array_equal(alone, nearest)
         expected_time = (
             t[np.arange(candidates), miss.argmin(axis=1)] if present.any() else np.zeros(candidates)
         )

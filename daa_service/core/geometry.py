@@ -94,6 +94,25 @@ def nearest_approach_xy(
     order the distances as hypot does). Broadcasting is fastest with the longest axis last:
     numpy's inner loop runs along it."""
     t, east, north = _closest_offsets(east_m, north_m, v_east_mps, v_north_mps, horizon_s)
+    return _nearest_along(t, east, north, present, axis)
+
+
+def nearest_miss_xy(
+    east_m: np.ndarray, north_m: np.ndarray, v_east_mps: np.ndarray, v_north_mps: np.ndarray, horizon_s: float
+) -> np.ndarray:
+    """The miss distance of :func:`nearest_approach_xy` alone, along the last axis (every intruder
+    present; inf where there is none): for few intruders or pairs the minimum of the full miss
+    array, the same value with fewer operations."""
+    t, east, north = _closest_offsets(east_m, north_m, v_east_mps, v_north_mps, horizon_s)
+    if t.shape[-1] < MANY_INTRUDERS or t.size <= HYPOT_EVERYWHERE:
+        return np.hypot(east, north).min(axis=-1, initial=np.inf)
+    return _nearest_along(t, east, north, None, -1)[1]
+
+
+def _nearest_along(
+    t: np.ndarray, east: np.ndarray, north: np.ndarray, present: np.ndarray | None, axis: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`nearest_approach_xy` from the closest approach's time and offsets."""
     shape, width = t.shape, t.shape[axis]
     if not width:  # no intruder
         rows = int(np.prod(np.delete(shape, axis)))

@@ -48,6 +48,7 @@ from daa_service.core.geometry import (
     closest_approach,
     heading_of,
     nearest_approach_xy,
+    nearest_miss_xy,
     rotate_clockwise,
     velocity_heading_rad,
     wrap_angle_rad,
@@ -266,7 +267,7 @@ class HeadingBands(BaseModel):
         if len(rel) >= MANY_INTRUDERS:
             near = self._within_reach(rel, velocity, own_speed_mps, horizon_s)
             rel, velocity = rel[near], velocity[near]
-        _, nearest = nearest_approach_xy(
+        nearest = nearest_miss_xy(
             rel[:, 0], rel[:, 1], velocity[:, 0] - v_east[:, None], velocity[:, 1] - v_north[:, None],
             horizon_s,
         )  # (B, K) pairs, intruders last  # fmt: skip
