@@ -136,10 +136,10 @@ class Projection:
         return len(self.keys)
 
     def horizontal_range_m(self) -> np.ndarray:
-        """(K,) horizontal range now (computed once by the track table)."""
+        """(K,) horizontal range now (computed once by the track table); any leading shape."""
         if self.range_m is not None:
             return self.range_m
-        return np.hypot(self.position[:, 0], self.position[:, 1])
+        return np.hypot(self.position[..., 0], self.position[..., 1])
 
     def closest_approach(self, horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Time and distance of closest approach within ``horizon_s`` (computed once per horizon)."""
