@@ -154,10 +154,14 @@ class ServiceSettings(BaseSettings):
     )
     high_time_s: Positive | None = Field(
         default=None,
-        description="HIGH: closest approach within this time (default 30 s) …",
+        description="HIGH: closest approach within this time (default 30 s; 25 s for nmac) …",
     )
     high_distance_m: Positive | None = Field(
-        default=None, description="… and within this distance (default 3 volume radii)."
+        default=None, description="… and within this distance (default 3 volume radii; 1.5 for nmac) …"
+    )
+    high_vertical_m: Positive | None = Field(
+        default=None,
+        description="… and this altitude difference at it (default 2 half-heights; none for paper).",
     )
     low_time_s: Positive | None = Field(
         default=None,
@@ -168,6 +172,11 @@ class ServiceSettings(BaseSettings):
     )
     hold_s: Positive = Field(
         default=2.0, description="A threat level falls, and the service releases, only after this long."
+    )
+    hold_limit_s: Positive = Field(
+        default=120.0,
+        description="Holding (no threat HIGH, the way back not clear: the service steers towards it) ends "
+        "after this long (vehicle time): the service hands back anyway and says so.",
     )
     setpoint_period_s: Positive = Field(
         default=0.5, le=0.5, description="Repeat period of velocity setpoints (vehicle time)."
@@ -195,6 +204,7 @@ class ServiceSettings(BaseSettings):
         defaults = alert_defaults(self.volume)
         self.high_time_s = self.high_time_s or defaults.high_time_s
         self.high_distance_m = self.high_distance_m or defaults.high_distance_m
+        self.high_vertical_m = self.high_vertical_m or defaults.high_vertical_m
         self.low_time_s = self.low_time_s or defaults.low_time_s
         self.low_distance_m = self.low_distance_m or defaults.low_distance_m
         self.vertical_threshold_m = self.vertical_threshold_m or defaults.vertical_m
