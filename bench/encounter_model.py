@@ -11,10 +11,10 @@ in this process, the same run on a Ray already running (``steady``: what a long 
 them: each mode's fixed cost (whole-command seconds minus the work at the steady rate) and the
 crossover, the run size from which ``--workers 2`` is 1.8× faster than one process.
 
-**Alerting** (``--alerting N``): the service's HIGH threshold (time to the closest approach, and
-its distance in volume radii; the service's default first) against the risk ratio and
-the alert rate it gives, on N ``fwse`` encounters with the ``nmac`` volume and its shipped policy,
-beside AP_Avoidance: which alerts change an outcome.
+**Alerting** (``--alerting N``): the service's HIGH threshold (time to the closest approach, its
+distance in volume radii and the altitude difference at it in half-heights; the service's default
+first) against the risk ratio, the loss-of-well-clear ratio and the alert rate it gives, on N
+``fwse`` encounters per volume (``--volumes``) with its shipped policy, beside AP_Avoidance.
 
 **Targets** (``--targets N``): N encounters per model (fwse, rotorcraft) and volume (nmac, f3442).
 Controllers: straight, ap-avoidance, geometric (``--baselines``; the oracle with ``--oracle``),
@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -229,51 +230,63 @@ def _interval(bounds) -> str:
     return "[" + ", ".join("–" if b is None else f"{b:.4g}" for b in bounds) + "]"
 
 
-ALERTING_TIMES_S = (20.0, 25.0, 30.0, 45.0, 60.0)
-"""HIGH times of the alerting study, at the default HIGH distance; and the default time at 2 radii."""
+ALERTING_GRID = {
+    "nmac": ((30, 3, None), (30, 2, None), (25, 2, None), (20, 2, None), (30, 1.5, None),
+             (25, 1.5, None), (20, 1.5, None), (25, 1.5, 1.5), (30, 1.2, None), (25, 1.2, None)),
+    "f3442": ((30, 3, None), (30, 2, 2), (35, 1.5, 2), (30, 1.5, None), (25, 1.5, 2),
+              (30, 1.2, 1), (30, 1, None), (30, 1, 1.2), (20, 1, 1), (15, 1, None)),
+}  # fmt: skip
+"""HIGH thresholds of the alerting study per volume: time (s), distance (volume radii), altitude
+difference at the closest approach (half-heights; None: no limit); the default is flown first."""
 
 
-def alerting(encounters: int, block_size: int) -> dict:
-    """The service's HIGH threshold against its risk ratio and alert rate (fwse, nmac, shipped policy)."""
-    policy = _shipped_policy("nmac")
-    default = alert_defaults(NMAC)
-    radii = default.high_distance_m / NMAC.horizontal_m
-    grid = [(None, None), *((t, None) for t in ALERTING_TIMES_S), (None, 2.0 * NMAC.horizontal_m)]
-    label = {"ap-avoidance": None}
-    for time_s, distance_m in grid:
-        t, r = time_s or default.high_time_s, (distance_m or default.high_distance_m) / NMAC.horizontal_m
-        name = f"service HIGH {t:g} s, {r:g} R" + (
-            " (default)" if (time_s, distance_m) == (None, None) else ""
-        )
-        if (t, r) != (default.high_time_s, radii) or (time_s, distance_m) == (None, None):  # no repeat
-            label[name] = (time_s, distance_m)
-    run = ModelRun(
-        model="fwse", encounters=encounters, seed=0, block_size=block_size, controllers=tuple(label)
-    )
-    loaded = load_run_policy(str(policy))
-    results = []
-    for block in range(run.blocks):
-        encounters_b = sample_block(run, block)
-        controllers = {name: make_run_controller(name, None) for name in ("straight", "ap-avoidance")}
-        for name, threshold in label.items():
-            if threshold is not None:
-                controllers[name] = ServiceController(
-                    loaded, high_time_s=threshold[0], high_distance_m=threshold[1]
-                )
-        seed = np.random.SeedSequence([run.seed, block, 1])
-        outcomes = {
-            name: fly(c, encounters_b, NMAC, PRESETS["f3442"], NMAC, run.sensor, seed=seed)
-            for name, c in controllers.items()
+def alerting(encounters: int, block_size: int, volumes: list[str]) -> dict:
+    """The service's HIGH threshold against its risk ratio, LoWC ratio and alert rate (fwse, shipped
+    policy of each volume), beside AP_Avoidance."""
+    study = {}
+    for volume_name in volumes:
+        volume = PRESETS[volume_name]
+        default = alert_defaults(volume)
+        vertical = default.high_vertical_m / volume.vertical_m
+        thresholds = {
+            f"service HIGH {default.high_time_s:g} s, {default.high_distance_m / volume.horizontal_m:g} R, "
+            f"{vertical:g} H (default)": (None, None, None)
         }
-        results.append(BlockResult(block, encounters_b, outcomes, dict.fromkeys(outcomes, 0.0)))
-    _, figures = combine(run, results)
-    return {
-        "model": "fwse",
-        "protection": "nmac",
-        "encounters": encounters,
-        "policy": str(policy.relative_to(ROOT)),
-        "controllers": {f.controller: _row(f) for f in figures},
-    }
+        for time_s, radii, half_heights in ALERTING_GRID[volume_name]:
+            vertical_label = "no H" if half_heights is None else f"{half_heights:g} H"
+            name = f"service HIGH {time_s:g} s, {radii:g} R, {vertical_label}"
+            limit = math.inf if half_heights is None else half_heights * volume.vertical_m
+            thresholds[name] = (float(time_s), radii * volume.horizontal_m, limit)
+        run = ModelRun(
+            model="fwse",
+            encounters=encounters,
+            seed=0,
+            block_size=block_size,
+            controllers=("straight", "ap-avoidance", *thresholds),
+        )
+        loaded = load_run_policy(str(_shipped_policy(volume_name)))
+        results = []
+        for block in range(run.blocks):
+            encounters_b = sample_block(run, block)
+            controllers = {name: make_run_controller(name, None) for name in ("straight", "ap-avoidance")}
+            for name, (time_s, distance_m, vertical_m) in thresholds.items():
+                controllers[name] = ServiceController(
+                    loaded, high_time_s=time_s, high_distance_m=distance_m, high_vertical_m=vertical_m
+                )
+            seed = np.random.SeedSequence([run.seed, block, 1])
+            outcomes = {
+                name: fly(c, encounters_b, volume, PRESETS["f3442"], NMAC, run.sensor, seed=seed)
+                for name, c in controllers.items()
+            }
+            results.append(BlockResult(block, encounters_b, outcomes, dict.fromkeys(outcomes, 0.0)))
+        _, figures = combine(run, results)
+        study[volume_name] = {
+            "model": "fwse",
+            "encounters": encounters,
+            "policy": str(_shipped_policy(volume_name).relative_to(ROOT)),
+            "controllers": {f.controller: _row(f) for f in figures},
+        }
+    return study
 
 
 def record(report: dict) -> None:
@@ -324,7 +337,7 @@ def main() -> None:
     if args.throughput:
         report["throughput"] = throughput(args.throughput, args.block_size)
     if args.alerting:
-        report["alerting"] = alerting(args.alerting, args.block_size)
+        report["alerting"] = alerting(args.alerting, args.block_size, args.volumes.split(","))
     if args.targets:
         models, volumes = args.models.split(","), args.volumes.split(",")
         rows = args.policy_rows.split(",")
