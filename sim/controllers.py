@@ -720,6 +720,7 @@ class ServiceController:
         self.engaged = np.zeros(n, dtype=bool)
         self.clear_since = np.full(n, np.nan)  # first step of the current run without HIGH
         actions = sim.actions
+        self.preference = _preference_order(actions)
         self.hold_action = int(
             np.flatnonzero((actions.turns_deg == 0) & (np.nan_to_num(actions.climbs_mps) == 0))[0]
         )
@@ -749,7 +750,7 @@ class ServiceController:
         if idle.any():
             climb = np.broadcast_to(np.nan_to_num(sim.actions.climbs_mps), (len(action), sim.actions.size))
             back = _nearest_course(sim, picture.own_velocity, climb, np.ones(climb.shape, dtype=bool))
-            action[idle] = _first_preferred(back[idle], _preference_order(sim.actions))  # the mission
+            action[idle] = _first_preferred(back[idle], self.preference)  # the mission
         deciding = np.flatnonzero(self.engaged & high_now)
         if len(deciding):
             shown = dataclasses.replace(picture, present=close).take(deciding)
