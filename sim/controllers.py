@@ -80,6 +80,7 @@ from daa_service.settings import ServiceSettings
 from daa_service.tracks import Projection
 from sim.ap_avoidance import ApAvoidanceController
 from sim.planning import PlanState, hold_values, return_values, tail_values
+from sim.separation import build_observation
 from sim.simulator import EncounterSimulator
 
 CONTROLLER_NAMES = (
@@ -656,7 +657,9 @@ class PolicyController:
         action = np.full(sim.num_encounters, sim.actions.no_turn_index, dtype=np.int64)
         live = np.nonzero(~sim.done)[0]
         if len(live):
-            action[live] = self.policy.act(self.policy.observation.build(sim.picture().take(live)))
+            action[live] = self.policy.act(
+                build_observation(self.policy.observation, sim.picture().take(live))
+            )
         return action
 
 
@@ -672,7 +675,9 @@ class ServiceController:
     once nothing has been HIGH for ``hold_s`` and the intended course is clear of every vertically
     close intruder over the horizon (``resume``), after which the ownship turns back to its course
     and height as the autopilot's mission would.
-    The envelope monitor's fallback to the heading-bands resolver is not modelled. The network
+    The envelope monitor's fallback to the heading-bands resolver is not modelled, nor the
+    service's steering while holding (towards the resume course through clear courses), its check of
+    the turn onto the resume course and its hold limit: here the heading is held until release. The network
     runs only on the rows that are engaged with a HIGH threat.
     """
 
@@ -684,12 +689,15 @@ class ServiceController:
         label: str = "service",
         high_time_s: float | None = None,
         high_distance_m: float | None = None,
+        high_vertical_m: float | None = None,
     ) -> None:
-        """``high_time_s`` and ``high_distance_m`` replace the service's HIGH threshold (to study it)."""
+        """``high_time_s``, ``high_distance_m`` and ``high_vertical_m`` replace the service's HIGH
+        threshold (to study it)."""
         self.policy = PolicyController(policy, label)
         defaults = ServiceSettings.model_fields
         self.high_time_s = high_time_s
         self.high_distance_m = high_distance_m
+        self.high_vertical_m = high_vertical_m
         self.horizon_s = defaults["horizon_s"].default
         self.hold_s = defaults["hold_s"].default
 
@@ -702,7 +710,9 @@ class ServiceController:
         alerting = alert_defaults(sim.protection)
         self.detector = CpaDetector(self.horizon_s, alerting.vertical_m)
         self.high = Threshold(
-            self.high_time_s or alerting.high_time_s, self.high_distance_m or alerting.high_distance_m
+            self.high_time_s or alerting.high_time_s,
+            self.high_distance_m or alerting.high_distance_m,
+            self.high_vertical_m or alerting.high_vertical_m,
         )
         n, k = sim.present.shape
         self.level = np.zeros((n, k), dtype=np.int64)  # held threat level of each intruder
@@ -744,7 +754,7 @@ class ServiceController:
         if len(deciding):
             shown = dataclasses.replace(picture, present=close).take(deciding)
             policy = self.policy.policy
-            action[deciding] = policy.act(policy.observation.build(shown))
+            action[deciding] = policy.act(build_observation(policy.observation, shown))
         return action
 
     def _update_levels(self, detection, present: np.ndarray, now: np.ndarray) -> np.ndarray:

@@ -25,7 +25,13 @@ def heading_to_unit(heading_rad: np.ndarray | float) -> np.ndarray:
 def velocity_heading_rad(velocity: np.ndarray) -> np.ndarray:
     """Heading (clockwise from north, in [0, 2π)) of velocity vectors (..., 2)."""
     velocity = np.asarray(velocity, dtype=np.float64)
-    return np.mod(np.arctan2(velocity[..., 0], velocity[..., 1]), 2.0 * np.pi)
+    return heading_of(velocity[..., 0], velocity[..., 1])
+
+
+def heading_of(east: np.ndarray | float, north: np.ndarray | float) -> np.ndarray:
+    """:func:`velocity_heading_rad` of components (arrays that broadcast, or floats: then a numpy
+    scalar, computed by the same ufuncs)."""
+    return np.mod(np.arctan2(east, north), 2.0 * np.pi)
 
 
 def wrap_angle_rad(angle_rad: np.ndarray | float) -> np.ndarray:
@@ -88,6 +94,25 @@ def nearest_approach_xy(
     order the distances as hypot does). Broadcasting is fastest with the longest axis last:
     numpy's inner loop runs along it."""
     t, east, north = _closest_offsets(east_m, north_m, v_east_mps, v_north_mps, horizon_s)
+    return _nearest_along(t, east, north, present, axis)
+
+
+def nearest_miss_xy(
+    east_m: np.ndarray, north_m: np.ndarray, v_east_mps: np.ndarray, v_north_mps: np.ndarray, horizon_s: float
+) -> np.ndarray:
+    """The miss distance of :func:`nearest_approach_xy` alone, along the last axis (every intruder
+    present; inf where there is none): for few intruders or pairs the minimum of the full miss
+    array, the same value with fewer operations."""
+    t, east, north = _closest_offsets(east_m, north_m, v_east_mps, v_north_mps, horizon_s)
+    if t.shape[-1] < MANY_INTRUDERS or t.size <= HYPOT_EVERYWHERE:
+        return np.hypot(east, north).min(axis=-1, initial=np.inf)
+    return _nearest_along(t, east, north, None, -1)[1]
+
+
+def _nearest_along(
+    t: np.ndarray, east: np.ndarray, north: np.ndarray, present: np.ndarray | None, axis: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`nearest_approach_xy` from the closest approach's time and offsets."""
     shape, width = t.shape, t.shape[axis]
     if not width:  # no intruder
         rows = int(np.prod(np.delete(shape, axis)))
