@@ -9,6 +9,7 @@ for ``hold_s``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import IntEnum
@@ -51,8 +52,7 @@ class CpaDetector:
         at_cpa = np.abs(vertical_cpa)
         closest = np.minimum(np.abs(vertical_now), at_cpa)
         close = ~(closest > self.vertical_threshold_m)  # NaN (unknown) counts as close
-        position = projection.position
-        return Detection(t, d, np.hypot(position[..., 0], position[..., 1]), at_cpa, close)
+        return Detection(t, d, projection.horizontal_range_m(), at_cpa, close)
 
 
 @dataclass(frozen=True)
@@ -61,6 +61,7 @@ class Threshold:
 
     time_s: float
     distance_m: float
+    vertical_m: float = math.inf  # altitude difference at the closest approach
 
 
 @dataclass(frozen=True)
@@ -73,26 +74,24 @@ class Alerts:
     distance_m: np.ndarray  # (K,)
     vertical_m: np.ndarray  # (K,) at closest approach; NaN when unknown
     vertically_close: np.ndarray  # (K,) bool
+    worst: ThreatLevel  # the highest level, NONE without tracks
 
     def __len__(self) -> int:
         return len(self.keys)
-
-    @property
-    def worst(self) -> ThreatLevel:
-        return ThreatLevel(int(self.level.max())) if len(self.keys) else ThreatLevel.NONE
 
 
 def levels_reached(thresholds: Iterable[tuple[ThreatLevel, Threshold]], detection: Detection) -> np.ndarray:
     """The highest level whose threshold each detection (any shape) is within, vertically close only.
 
-    Within a threshold: the closest approach within its distance, and either within its time or
-    the intruder already within its distance (a slow overtaking intruder comes close long before
-    the time limit; DO-365's modified tau has the same distance modifier).
+    Within a threshold: the closest approach within its distance and its vertical limit (an
+    unknown altitude is within), and either within its time or the intruder already within its
+    distance (a slow overtaking intruder comes close long before the time limit; DO-365's
+    modified tau has the same distance modifier).
     """
-    levels = np.full(np.shape(detection.time_s), int(ThreatLevel.NONE))
+    levels = np.zeros(np.shape(detection.time_s), dtype=np.int64)  # NONE
     for level, limit in thresholds:
         soon = (detection.time_s <= limit.time_s) | (detection.range_m <= limit.distance_m)
-        hit = soon & (detection.distance_m <= limit.distance_m)
+        hit = soon & (detection.distance_m <= limit.distance_m) & ~(detection.vertical_m > limit.vertical_m)
         levels = np.where(hit & detection.vertically_close, int(level), levels)
     return levels
 
@@ -133,6 +132,7 @@ class Alerter:
             detection.distance_m,
             detection.vertical_m,
             detection.vertically_close,
+            ThreatLevel(int(level.max())) if len(keys) else ThreatLevel.NONE,
         )
 
     def _previous(self, keys: list[tuple[int, int]], now_s: float) -> tuple[np.ndarray, np.ndarray]:

@@ -34,7 +34,7 @@ from daa_service.actuation import Setpoint, SetpointMode
 from daa_service.alerting import Alerter, Alerts, CpaDetector, ThreatLevel, Threshold
 from daa_service.commanding import Commander
 from daa_service.core.geometry import wrap_angle_rad
-from daa_service.decision import Decider, traffic_picture
+from daa_service.decision import Decider, encounter
 from daa_service.decode import (
     Attitude,
     AutopilotText,
@@ -118,7 +118,7 @@ class Service:
         self.alerter = Alerter(
             CpaDetector(s.horizon_s, s.vertical_threshold_m),
             low=Threshold(s.low_time_s, s.low_distance_m),
-            high=Threshold(s.high_time_s, s.high_distance_m),
+            high=Threshold(s.high_time_s, s.high_distance_m, s.high_vertical_m),
             hold_s=s.hold_s,
         )
         self.engagement = Engagement(s.hold_s, s.hold_limit_s)
@@ -432,8 +432,11 @@ class Service:
                         (projection.altitude_delta_m[close], projection.vertical_rate_delta_mps[close],
                          self._intended_height_m) if self.decider.vertical else ()
                     )  # fmt: skip
-                    picture = traffic_picture(own, position, velocity, self._intended_course, *vertical)
-                    decision = self.decider.decide(picture)
+                    seen = encounter(
+                        own, position, velocity, self._intended_course, *vertical,
+                        cpa_distance_m=alerts.distance_m[close], cpa_horizon_s=self.settings.horizon_s,
+                    )  # fmt: skip
+                    decision = self.decider.decide(seen)
                 except Exception as error:  # a policy that raises is replaced, never fatal
                     self._log_once("policy_failed", error)
                     reason = FallbackReason.POLICY_ERROR
