@@ -80,6 +80,7 @@ from daa_service.settings import ServiceSettings
 from daa_service.tracks import Projection
 from sim.ap_avoidance import ApAvoidanceController
 from sim.planning import PlanState, hold_values, return_values, tail_values
+from sim.separation import build_observation
 from sim.simulator import EncounterSimulator
 
 CONTROLLER_NAMES = (
@@ -656,7 +657,9 @@ class PolicyController:
         action = np.full(sim.num_encounters, sim.actions.no_turn_index, dtype=np.int64)
         live = np.nonzero(~sim.done)[0]
         if len(live):
-            action[live] = self.policy.act(self.policy.observation.build(sim.picture().take(live)))
+            action[live] = self.policy.act(
+                build_observation(self.policy.observation, sim.picture().take(live))
+            )
         return action
 
 
@@ -717,6 +720,7 @@ class ServiceController:
         self.engaged = np.zeros(n, dtype=bool)
         self.clear_since = np.full(n, np.nan)  # first step of the current run without HIGH
         actions = sim.actions
+        self.preference = _preference_order(actions)
         self.hold_action = int(
             np.flatnonzero((actions.turns_deg == 0) & (np.nan_to_num(actions.climbs_mps) == 0))[0]
         )
@@ -746,12 +750,12 @@ class ServiceController:
         if idle.any():
             climb = np.broadcast_to(np.nan_to_num(sim.actions.climbs_mps), (len(action), sim.actions.size))
             back = _nearest_course(sim, picture.own_velocity, climb, np.ones(climb.shape, dtype=bool))
-            action[idle] = _first_preferred(back[idle], _preference_order(sim.actions))  # the mission
+            action[idle] = _first_preferred(back[idle], self.preference)  # the mission
         deciding = np.flatnonzero(self.engaged & high_now)
         if len(deciding):
             shown = dataclasses.replace(picture, present=close).take(deciding)
             policy = self.policy.policy
-            action[deciding] = policy.act(policy.observation.build(shown))
+            action[deciding] = policy.act(build_observation(policy.observation, shown))
         return action
 
     def _update_levels(self, detection, present: np.ndarray, now: np.ndarray) -> np.ndarray:
