@@ -179,8 +179,8 @@ def alert_defaults(volume: ProtectedVolume) -> AlertDefaults:
     LOW within 60 s and 6 radii; traffic is vertically relevant within 4 half-heights (300 m
     without a vertical limit). HIGH, where the service acts: within 30 s and 3 radii (the paper
     volume's 150 m), vertically within 2 half-heights at the closest approach; for ``nmac``
-    within 25 s and 1.5 radii (228.6 m), which on the encounter model alerts less than
-    AP_Avoidance for the same risk ratio ([encounter-model.md](docs/encounter-model.md#alerting)).
+    within 25 s and 1.5 radii (228.6 m), which on the encounter model alerts less often than
+    AP_Avoidance, at a risk ratio 0.008 higher than 30 s and 3 radii (docs/encounter-model.md).
     """
     vertical = 300.0 if volume.vertical_m is None else 4.0 * volume.vertical_m
     high_vertical = math.inf if volume.vertical_m is None else 2.0 * volume.vertical_m
