@@ -22,13 +22,13 @@ _piece_terms = numba.njit(cache=True, inline="always")(piece_terms)
 
 
 @numba.njit(cache=True, inline="always")
-def _maximum(a, b):
+def float_maximum(a, b):
     """``np.maximum`` of two floats (NaN propagates)."""
     return a if a >= b or a != a else b
 
 
 @numba.njit(cache=True, inline="always")
-def _minimum(a, b):
+def float_minimum(a, b):
     """``np.minimum`` of two floats (NaN propagates)."""
     return a if a <= b or a != a else b
 
@@ -38,9 +38,9 @@ def _value_at(t, t0, t1, px, py, vx, vy, z0, w, r2, h2):
     """The squared normalised separation at candidate ``t`` (non-finite: ``t0``) clipped to [t0, t1]."""
     if not math.isfinite(t):
         t = t0
-    t = _minimum(_maximum(t, t0), t1)
+    t = float_minimum(float_maximum(t, t0), t1)
     x, y, z = px + t * vx, py + t * vy, z0 + t * w
-    return _maximum((x * x + y * y) * r2, z * z * h2)
+    return float_maximum((x * x + y * y) * r2, z * z * h2)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -54,7 +54,7 @@ def _piece_min(px, py, vx, vy, z0, w, r2, h2, t0, t1):
         upper, lower = (-qb + root) / (2.0 * qa), (-qb - root) / (2.0 * qa)
     best = _value_at(t0, t0, t1, px, py, vx, vy, z0, w, r2, h2)
     for t in (t1, -closing / speed_sq, -z0 / w, upper, lower):
-        best = _minimum(best, _value_at(t, t0, t1, px, py, vx, vy, z0, w, r2, h2))
+        best = float_minimum(best, _value_at(t, t0, t1, px, py, vx, vy, z0, w, r2, h2))
     return best
 
 
@@ -65,19 +65,19 @@ def _piece_min(px, py, vx, vy, z0, w, r2, h2, t0, t1):
 )  # fmt: skip
 def _min_separation(px, py, vx, vy, dz, iw, z, c, horizon_s, r2, h2, floor, ceiling):
     if c > 0:
-        limit = _maximum(z, ceiling)
+        limit = float_maximum(z, ceiling)
     elif c < 0:
-        limit = _minimum(z, floor)
+        limit = float_minimum(z, floor)
     else:
         limit = np.inf
     reach = (limit - z) / c if c != 0 else np.inf
     if reach != reach:
         reach = np.inf
-    reach = _minimum(_maximum(reach, 0.0), horizon_s)
+    reach = float_minimum(float_maximum(reach, 0.0), horizon_s)
     moving = _piece_min(px, py, vx, vy, dz, iw - c, r2, h2, 0.0, reach)
     held_dz = dz - (limit - z if math.isfinite(limit) else 0.0)
     held = _piece_min(px, py, vx, vy, held_dz, iw, r2, h2, reach, horizon_s)
-    return np.sqrt(_minimum(moving, held))
+    return np.sqrt(float_minimum(moving, held))
 
 
 def min_normalised_separation(p, v, dz, iw, z, c, horizon_s, radius_m, half_height_m, limits):

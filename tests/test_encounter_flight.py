@@ -69,6 +69,25 @@ def test_a_crossing_between_two_samples_is_caught():
     )[0]
 
 
+def test_segment_inside_is_the_minimum_over_the_segment():
+    """Against 2001 fractions of each segment: never misses a sampled point inside, and a segment
+    found inside has a sampled point within the grid's resolution of the cylinder."""
+    rng = np.random.default_rng(11)
+    n = 4000
+    start = rng.normal(0, 250, (n, 2))
+    end = start + np.where(rng.random((n, 1)) < 0.1, 0.0, rng.normal(0, 150, (n, 2)))  # some still
+    start_z = rng.normal(0, 50, n)
+    end_z = start_z + np.where(rng.random(n) < 0.2, 0.0, rng.normal(0, 30, n))  # some level
+    got = segment_inside(start, end, start_z, end_z, 152.4, 30.48)
+    s = np.linspace(0.0, 1.0, 2001)[:, None]
+    x, y = start[:, 0] + s * (end[:, 0] - start[:, 0]), start[:, 1] + s * (end[:, 1] - start[:, 1])
+    z = start_z + s * (end_z - start_z)
+    excess = np.maximum(np.hypot(x, y) - 152.4, np.abs(z) - 30.48).min(axis=0)  # metres outside, at best
+    assert (got | (excess >= 0)).all()
+    assert (excess[got] < 0.5).all()  # 150 m/s over 2000 steps: < 0.1 m between samples
+    assert 0.1 < got.mean() < 0.9
+
+
 def test_vertical_separation_decides_nmac_and_well_clear():
     encounters = combined(
         straight_encounter(0.0, 0.0), straight_encounter(0.0, 40.0), straight_encounter(0.0, 100.0)

@@ -30,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Protocol
 
+import numba
 import numpy as np
 
 from daa_service.core.observation import TrafficPicture
@@ -37,6 +38,7 @@ from sim.controllers import Controller
 from sim.encounter_model.pairing import PairedEncounters
 from sim.encounter_model.sensor import AdsbSensorModel, TrafficTracker
 from sim.scenarios import Encounters, make_scenario
+from sim.separation import float_maximum, float_minimum
 from sim.simulator import EncounterSimulator
 
 VERTICAL_FILTER_M = 300.0
@@ -75,6 +77,30 @@ class FlightOutcomes:
         return cls(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)})
 
 
+@numba.vectorize(["b1(f8, f8, f8, f8, f8, f8, f8, f8)"], cache=True)
+def _segment_inside(start_x, start_y, end_x, end_y, start_z, end_z, radius, half):
+    dx, dy = end_x - start_x, end_y - start_y
+    a = dx * dx + dy * dy
+    b = 2.0 * (start_x * dx + start_y * dy)
+    c = (start_x * start_x + start_y * start_y) - radius * radius
+    disc = b * b - 4.0 * a * c
+    root = np.sqrt(float_maximum(disc, 0.0))
+    if a > 1e-12:  # the horizontal range is below the radius between two fractions
+        h_low = np.inf if disc <= 0 else (-b - root) / (2.0 * a)
+        h_high = (-b + root) / (2.0 * a)
+    else:
+        h_low, h_high = (-np.inf, np.inf) if c < 0 else (np.inf, -np.inf)
+    dz = end_z - start_z
+    if abs(dz) > 1e-12:  # the vertical separation is below the half-height between two fractions
+        v1, v2 = (-half - start_z) / dz, (half - start_z) / dz
+        v_low, v_high = float_minimum(v1, v2), float_maximum(v1, v2)
+    else:
+        v_low, v_high = (-np.inf, np.inf) if abs(start_z) < half else (np.inf, -np.inf)
+    low = float_maximum(float_maximum(h_low, v_low), 0.0)
+    high = float_minimum(float_minimum(h_high, v_high), 1.0)
+    return low < high
+
+
 def segment_inside(
     start_xy: np.ndarray,
     end_xy: np.ndarray,
@@ -88,28 +114,13 @@ def segment_inside(
 
     ``start_xy``/``end_xy`` (..., 2) and ``start_z``/``end_z`` (...) are the intruder minus the
     ownship at the segment's two ends; the segment is inside when some fraction s ∈ [0, 1] has
-    both the horizontal range below ``radius`` and the vertical separation below ``half``.
+    both the horizontal range below ``radius`` and the vertical separation below ``half``
+    (compiled, one segment and cylinder at a time).
     """
-    d = end_xy - start_xy
-    a = np.sum(d * d, axis=-1)
-    b = 2.0 * np.sum(start_xy * d, axis=-1)
-    c = np.sum(start_xy * start_xy, axis=-1) - radius * radius
-    disc = b * b - 4.0 * a * c
-    root = np.sqrt(np.maximum(disc, 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
-        moving = a > 1e-12
-        h_low = np.where(moving, (-b - root) / (2.0 * a), np.where(c < 0, -np.inf, np.inf))
-        h_high = np.where(moving, (-b + root) / (2.0 * a), np.where(c < 0, np.inf, -np.inf))
-        h_low = np.where(moving & (disc <= 0), np.inf, h_low)
-        dz = end_z - start_z
-        climbing = np.abs(dz) > 1e-12
-        v1, v2 = (-half - start_z) / dz, (half - start_z) / dz
-        level_inside = np.abs(start_z) < half
-        v_low = np.where(climbing, np.minimum(v1, v2), np.where(level_inside, -np.inf, np.inf))
-        v_high = np.where(climbing, np.maximum(v1, v2), np.where(level_inside, np.inf, -np.inf))
-    low = np.maximum(np.maximum(h_low, v_low), 0.0)
-    high = np.minimum(np.minimum(h_high, v_high), 1.0)
-    return low < high
+        return _segment_inside(
+            start_xy[..., 0], start_xy[..., 1], end_xy[..., 0], end_xy[..., 1], start_z, end_z, radius, half
+        )
 
 
 class _View:
