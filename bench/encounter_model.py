@@ -231,13 +231,14 @@ def _interval(bounds) -> str:
 
 
 ALERTING_GRID = {
-    "nmac": ((30, 3, None), (30, 2, None), (25, 2, None), (20, 2, None), (30, 1.5, None),
-             (25, 1.5, None), (20, 1.5, None), (25, 1.5, 1.5), (30, 1.2, None), (25, 1.2, None)),
+    "nmac": ((30, 3, None), (30, 3, 2), (30, 2, 2), (25, 2, None), (20, 2, 2), (25, 1.5, 2),
+             (25, 1.5, None), (30, 1.5, None), (25, 1.2, None)),
     "f3442": ((30, 3, None), (30, 2, 2), (35, 1.5, 2), (30, 1.5, None), (25, 1.5, 2),
               (30, 1.2, 1), (30, 1, None), (30, 1, 1.2), (20, 1, 1), (15, 1, None)),
 }  # fmt: skip
-"""HIGH thresholds of the alerting study per volume: time (s), distance (volume radii), altitude
-difference at the closest approach (half-heights; None: no limit); the default is flown first."""
+"""HIGH thresholds of the alerting study per volume: time (s), miss distance (volume radii),
+altitude difference at the closest approach (half-heights; None: no limit); the distance
+modifier stays the volume's default (3 radii) and the default threshold is flown first."""
 
 
 def alerting(encounters: int, block_size: int, volumes: list[str]) -> dict:

@@ -60,8 +60,13 @@ class Threshold:
     """The limits of a level (see :func:`levels_reached`)."""
 
     time_s: float
-    distance_m: float
+    distance_m: float  # horizontal miss distance at the closest approach
     vertical_m: float = math.inf  # altitude difference at the closest approach
+    range_m: float | None = None  # range now that counts as soon (the distance modifier); default distance_m
+
+    @property
+    def modifier_m(self) -> float:
+        return self.distance_m if self.range_m is None else self.range_m
 
 
 @dataclass(frozen=True)
@@ -85,12 +90,12 @@ def levels_reached(thresholds: Iterable[tuple[ThreatLevel, Threshold]], detectio
 
     Within a threshold: the closest approach within its distance and its vertical limit (an
     unknown altitude is within), and either within its time or the intruder already within its
-    distance (a slow overtaking intruder comes close long before the time limit; DO-365's
-    modified tau has the same distance modifier).
+    range (``modifier_m``: a slow overtaking intruder comes close long before the time limit;
+    DO-365's modified tau has the same distance modifier).
     """
     levels = np.zeros(np.shape(detection.time_s), dtype=np.int64)  # NONE
     for level, limit in thresholds:
-        soon = (detection.time_s <= limit.time_s) | (detection.range_m <= limit.distance_m)
+        soon = (detection.time_s <= limit.time_s) | (detection.range_m <= limit.modifier_m)
         hit = soon & (detection.distance_m <= limit.distance_m) & ~(detection.vertical_m > limit.vertical_m)
         levels = np.where(hit & detection.vertically_close, int(level), levels)
     return levels

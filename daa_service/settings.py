@@ -157,11 +157,15 @@ class ServiceSettings(BaseSettings):
         description="HIGH: closest approach within this time (default 30 s; 25 s for nmac) …",
     )
     high_distance_m: Positive | None = Field(
-        default=None, description="… and within this distance (default 3 volume radii; 1.5 for nmac) …"
+        default=None, description="… and within this distance (default 3 volume radii; 2 for nmac) …"
     )
     high_vertical_m: Positive | None = Field(
         default=None,
         description="… and this altitude difference at it (default 2 half-heights; none for paper).",
+    )
+    high_range_m: Positive | None = Field(
+        default=None,
+        description="HIGH whatever the time once the range is within this (default 3 volume radii).",
     )
     low_time_s: Positive | None = Field(
         default=None,
@@ -205,6 +209,7 @@ class ServiceSettings(BaseSettings):
         self.high_time_s = self.high_time_s or defaults.high_time_s
         self.high_distance_m = self.high_distance_m or defaults.high_distance_m
         self.high_vertical_m = self.high_vertical_m or defaults.high_vertical_m
+        self.high_range_m = self.high_range_m or defaults.high_range_m
         self.low_time_s = self.low_time_s or defaults.low_time_s
         self.low_distance_m = self.low_distance_m or defaults.low_distance_m
         self.vertical_threshold_m = self.vertical_threshold_m or defaults.vertical_m

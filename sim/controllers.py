@@ -713,6 +713,7 @@ class ServiceController:
             self.high_time_s or alerting.high_time_s,
             self.high_distance_m or alerting.high_distance_m,
             self.high_vertical_m or alerting.high_vertical_m,
+            alerting.high_range_m,
         )
         n, k = sim.present.shape
         self.level = np.zeros((n, k), dtype=np.int64)  # held threat level of each intruder

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from daa_service.alerting import Alerter, CpaDetector, ThreatLevel, Threshold
+from daa_service.alerting import Alerter, CpaDetector, ThreatLevel, Threshold, levels_reached
 from daa_service.core.geometry import closest_approach
 from daa_service.tracks import Projection
 
@@ -87,6 +87,16 @@ def test_a_vertical_limit_counts_the_altitude_difference_at_the_closest_approach
         for name, (dz, dvz) in cases.items()
     }
     assert levels == {50.0: 2, 100.0: 1, "converging": 2, "unknown": 2}
+
+
+def test_the_distance_modifier_can_reach_farther_than_the_miss_distance():
+    """An intruder overtaking at 10 m/s from 400 m (closest approach in 40 s, beyond 25 s) is HIGH
+    once it is within the threshold's range (457 m), although the miss distance limit is 229 m."""
+    overtaking = CpaDetector(60.0, 300.0).detect(projection([-400.0, 0.0], [10.0, 0.0]))
+    late = Threshold(25.0, 228.6)
+    modified = Threshold(25.0, 228.6, range_m=457.2)
+    assert levels_reached([(ThreatLevel.HIGH, late)], overtaking).tolist() == [0]
+    assert levels_reached([(ThreatLevel.HIGH, modified)], overtaking).tolist() == [2]
 
 
 def level(alerter, now_s, projection):

@@ -163,6 +163,7 @@ class AlertDefaults:
     high_time_s: float
     high_distance_m: float
     high_vertical_m: float
+    high_range_m: float
     low_time_s: float
     low_distance_m: float
     vertical_m: float
@@ -178,13 +179,15 @@ def alert_defaults(volume: ProtectedVolume) -> AlertDefaults:
 
     LOW within 60 s and 6 radii; traffic is vertically relevant within 4 half-heights (300 m
     without a vertical limit). HIGH, where the service acts: within 30 s and 3 radii (the paper
-    volume's 150 m), vertically within 2 half-heights at the closest approach; for ``nmac``
-    within 25 s and 1.5 radii (228.6 m), which on the encounter model alerts less often than
-    AP_Avoidance, at a risk ratio 0.008 higher than 30 s and 3 radii (docs/encounter-model.md).
+    volume's 150 m), vertically within 2 half-heights at the closest approach, or already within
+    3 radii; for ``nmac`` a closest approach within 25 s and 2 radii (304.8 m: more than the 1.8
+    volumes its policy keeps, so the policy is not cut off before it has its margin), or already
+    within 3 radii (457.2 m: a slowly overtaking intruder); docs/encounter-model.md measures it.
     """
     vertical = 300.0 if volume.vertical_m is None else 4.0 * volume.vertical_m
     high_vertical = math.inf if volume.vertical_m is None else 2.0 * volume.vertical_m
-    high_time, high_radii = (NMAC_HIGH_TIME_S, 1.5) if volume == NMAC else (30.0, 3.0)
+    high_time, high_radii = (NMAC_HIGH_TIME_S, 2.0) if volume == NMAC else (30.0, 3.0)
+    radius = volume.horizontal_m
     return AlertDefaults(
-        high_time, high_radii * volume.horizontal_m, high_vertical, 60.0, 6.0 * volume.horizontal_m, vertical
+        high_time, high_radii * radius, high_vertical, 3.0 * radius, 60.0, 6.0 * radius, vertical
     )
