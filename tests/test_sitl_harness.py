@@ -13,8 +13,9 @@ import pytest
 
 from sim.sitl import processes
 from sim.sitl.cli import main
-from sim.sitl.encounter import EncounterConfig, EncounterRun, service_lag_s
+from sim.sitl.encounter import START_ATTEMPTS, EncounterConfig, EncounterRun, run_encounter, service_lag_s
 from sim.sitl.geometry import GEOMETRIES, MAX_MISS_M, TIME_TO_CPA_S, place
+from sim.sitl.processes import SitlError
 
 
 @pytest.mark.parametrize("vehicle", ["copter", "plane"])
@@ -92,6 +93,32 @@ def test_a_port_taken_before_its_bind_starts_the_run_again(monkeypatch):
     monkeypatch.setattr(EncounterRun, "_start_once", always_taken)
     with EncounterRun(EncounterConfig(vehicle="copter", kind="head-on")) as run, pytest.raises(OSError):
         run.start()
+
+
+def test_a_service_whose_port_was_taken_gets_the_run_started_again(monkeypatch):
+    """The service exits at once when its port was taken: the whole run starts again, a limited
+    number of times; any other failure to take off is not retried."""
+    taken = SitlError(
+        "daa-service exited early:\ncannot open MAVLink connection: [Errno 98] Address already in use"
+    )
+    failures = [taken]
+    monkeypatch.setattr(EncounterRun, "start", lambda run: None)
+
+    def take_off(run):
+        if failures:
+            raise failures.pop()
+
+    monkeypatch.setattr(EncounterRun, "take_off", take_off)
+    monkeypatch.setattr(EncounterRun, "fly", lambda run: {"flown": True})
+    monkeypatch.setattr(EncounterRun, "tracks", {}, raising=False)
+    result, _ = run_encounter(EncounterConfig(vehicle="copter", kind="head-on"))
+    assert result["flown"] and not failures
+    failures[:] = [taken] * START_ATTEMPTS
+    with pytest.raises(SitlError, match="Address already in use"):
+        run_encounter(EncounterConfig(vehicle="copter", kind="head-on"))
+    failures[:] = [SitlError("no GPS fix")]
+    with pytest.raises(SitlError, match="no GPS fix"):
+        run_encounter(EncounterConfig(vehicle="copter", kind="head-on"))
 
 
 def test_service_lag_is_how_late_its_statustext_reached_the_link():

@@ -565,11 +565,22 @@ def _cmd_name(command: int) -> str:
 
 
 def run_encounter(config: EncounterConfig, log=lambda line: None) -> tuple[dict, dict]:
-    """Fly one encounter from start to finish; (result, tracks). Everything is stopped afterwards."""
-    wall0 = time.monotonic()
-    with EncounterRun(config, log) as run:
-        run.start()
-        run.take_off()
-        result = run.fly()
-        result["wall_s"] = round(time.monotonic() - wall0, 1)
-        return result, run.tracks
+    """Fly one encounter from start to finish; (result, tracks). Everything is stopped afterwards.
+
+    A service that could not bind its port (taken between its choice and the service's start,
+    seen only once the service has exited) gets the whole run started again."""
+    wall0, attempt = time.monotonic(), 1
+    while True:
+        with EncounterRun(config, log) as run:
+            run.start()
+            try:
+                run.take_off()
+            except SitlError as error:
+                if "Address already in use" not in str(error) or attempt == START_ATTEMPTS:
+                    raise
+                log(f"the service's port was taken ({error}); starting the run again")
+                attempt += 1
+                continue
+            result = run.fly()
+            result["wall_s"] = round(time.monotonic() - wall0, 1)
+            return result, run.tracks
