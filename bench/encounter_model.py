@@ -265,7 +265,8 @@ def alerting(encounters: int, block_size: int, volumes: list[str]) -> dict:
             block_size=block_size,
             controllers=("straight", "ap-avoidance", *thresholds),
         )
-        loaded = load_run_policy(str(_shipped_policy(volume_name)))
+        policy = _shipped_policy(volume_name)
+        loaded = load_run_policy(str(policy))
         results = []
         for block in range(run.blocks):
             encounters_b = sample_block(run, block)
@@ -284,7 +285,7 @@ def alerting(encounters: int, block_size: int, volumes: list[str]) -> dict:
         study[volume_name] = {
             "model": "fwse",
             "encounters": encounters,
-            "policy": str(_shipped_policy(volume_name).relative_to(ROOT)),
+            "policy": str(policy.relative_to(ROOT)),
             "controllers": {f.controller: _row(f) for f in figures},
         }
     return study
