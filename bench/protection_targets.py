@@ -6,12 +6,14 @@ geometric, oracle and the shipped policy for the volume, on the policy's action 
 changes and climb/descend at 2.5 m/s, floor 10 m, ceiling 120 m); where no policy is shipped for
 the volume, the same without the policy row (``--vertical 2.5``). Optionally
 (``--heading-encounters N``) straight, geometric and oracle with heading changes only, and
-(``--teacher-encounters N``) the oracle against the policies' teacher (``oracle-teacher``). For
-``paper``, the paper's two scenarios with their shipped policies.
+(``--teacher-encounters N``) the oracle against the policies' teacher (``oracle-teacher``), and
+(``--candidate DIR``) another policy for the volume flown beside the shipped one on the same
+encounters, its targets checked alike. For ``paper``, the paper's two scenarios with their shipped
+policies.
 
 Usage: ``python bench/protection_targets.py [--encounters N] [--paper-encounters N]
-[--heading-encounters N] [--teacher-encounters N] [--volumes nmac,f3442] [--out FILE]``; prints
-one JSON object (figures, target checks, machine) and writes it to ``--out``.
+[--heading-encounters N] [--teacher-encounters N] [--volumes nmac,f3442] [--candidate DIR]
+[--out FILE]``; prints one JSON object (figures, target checks, machine) and writes it to ``--out``.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench._machine import machine_info  # noqa: E402
 from daa_service.cli import POLICY_FOR_PROTECTION  # noqa: E402
+from sim.eval_cli import POLICY_PREFIX as CANDIDATE_PREFIX  # noqa: E402
 
 KEYS = (
     "nmac_rate",
@@ -57,16 +60,24 @@ def _figures(run: dict) -> dict:
     return {name: {key: report[key] for key in KEYS} for name, report in run["controllers"].items()}
 
 
-def volume_rows(volume: str, encounters: int, heading_encounters: int, teacher_encounters: int) -> dict:
+def volume_rows(
+    volume: str, encounters: int, heading_encounters: int, teacher_encounters: int, candidate: Path | None
+) -> dict:
     shipped = POLICY_FOR_PROTECTION.get(volume, ())
     policy = next((ROOT / "policies" / name for name in shipped if (ROOT / "policies" / name).is_dir()), None)
     common = ["--scenario", "random-3d", "--protection", volume, "--seed", "0"]
+    if candidate is not None and policy is None:
+        raise SystemExit(f"--candidate {candidate}: no shipped policy for {volume} to fly it beside")
     if policy is not None:
-        flown = ["--compare", "straight,geometric,oracle,policy", "--policy", str(policy)]
+        beside = f",{CANDIDATE_PREFIX}{candidate}" if candidate else ""
+        compared = "straight,geometric,oracle,policy" + beside
+        flown = ["--compare", compared, "--policy", str(policy)]
     else:
         flown = ["--compare", "straight,geometric,oracle", "--vertical", "2.5"]
     run = daa_eval(*common, "--encounters", str(encounters), *flown)
     rows = {"policy": str(policy.relative_to(ROOT)) if policy else None, "policy_actions": _figures(run)}
+    if candidate is not None:
+        rows["candidate"] = str(candidate)
     if heading_encounters:
         flat = daa_eval(
             *common, "--encounters", str(heading_encounters), "--compare", "straight,geometric,oracle"
@@ -79,13 +90,13 @@ def volume_rows(volume: str, encounters: int, heading_encounters: int, teacher_e
     return rows
 
 
-def _checks(volume: str, rows: dict) -> dict:
-    """The issue's targets for this volume, each True/False (None without a policy)."""
+def _checks(volume: str, rows: dict, row: str = "policy") -> dict:
+    """The issue's targets for this volume, each True/False, for the policy of ``row``."""
     table = rows["policy_actions"]
     crossed = all(report["altitude_limit_crossings"] == 0 for report in table.values())
-    if "policy" not in table:
+    if row not in table:
         return {"policy_shipped": False, "altitude_limits_never_crossed": crossed}
-    policy, oracle, geometric = table["policy"], table["oracle"], table["geometric"]
+    policy, oracle, geometric = table[row], table["oracle"], table["geometric"]
     checks = {
         "policy_nmac_within_oracle_plus_0.2pp": policy["nmac_rate"] <= oracle["nmac_rate"] + 0.002,
         "policy_nmac_at_most_half_geometric": policy["nmac_rate"] <= 0.5 * geometric["nmac_rate"],
@@ -110,13 +121,23 @@ def main() -> None:
     parser.add_argument("--volumes", default="nmac,f3442", help="comma-separated volumes")
     parser.add_argument("--heading-encounters", type=int, default=0, help="heading-only rows (0: none)")
     parser.add_argument("--teacher-encounters", type=int, default=0, help="oracle vs teacher rows (0: none)")
+    parser.add_argument(
+        "--candidate", type=Path, help="a policy directory flown beside the shipped policy (one volume)"
+    )
     parser.add_argument("--out", type=Path, help="also write the JSON here")
     args = parser.parse_args()
     began = time.perf_counter()
     result: dict = {"benchmark": "protection_targets", "encounters": args.encounters, "volumes": {}}
-    for volume in args.volumes.split(","):
-        rows = volume_rows(volume, args.encounters, args.heading_encounters, args.teacher_encounters)
+    volumes = args.volumes.split(",")
+    if args.candidate is not None and len(volumes) != 1:
+        raise SystemExit("--candidate is a policy for one volume: give one --volumes")
+    candidate = args.candidate.resolve() if args.candidate is not None else None
+    for volume in volumes:
+        counts = args.encounters, args.heading_encounters, args.teacher_encounters
+        rows = volume_rows(volume, *counts, candidate)
         rows["targets"] = _checks(volume, rows)
+        if "candidate" in rows:
+            rows["candidate_targets"] = _checks(volume, rows, f"{CANDIDATE_PREFIX}{candidate}")
         result["volumes"][volume] = rows
     paper = {}
     scenarios = ("head-on", "head-on-crossing") if args.paper_encounters else ()

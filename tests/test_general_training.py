@@ -9,6 +9,7 @@ import torch
 from daa_service.core.observation import RelativePositionSpec, RelativeStateSpec, TrafficPicture
 from daa_service.policy import load_policy, save_policy
 from daa_service.policy.network import NetworkSpec, QNetwork
+from sim.controllers import TeacherOracle
 from sim.scenarios import make_scenario
 from sim.simulator import EncounterSimulator
 from sim.train import build_config, train
@@ -16,7 +17,7 @@ from sim.train.config import ConfigError, read_toml
 from sim.train.demonstrations import DemonstrationConfig, Demonstrator, large_margin_loss
 from sim.train.dqn import Batch, DQNLearner
 from sim.train.nstep import NStepReturns
-from sim.train.report import as_policy
+from sim.train.report import as_policy, start_run
 from sim.train.shaping import ShapingConfig, shaping_term, threat_potential
 from tests.support.policies import SHIPPED, shipped_policy
 
@@ -131,6 +132,32 @@ def test_demonstrations_keep_their_clearance():
     assert np.median(sim.min_separation_m) > 75.0 and sim.min_separation_m.min() > 50.0
 
 
+def test_the_3d_teacher_demonstrates_climbs_and_turns_that_keep_its_clearance_in_volumes():
+    """oracle-teacher on the nmac setup: 274.32 m is 1.8 volumes (the half-height scaled alike); it
+    flies both heading and vertical actions, stays inside the floor and ceiling, and keeps the
+    clearance in most encounters (some leave no plan that does)."""
+    config = build_config(read_toml(NMAC_DQFD_CONFIG))
+    sim = EncounterSimulator(config.scenario, 48, config.actions, config.reward, config.volume)
+    sim.load(config.scenario.sample(np.random.default_rng(5), 48))
+    demonstrator = Demonstrator(config.demonstrations, 48, everyone=True)
+    demonstrator.begin(sim)
+    assert isinstance(demonstrator.controller, TeacherOracle)
+    assert demonstrator.controller.clearance == pytest.approx(1.8)
+    flown, lowest, highest = [], np.inf, -np.inf
+    while not sim.done.all():
+        live = ~sim.done
+        action = demonstrator.override(np.full(48, -1, dtype=np.int64))
+        flown.extend(action[live].tolist())
+        sim.step(action)
+        heights = sim.own_vertical[live, 0]
+        lowest, highest = min(lowest, heights.min()), max(highest, heights.max())
+    climbs = np.asarray(config.actions.climbs_mps)[flown]
+    turns = np.asarray(config.actions.turns_deg)[flown]
+    assert (climbs != 0).any() and (turns != 0).any()
+    assert config.actions.vertical.floor_m <= lowest and highest <= config.actions.vertical.ceiling_m
+    assert np.median(sim.min_normalised) > 1.7 and (sim.min_normalised > 1.0).mean() >= 0.9
+
+
 def test_pretraining_learns_from_the_demonstrations_alone_before_the_first_episode():
     base = read_toml(DQN_CONFIG)
     shown = {"demonstrations.pretrain_encounters": 16, "demonstrations.pretrain_updates": 40}
@@ -150,7 +177,19 @@ def test_pretraining_learns_from_the_demonstrations_alone_before_the_first_episo
         assert torch.equal(tensor, result.network.state_dict()[name]), name
 
 
+def test_flush_denormal_makes_subnormal_floats_zero_for_the_run_only_when_asked():
+    base = read_toml(DQN_CONFIG)
+    try:
+        start_run(build_config(base, flush_denormal=True))
+        assert float(torch.tensor([1e-30]) * 1e-10) == 0.0  # 1e-40 is below float32's smallest normal
+        start_run(build_config(base))
+        assert float(torch.tensor([1e-30]) * 1e-10) > 0.0
+    finally:
+        torch.set_flush_denormal(False)
+
+
 DQN_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "general-dqn.toml"
+NMAC_DQFD_CONFIG = DQN_CONFIG.with_name("general-nmac-dqfd.toml")
 
 
 @pytest.mark.parametrize("name", SHIPPED)

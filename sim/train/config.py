@@ -197,6 +197,11 @@ class TrainConfig(BaseModel):
     )
     eval_seed: int = Field(default=12345, ge=0, description="Seed of the evaluation encounters.")
     torch_threads: int = Field(default=1, ge=1, description="torch intra-op threads.")
+    flush_denormal: bool = Field(
+        default=False,
+        description="Treat subnormal floats as zero in torch's CPU arithmetic (torch.set_flush_denormal): "
+        "far faster updates once Adam's second moments underflow, slightly different numbers.",
+    )
 
     @field_validator("scenario", mode="before")
     @classmethod

@@ -2,7 +2,8 @@
 
 A demonstrator (``oracle``: it knows the intruders' futures and plans each encounter once for
 ``clearance_m``; ``oracle-replanning``: the same planner replanning from every state, the DAgger
-teacher, far slower; see :mod:`sim.controllers`) flies ``pretrain_encounters`` before training and a
+teacher, far slower; ``oracle-teacher``: its compiled form without the beam search, the teacher
+of the 3-D policies; see :mod:`sim.controllers`) flies ``pretrain_encounters`` before training and a
 fraction of each episode's simulations instead of the ε-greedy network. Its transitions go to a
 replay memory of their own; ``pretrain_updates`` gradient steps learn from it alone before the
 first episode (DQfD's pre-training phase), and every later step draws part of its minibatch from
@@ -23,7 +24,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from sim.controllers import OracleController, ReplanningOracle, Situation, make_controller
+from sim.controllers import OracleController, ReplanningOracle, Situation, TeacherOracle, make_controller
 from sim.simulator import EncounterSimulator
 
 
@@ -32,11 +33,13 @@ class DemonstrationConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    controller: Literal["oracle", "oracle-replanning", "geometric"] = Field(
+    controller: Literal["oracle", "oracle-replanning", "oracle-teacher", "geometric"] = Field(
         default="oracle", description="The demonstrator."
     )
     clearance_m: float = Field(
-        default=80.0, gt=0, description="Range the oracles' plans keep from every intruder, metres."
+        default=80.0,
+        gt=0,
+        description="Range the oracles' plans keep from every intruder, metres (the volume scaled alike).",
     )
     fraction: float = Field(
         default=0.25, ge=0, lt=1, description="Share of each episode's simulations it flies."
@@ -77,7 +80,9 @@ class Demonstrator:
         """Plan for the encounters just loaded into ``sim``."""
         self._sim = sim
         clearance = self.config.clearance_m / sim.protection.horizontal_m  # in the volume's units
-        if isinstance(self.controller, ReplanningOracle):
+        if isinstance(self.controller, TeacherOracle):
+            self.controller = TeacherOracle(clearance)
+        elif isinstance(self.controller, ReplanningOracle):
             self.controller = ReplanningOracle(clearance)
         elif isinstance(self.controller, OracleController):
             self.controller = OracleController(clearance=clearance)

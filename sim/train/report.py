@@ -92,6 +92,7 @@ def start_run(config: TrainConfig) -> RunStart:
     """
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.torch_threads)
+    torch.set_flush_denormal(config.flush_denormal)
     torch.use_deterministic_algorithms(True)
     rng = np.random.default_rng(config.seed)
     scenario = config.scenario
