@@ -26,8 +26,18 @@ POLICY_FOR_PROTECTION = {"nmac": ("general-nmac",), "f3442": ("general-f3442",)}
 POLICIES_ENV = "DAA_POLICIES_DIR"
 
 
+EXIT_UNUSABLE = 2
+"""Exit status when the settings, the policy or the link cannot be used."""
+EXIT_PORT_IN_USE = 3
+"""Exit status when the MAVLink port is bound by another process (a caller may retry elsewhere)."""
+
+
 class StartupError(Exception):
-    """The service cannot start; the message is meant for the user."""
+    """The service cannot start; the message is meant for the user, ``status`` is the exit status."""
+
+    def __init__(self, message: str, status: int = EXIT_UNUSABLE) -> None:
+        super().__init__(message)
+        self.status = status
 
 
 def shipped_policies_dirs(policies_dir: Path | None = None) -> list[Path]:
@@ -92,13 +102,13 @@ def main(argv: list[str] | None = None) -> int:
         settings = load_settings(argv)
     except SettingsError as error:
         print(f"daa-service: {error}", file=sys.stderr)
-        return 2
+        return EXIT_UNUSABLE
     configure_logging(settings)
     try:
         return _serve(settings)
     except StartupError as error:
         print(f"daa-service: {error}", file=sys.stderr)
-        return 2
+        return error.status
     except KeyboardInterrupt:  # interrupted while starting: nothing to release yet
         return 0
 
@@ -136,7 +146,7 @@ def _serve(settings: ServiceSettings) -> int:
             signing_key=key,
         )
     except LinkError as error:
-        raise StartupError(str(error)) from None
+        raise StartupError(str(error), EXIT_PORT_IN_USE if error.port_in_use else EXIT_UNUSABLE) from None
 
     stop = []
     for signum in (signal.SIGINT, signal.SIGTERM):

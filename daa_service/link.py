@@ -7,6 +7,7 @@ A link gives the service decoded pymavlink messages (``recv``) and sends the mes
 
 from __future__ import annotations
 
+import errno
 import os
 import socket
 from collections import deque
@@ -101,6 +102,10 @@ def _crc16(data: bytes) -> int:
 class LinkError(Exception):
     """The connection cannot be opened; the message is meant for the user."""
 
+    def __init__(self, message: str, port_in_use: bool = False) -> None:
+        super().__init__(message)
+        self.port_in_use = port_in_use
+
 
 class Link(Protocol):
     def recv(self, timeout_s: float) -> list[Any]:
@@ -136,7 +141,8 @@ class MavlinkLink:
                 udp_timeout=UDP_PEER_TIMEOUT_S,
             )
         except (OSError, ValueError) as error:
-            raise LinkError(f"cannot open MAVLink connection {connection!r}: {error}") from None
+            in_use = isinstance(error, OSError) and error.errno == errno.EADDRINUSE
+            raise LinkError(f"cannot open MAVLink connection {connection!r}: {error}", in_use) from None
         sock = getattr(self._conn, "port", None)
         self._datagrams = isinstance(self._conn, mavutil.mavudp)
         if receive_buffer_bytes is not None and isinstance(sock, socket.socket):

@@ -7,6 +7,7 @@ a 10°/s turn-rate limit. The service runs as a real process with the shipped he
 
 import os
 import signal
+import socket
 import sys
 import time
 
@@ -15,6 +16,7 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
 
+from daa_service.cli import EXIT_PORT_IN_USE
 from daa_service.geodesy import offset_to_lat_lon
 from tests.support.head_on import ALT, ICAO, LAT0, LON0, fly_head_on
 from tests.support.policies import fixed_action_policy, shipped_policy
@@ -68,3 +70,16 @@ def test_sigterm_cancels_the_override_and_exits_0(tmp_path, spawn, udp_port):
             service.kill()
         service.communicate()
         peer.close()
+
+
+@pytest.mark.timeout(60)
+def test_a_taken_port_is_one_line_and_its_own_exit_status(spawn):
+    """Another process holds the UDP port: one line naming it, and the status a caller can retry on."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
+        holder.bind(("127.0.0.1", 0))
+        port = holder.getsockname()[1]
+        command = [sys.executable, "-m", "daa_service", "--mavlink", f"udpin:127.0.0.1:{port}"]
+        service = spawn([*command, "--policy", str(shipped_policy("head-on"))])
+        _, err = service.communicate(timeout=50)
+    assert service.returncode == EXIT_PORT_IN_USE
+    assert err.strip().count("\n") == 0 and "Address already in use" in err, err

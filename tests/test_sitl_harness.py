@@ -7,15 +7,17 @@ import math
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from daa_service.cli import EXIT_PORT_IN_USE, EXIT_UNUSABLE
 from sim.sitl import processes
 from sim.sitl.cli import main
 from sim.sitl.encounter import START_ATTEMPTS, EncounterConfig, EncounterRun, run_encounter, service_lag_s
 from sim.sitl.geometry import GEOMETRIES, MAX_MISS_M, TIME_TO_CPA_S, place
-from sim.sitl.processes import SitlError
+from sim.sitl.processes import SERVICE_NAME, ExitedEarly, Managed, SitlError
 
 
 @pytest.mark.parametrize("vehicle", ["copter", "plane"])
@@ -95,11 +97,14 @@ def test_a_port_taken_before_its_bind_starts_the_run_again(monkeypatch):
         run.start()
 
 
-def test_a_service_whose_port_was_taken_gets_the_run_started_again(monkeypatch):
+def test_a_service_whose_port_was_taken_gets_the_run_started_again(monkeypatch, tmp_path):
     """The service exits at once when its port was taken: the whole run starts again, a limited
     number of times; any other failure to take off is not retried."""
-    taken = SitlError(
-        "daa-service exited early:\ncannot open MAVLink connection: [Errno 98] Address already in use"
+    taken = _exited(
+        SERVICE_NAME,
+        EXIT_PORT_IN_USE,
+        "cannot open MAVLink connection: [Errno 98] Address already in use",
+        tmp_path,
     )
     failures = [taken]
     monkeypatch.setattr(EncounterRun, "start", lambda run: None)
@@ -119,6 +124,21 @@ def test_a_service_whose_port_was_taken_gets_the_run_started_again(monkeypatch):
     failures[:] = [SitlError("no GPS fix")]
     with pytest.raises(SitlError, match="no GPS fix"):
         run_encounter(EncounterConfig(vehicle="copter", kind="head-on"))
+    failures[:] = [
+        _exited(SERVICE_NAME, EXIT_UNUSABLE, "policy: cannot be read", tmp_path)
+    ]  # not a port: no retry
+    with pytest.raises(ExitedEarly, match="cannot be read"):
+        run_encounter(EncounterConfig(vehicle="copter", kind="head-on"))
+    assert not failures
+
+
+def _exited(name: str, status: int, output: str, directory: Path) -> ExitedEarly:
+    """What the harness raises when ``name`` printed ``output`` and ended with ``status``."""
+    log = directory / f"{name}-{status}.out"
+    log.write_text(output)
+    process = subprocess.Popen([sys.executable, "-c", f"raise SystemExit({status})"])
+    process.wait(timeout=30)
+    return ExitedEarly(Managed(name, process, directory, log, keep_workdir=True))
 
 
 def test_service_lag_is_how_late_its_statustext_reached_the_link():

@@ -169,8 +169,23 @@ class AlertDefaults:
     vertical_m: float
 
 
-NMAC_HIGH_TIME_S = 25.0
-"""HIGH time of the NMAC volume: DAIDALUS's DO-365 warning-alert time."""
+@dataclass(frozen=True)
+class HighAlertScale:
+    """Where a volume's HIGH alert begins: a closest approach within ``time_s`` and ``radii`` radii."""
+
+    time_s: float
+    radii: float
+
+
+HIGH_ALERT_SCALE = HighAlertScale(time_s=30.0, radii=3.0)
+"""HIGH for a volume without its own scale: within 30 s and 3 radii (the paper volume's 150 m)."""
+
+PRESET_HIGH_ALERT_SCALES: dict[ProtectedVolume, HighAlertScale] = {
+    NMAC: HighAlertScale(time_s=25.0, radii=2.0),
+}
+"""Presets whose HIGH alert is measured apart. NMAC: DAIDALUS's DO-365 warning time, 25 s, and
+2 radii (304.8 m: more than the 1.8 volumes its policy keeps, so the policy is not cut off before
+it has its margin); docs/encounter-model.md measures it."""
 
 
 def alert_defaults(volume: ProtectedVolume) -> AlertDefaults:
@@ -178,16 +193,14 @@ def alert_defaults(volume: ProtectedVolume) -> AlertDefaults:
     approach, or with the intruder already within its distance (DO-365's distance modifier).
 
     LOW within 60 s and 6 radii; traffic is vertically relevant within 4 half-heights (300 m
-    without a vertical limit). HIGH, where the service acts: within 30 s and 3 radii (the paper
-    volume's 150 m), vertically within 2 half-heights at the closest approach, or already within
-    3 radii; for ``nmac`` a closest approach within 25 s and 2 radii (304.8 m: more than the 1.8
-    volumes its policy keeps, so the policy is not cut off before it has its margin), or already
-    within 3 radii (457.2 m: a slowly overtaking intruder); docs/encounter-model.md measures it.
+    without a vertical limit). HIGH, where the service acts: a closest approach within the
+    volume's :class:`HighAlertScale` and vertically within 2 half-heights, or the intruder already
+    within 3 radii (for ``nmac``, 457.2 m: a slowly overtaking intruder).
     """
     vertical = 300.0 if volume.vertical_m is None else 4.0 * volume.vertical_m
     high_vertical = math.inf if volume.vertical_m is None else 2.0 * volume.vertical_m
-    high_time, high_radii = (NMAC_HIGH_TIME_S, 2.0) if volume == NMAC else (30.0, 3.0)
+    high = PRESET_HIGH_ALERT_SCALES.get(volume, HIGH_ALERT_SCALE)
     radius = volume.horizontal_m
     return AlertDefaults(
-        high_time, high_radii * radius, high_vertical, 3.0 * radius, 60.0, 6.0 * radius, vertical
+        high.time_s, high.radii * radius, high_vertical, 3.0 * radius, 60.0, 6.0 * radius, vertical
     )

@@ -39,10 +39,11 @@ from pathlib import Path
 
 import numpy as np
 
+from daa_service.cli import EXIT_PORT_IN_USE
 from sim.loopback.relay import MessageLog, Relay
 from sim.sitl import processes
 from sim.sitl.geometry import GEOMETRIES, Intruder, place
-from sim.sitl.processes import DEFAULT_HOME, SitlError
+from sim.sitl.processes import DEFAULT_HOME, SERVICE_NAME, ExitedEarly, SitlError
 from sim.sitl.vehicle import Autopilot, Waypoint, enum_name, result_name
 
 LOSS_M = 50.0
@@ -257,13 +258,15 @@ class EncounterRun:
     def _alive(self) -> None:
         for managed in self._started:
             if not managed.alive():
-                raise SitlError(f"{managed.name} exited early:\n{managed.tail()}")
+                raise ExitedEarly(managed)
 
     def take_off(self) -> None:
         """Heartbeat, streams, mission, arm, and off along the mission in AUTO."""
         ap, c = self.autopilot, self.config
         try:
             ap.wait_for(lambda: ap.mode is not None, 120.0, "the autopilot's heartbeat")
+        except ExitedEarly:  # its own output says why
+            raise
         except SitlError as error:
             raise SitlError(f"{error}; SITL said:\n{self.sitl.tail()}") from None
         ap.request_streams()
@@ -575,8 +578,11 @@ def run_encounter(config: EncounterConfig, log=lambda line: None) -> tuple[dict,
             run.start()
             try:
                 run.take_off()
-            except SitlError as error:
-                if "Address already in use" not in str(error) or attempt == START_ATTEMPTS:
+            except ExitedEarly as error:
+                if (error.name, error.status) != (
+                    SERVICE_NAME,
+                    EXIT_PORT_IN_USE,
+                ) or attempt == START_ATTEMPTS:
                     raise
                 log(f"the service's port was taken ({error}); starting the run again")
                 attempt += 1

@@ -42,6 +42,15 @@ class SitlError(Exception):
     """SITL (or a helper process) cannot be used; the message is for the user."""
 
 
+class ExitedEarly(SitlError):
+    """A started process ended before the run did; ``status`` is its exit status."""
+
+    def __init__(self, managed: Managed) -> None:
+        super().__init__(f"{managed.name} exited early:\n{managed.tail()}")
+        self.name = managed.name
+        self.status = managed.process.returncode
+
+
 def sitl_dir(override: str | Path | None = None) -> Path:
     """Where the SITL binaries are: ``override``, else $DAA_SITL_DIR, else ../shared/sitl from the root."""
     chosen = override or os.environ.get(SITL_DIR_ENV)
@@ -191,6 +200,7 @@ def start_mavproxy(master_port: int, out_ports: list[int]) -> Managed:
 
 
 SERVICE_COMMAND = (sys.executable, "-m", "daa_service")
+SERVICE_NAME = "daa-service"
 """This checkout's daa-service, run by this interpreter."""
 
 
@@ -206,7 +216,7 @@ def start_service(
         args += ["--decision-log", str(decision_log)]
     env = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(PROJECT_ROOT), os.environ.get("PYTHONPATH")]))
-    return start("daa-service", args, env=env)
+    return start(SERVICE_NAME, args, env=env)
 
 
 def wait_until(predicate, timeout_s: float, poll_s: float = 0.05) -> bool:
