@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from daa_service.core.actions import ActionSet, VerticalActions
-from daa_service.core.observation import VolumeStateSpec
+from daa_service.core.observation import TrafficPicture, VolumeBands, VolumeStateSpec
 from daa_service.core.protection import PRESETS
 from daa_service.core.separation import min_normalised_separation as numpy_separation
 from sim.evaluate import sample_encounters
@@ -67,3 +67,41 @@ def test_the_simulators_observation_is_the_runtimes():
         picture = sim.picture()
         np.testing.assert_array_equal(build_observation(spec, picture), spec.build(picture))
         sim.step(np.full(sim.num_encounters, actions.no_turn_index))
+
+
+def _random_picture(rng, n, k):
+    """Pictures with absent intruders, duplicated ones (ranking ties), intruders on the ownship and
+    heights at, beyond and between the floor and ceiling."""
+    intruder_position = rng.normal(0, 900, (n, k, 2))
+    intruder_position[:, -1] = intruder_position[:, 0]  # ties in the ranking key
+    intruder_position[rng.random((n, k)) < 0.05] = 0.0
+    own_z = rng.choice([0.0, 10.0, 60.0, 120.0, 130.0], n) + rng.choice([0.0, 3.7], n)
+    intruder_vertical = np.stack([rng.normal(60, 50, (n, k)), rng.choice([-3.0, 0.0, 2.5], (n, k))], -1)
+    intruder_vertical[:, -1] = intruder_vertical[:, 0]
+    own_velocity = rng.normal(0, 15, (n, 2))
+    own_velocity[rng.random(n) < 0.05] = 0.0
+    return TrafficPicture(
+        own_position=rng.normal(0, 100, (n, 2)),
+        own_velocity=own_velocity,
+        intended_course_rad=rng.uniform(-4.0, 8.0, n),
+        intruder_position=intruder_position,
+        intruder_velocity=rng.normal(0, 40, (n, k, 2)),
+        present=rng.random((n, k)) < 0.7,
+        own_vertical=np.stack([own_z, rng.choice([-2.5, 0.0, 2.5, 1.1], n)], -1),
+        intruder_vertical=intruder_vertical,
+        intended_z=own_z + rng.choice([0.0, -20.0, 15.0], n),
+    )
+
+
+@pytest.mark.parametrize("intruders", [1, 3, 5])
+@pytest.mark.parametrize(
+    "bands", [VolumeBands(), VolumeBands(offsets_deg=(-45.0, 0.0, 30.0), course=False, climbs_mps=(0.0, 4.0))]
+)
+def test_the_compiled_volume_state_is_the_spec_bit_for_bit(intruders, bands):
+    """Fewer, as many and more intruders than the spec's 3 slots; other bands; edge geometries."""
+    actions = ActionSet(vertical=VerticalActions())
+    spec = VolumeStateSpec(bands=bands).fitted(NMAC, actions)
+    picture = _random_picture(np.random.default_rng(intruders), 2000, intruders)
+    got = build_observation(spec, picture)
+    assert got.dtype == np.float32 and got.shape == (2000, spec.size)
+    np.testing.assert_array_equal(got, spec.build(picture))
