@@ -62,6 +62,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+import numba
 import numpy as np
 
 from daa_service.alerting import CpaDetector, ThreatLevel, Threshold, levels_reached
@@ -80,7 +81,7 @@ from daa_service.settings import ServiceSettings
 from daa_service.tracks import Projection
 from sim.ap_avoidance import ApAvoidanceController
 from sim.planning import PlanState, hold_values, return_values, tail_values
-from sim.separation import build_observation
+from sim.separation import build_observation, float_clip, float_maximum, float_minimum
 from sim.simulator import EncounterSimulator
 
 CONTROLLER_NAMES = (
@@ -175,6 +176,40 @@ def _nearest_course(
     height = _clamped_height(own_z[:, None], climb, sim.scenario.dt_s, sim.actions.altitude_limits_m)
     height_off = np.where(on_course, np.abs(height - sim.intended_z[:, None]), np.inf)
     return on_course & (height_off <= height_off.min(axis=1, keepdims=True) + _DISTANCE_TIE_M)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _mission_actions(
+    own_velocity, intended_course, own_z, intended_z, turn_rad, climb, dt_s, floor, ceiling, preference, rows
+):
+    """``_first_preferred(_nearest_course(...)[rows], preference)`` with every action allowed,
+    compiled: the same operations on one row at a time."""
+    offset = np.empty(len(turn_rad))
+    on_course = np.empty(len(turn_rad), dtype=np.bool_)
+    height_off = np.empty(len(turn_rad))
+    chosen = np.empty(len(rows), dtype=np.int64)
+    for r in range(len(rows)):
+        i = rows[r]
+        heading = np.mod(np.arctan2(own_velocity[i, 0], own_velocity[i, 1]), 2.0 * np.pi)
+        nearest = np.inf
+        for a in range(len(turn_rad)):
+            offset[a] = abs(np.mod(heading + turn_rad[a] - intended_course[i] + np.pi, 2.0 * np.pi) - np.pi)
+            nearest = offset[a] if a == 0 else float_minimum(nearest, offset[a])
+        z = own_z[i]
+        lowest = np.inf
+        for a in range(len(turn_rad)):
+            height_off[a] = np.inf
+            on_course[a] = offset[a] <= nearest + _ANGLE_TIE_RAD
+            if on_course[a]:
+                height = float_clip(z + climb[a] * dt_s, float_minimum(z, floor), float_maximum(z, ceiling))
+                height_off[a] = abs(height - intended_z[i])
+            lowest = height_off[a] if a == 0 else float_minimum(lowest, height_off[a])
+        chosen[r] = preference[0]  # no candidate: np.argmax of all False
+        for a in preference:
+            if on_course[a] and height_off[a] <= lowest + _DISTANCE_TIE_M:
+                chosen[r] = a
+                break
+    return chosen
 
 
 def _own_state(sim: EncounterSimulator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -722,6 +757,7 @@ class ServiceController:
         self.clear_since = np.full(n, np.nan)  # first step of the current run without HIGH
         actions = sim.actions
         self.preference = _preference_order(actions)
+        self.turn_rad, self.climb_mps = np.deg2rad(actions.turns_deg), np.nan_to_num(actions.climbs_mps)
         self.hold_action = int(
             np.flatnonzero((actions.turns_deg == 0) & (np.nan_to_num(actions.climbs_mps) == 0))[0]
         )
@@ -748,10 +784,12 @@ class ServiceController:
         self._update_engagement(high_now, now, picture, close)
         action = np.full(sim.num_encounters, self.hold_action, dtype=np.int64)
         idle = ~self.engaged
-        if idle.any():
-            climb = np.broadcast_to(np.nan_to_num(sim.actions.climbs_mps), (len(action), sim.actions.size))
-            back = _nearest_course(sim, picture.own_velocity, climb, np.ones(climb.shape, dtype=bool))
-            action[idle] = _first_preferred(back[idle], self.preference)  # the mission
+        if idle.any():  # the mission: back to the intended course and height
+            action[idle] = _mission_actions(
+                np.ascontiguousarray(picture.own_velocity), sim.intended_course_rad, sim.own_vertical[:, 0],
+                sim.intended_z, self.turn_rad, self.climb_mps, sim.scenario.dt_s,
+                *sim.actions.altitude_limits_m, self.preference, np.flatnonzero(idle),
+            )  # fmt: skip
         deciding = np.flatnonzero(self.engaged & high_now)
         if len(deciding):
             shown = dataclasses.replace(picture, present=close).take(deciding)
@@ -776,15 +814,18 @@ class ServiceController:
         calm = self.engaged & ~high
         self.clear_since = np.where(calm, np.where(np.isnan(self.clear_since), now, self.clear_since), np.nan)
         due = calm & (now - self.clear_since >= self.hold_s)
-        speed = np.hypot(picture.own_velocity[:, 0], picture.own_velocity[:, 1])
-        resume_velocity = speed[:, None] * heading_to_unit(picture.intended_course_rad)
-        _, miss = closest_approach(
-            picture.intruder_position - picture.own_position[:, None, :],
-            picture.intruder_velocity - resume_velocity[:, None, :],
-            self.horizon_s,
-        )
-        resume_clear = np.all((miss > self.high.distance_m) | ~close, axis=1)
-        release = due & resume_clear
+        release = due.copy()
+        if due.any():  # the resume check, on the rows that are due
+            rows = np.flatnonzero(due)
+            own_velocity = picture.own_velocity[rows]
+            speed = np.hypot(own_velocity[:, 0], own_velocity[:, 1])
+            resume_velocity = speed[:, None] * heading_to_unit(picture.intended_course_rad[rows])
+            _, miss = closest_approach(
+                picture.intruder_position[rows] - picture.own_position[rows, None, :],
+                picture.intruder_velocity[rows] - resume_velocity[:, None, :],
+                self.horizon_s,
+            )
+            release[rows] = np.all((miss > self.high.distance_m) | ~close[rows], axis=1)
         self.engaged = (self.engaged | high) & ~release
         self.clear_since[release] = np.nan
 

@@ -109,7 +109,7 @@ def _wrap_angle(angle):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _clip(value, low, high):
+def float_clip(value, low, high):
     """``np.clip`` of one float."""
     return float_minimum(float_maximum(value, low), high)
 
@@ -169,7 +169,7 @@ def _volume_state(
             east, north = intruder_velocity[i, j, 0] - ovx, intruder_velocity[i, j, 1] - ovy
             row[2] = (east * cos + north * sin) / velocity_scale
             row[3] = (north * cos - east * sin) / velocity_scale
-            row[4] = _clip((intruder_vertical[i, j, 0] - oz) / half_height, -range_scale, range_scale)
+            row[4] = float_clip((intruder_vertical[i, j, 0] - oz) / half_height, -range_scale, range_scale)
             row[5] = (intruder_vertical[i, j, 1] - ovz) / climb_scale
             row[6] = now[j] / cap
             row[7] = 1.0
@@ -178,8 +178,8 @@ def _volume_state(
         out[i, base + 1] = np.hypot(ovx, ovy) / velocity_scale
         out[i, base + 2] = ovz / climb_scale
         out[i, base + 3] = (oz - intended_z[i]) / half_height
-        out[i, base + 4] = _clip((oz - floor) / half_height, 0.0, range_scale)
-        out[i, base + 5] = _clip((ceiling - oz) / half_height, 0.0, range_scale)
+        out[i, base + 4] = float_clip((oz - floor) / half_height, 0.0, range_scale)
+        out[i, base + 5] = float_clip((ceiling - oz) / half_height, 0.0, range_scale)
         base += 6
         for b in range(fixed + course_band):
             if b < fixed:

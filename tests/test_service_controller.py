@@ -115,3 +115,37 @@ def test_service_figures_on_f3442_use_that_volumes_thresholds():
     controller = _Recorder(policy)
     fly(controller, encounter, F3442, F3442, NMAC)
     assert any(step[2][0] for step in controller.steps)
+
+
+def test_the_compiled_mission_action_is_the_numpy_definitions():
+    """Back to course and height (every action allowed), on states at, beyond and between the floor
+    and ceiling, on course (ties between turns) and off it, with the preference order of the service."""
+    from daa_service.core.actions import ActionSet, VerticalActions
+    from sim.controllers import _first_preferred, _mission_actions, _nearest_course, _preference_order
+    from sim.evaluate import sample_encounters
+    from sim.scenarios import make_scenario
+    from sim.simulator import EncounterSimulator
+
+    rng = np.random.default_rng(3)
+    actions = ActionSet(vertical=VerticalActions(floor_m=10.0, ceiling_m=120.0))
+    scenario = make_scenario("random-3d")
+    n = 5000
+    sim = EncounterSimulator(scenario, n, actions)
+    sim.load(sample_encounters(scenario, n, seed=5))
+    course = sim.intended_course_rad + rng.choice([0.0, 0.0, np.pi, -1e-12, 0.3, -2.0, np.deg2rad(30)], n)
+    speed = rng.uniform(5, 30, n)
+    sim.ownship[:, 1], sim.ownship[:, 3] = speed * np.sin(course), speed * np.cos(course)
+    sim.own_vertical[:, 0] = rng.choice([0.0, 10.0, 11.0, 60.0, 119.0, 120.0, 200.0], n)
+    sim.intended_z[:] = sim.own_vertical[:, 0] + rng.choice([0.0, 2.5, -2.5, 40.0, -1e-4, 1.25 + 1e-4], n)
+    climb = np.broadcast_to(np.nan_to_num(actions.climbs_mps), (n, actions.size))
+    preference = _preference_order(actions)
+    rows = np.flatnonzero(rng.random(n) < 0.8)
+    velocity = np.ascontiguousarray(sim.ownship[:, 1:4:2])
+    nearest = _nearest_course(sim, velocity, climb, np.ones(climb.shape, dtype=bool))
+    expected = _first_preferred(nearest[rows], preference)
+    got = _mission_actions(
+        velocity, sim.intended_course_rad, sim.own_vertical[:, 0], sim.intended_z,
+        np.deg2rad(actions.turns_deg), climb[0], scenario.dt_s, *actions.altitude_limits_m, preference, rows,
+    )  # fmt: skip
+    np.testing.assert_array_equal(got, expected)
+    assert len(set(expected)) > 5  # turns and climbs both chosen

@@ -101,10 +101,9 @@ class TrafficTracker:
     def update(self, now_s: np.ndarray, reports: Reports, live: np.ndarray) -> None:
         """Take the reports that arrived in slots ``live`` (n,) at times ``now_s`` (n,)."""
         take = reports.received & live[:, None]
-        self.position_m[take] = reports.position_m[take]
-        self.velocity_mps[take] = reports.velocity_mps[take]
-        stamped = np.broadcast_to(now_s[:, None], take.shape) - reports.tslc_s
-        self.report_time_s[take] = stamped[take]
+        np.copyto(self.position_m, reports.position_m, where=take[..., None])
+        np.copyto(self.velocity_mps, reports.velocity_mps, where=take[..., None])
+        np.copyto(self.report_time_s, now_s[:, None] - reports.tslc_s, where=take)
 
     def picture(self, now_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Projected positions (n, k, 3), velocities (n, k, 3) and which tracks are fresh (n, k)."""
