@@ -22,6 +22,9 @@ scalar code, one encounter at a time, so it reads like the equations.
 
 from __future__ import annotations
 
+import os
+import types
+
 import numba
 import numpy as np
 
@@ -124,10 +127,11 @@ def _step_encounters(
         z = own_vertical[i, 0]
         vz = own_vertical[i, 1] if np.isnan(climb_mps[a]) else climb_mps[a]
         new_z = z + dt_s * vz
-        if vz < 0.0 and new_z < floor_m:  # stop at the floor (or where it is, if below it)
-            new_z = min(z, floor_m)
-        elif vz > 0.0 and new_z > ceiling_m:
-            new_z = max(z, ceiling_m)
+        # Stop at the floor or ceiling (or where it is, if beyond it). Here and below, & and |
+        # rather than and/or: no branch on what the random actions decide, which mispredicts.
+        at_floor = (vz < 0.0) & (new_z < floor_m)
+        at_ceiling = (vz > 0.0) & (new_z > ceiling_m)
+        new_z = min(z, floor_m) if at_floor else (max(z, ceiling_m) if at_ceiling else new_z)
         own_vertical[i, 0] = new_z
         own_vertical[i, 1] = (new_z - z) / dt_s
         vz = own_vertical[i, 1]
@@ -169,23 +173,20 @@ def _step_encounters(
                 speed_sq = dvx * dvx + dvy * dvy
                 hmd_sq = range_sq - closure * closure / speed_sq
                 tau = (range_sq - radius_m * radius_m) / -closure
-                horizontally_inside = tau <= tau_s and hmd_sq <= hmd_m * hmd_m
-            if vertically_inside and horizontally_inside:
-                violated = True
-            if abs(dz) < nmac_half_height_m and range_sq < nmac_radius_m * nmac_radius_m:
-                nmac = True
-            horizontally_clear = closure > 0.0 and range_sq > radius_m * radius_m
+                horizontally_inside = (tau <= tau_s) & (hmd_sq <= hmd_m * hmd_m)
+            violated |= vertically_inside & horizontally_inside
+            nmac |= (abs(dz) < nmac_half_height_m) & (range_sq < nmac_radius_m * nmac_radius_m)
+            horizontally_clear = (closure > 0.0) & (range_sq > radius_m * radius_m)
             # Vertically clear of the current and of the intended height, closing on neither: an
             # intruder the ownship has climbed or descended away from is not passed yet.
             dz_intended = iz - intended_z[i]
             vertically_clear = (
-                not vertically_inside
-                and dz * dvz >= 0.0
-                and abs(dz_intended) >= half_height_m
-                and dz_intended * intruder_vertical[i, j, 1] >= 0.0
+                (not vertically_inside)
+                & (dz * dvz >= 0.0)
+                & (abs(dz_intended) >= half_height_m)
+                & (dz_intended * intruder_vertical[i, j, 1] >= 0.0)
             )
-            if not (horizontally_clear or vertically_clear):
-                all_clear = False
+            all_clear &= horizontally_clear | vertically_clear
 
         offset = heading_offset_rad[i] + turn_rad[a]
         if offset >= np.pi:
@@ -235,8 +236,20 @@ def _step_encounters(
         done[i] = collision[i] or success[i] or truncated[i]
 
 
-_step_serial = numba.njit(cache=True)(_step_encounters)
-_step_parallel = numba.njit(parallel=True, cache=True)(_step_encounters)
+def _renamed(function, name: str):
+    """``function`` under another name: numba caches compilations by name, not by options, so the
+    serial and the parallel kernel of one function would load each other's cached code."""
+    copy = types.FunctionType(function.__code__, function.__globals__, name, function.__defaults__)
+    copy.__qualname__ = name
+    return copy
+
+
+# OpenMP threads (numba's parallel kernels) sleep between kernels instead of spinning: on a shared
+# machine a spinning thread takes the core a running one needs (3-D head-on, 100,000 encounters,
+# load 7 on 2 cores: 5.3 M encounter-steps/s spinning, 11.9 M passive, 13.2 M on one thread).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+_step_serial = numba.njit(cache=True)(_renamed(_step_encounters, "_step_serial"))
+_step_parallel = numba.njit(parallel=True, cache=True)(_renamed(_step_encounters, "_step_parallel"))
 PARALLEL_MIN_ENCOUNTERS = 4096
 """Below this batch size one thread is faster than waking a second (and never waits on it)."""
 
