@@ -545,6 +545,16 @@ def pick_hold(value: np.ndarray, candidates: list, clearance: float) -> np.ndarr
     return np.where(clear.any(axis=1), order[np.argmax(clear, axis=1)], np.argmax(value, axis=1))
 
 
+def first_action_values(value: np.ndarray, candidates: list, size: int) -> np.ndarray:
+    """Per action (N, size), the largest minimum separation of the plans of ``value`` that start
+    with it (-inf for an action no plan starts with)."""
+    first = np.array([c[1] for c in candidates])
+    out = np.full((len(value), size), -np.inf)
+    for a in np.unique(first):
+        out[:, a] = value[:, first == a].max(axis=1)
+    return out
+
+
 class ReplanningOracle:
     """The oracle planning afresh from the current state at every step, with a wider clearance.
 
@@ -599,10 +609,16 @@ class TeacherOracle(ReplanningOracle):
         self.horizon_s = horizon_s
 
     def _decide(self, situation: Situation) -> np.ndarray:
+        return self.decide(situation)[0]
+
+    def decide(self, situation: Situation) -> tuple[np.ndarray, np.ndarray]:
+        """Its action (N,) and, per first action, the minimum separation of the best plan starting
+        with it (N, actions: :func:`first_action_values`)."""
         picture, actions, dt_s = situation.picture, situation.actions, situation.dt_s
         n = len(picture.own_position)
         flight = _flight_of(situation)
         candidates, value = _hold_plans(situation, flight, self.horizon_s)
+        by_action = first_action_values(value, candidates, actions.size)
         pick = pick_hold(value, candidates, self.clearance)
         action = np.array([candidates[c][1] for c in range(len(candidates))])[pick]
         straight = np.nonzero((pick == 0) & (value[np.arange(n), 0] >= self.clearance))[0]
@@ -618,7 +634,7 @@ class TeacherOracle(ReplanningOracle):
                 state, actions, steps, _tail_climb(actions), dt_s, situation.protection
             )
             action[straight] = np.where(back >= self.clearance, first, action[straight])
-        return action
+        return action, by_action
 
 
 class PolicyController:

@@ -8,13 +8,15 @@ import torch
 
 from daa_service.core.actions import ActionSet
 from daa_service.core.observation import HeadingBands, RelativeStateSpec, TrafficPicture
+from daa_service.policy import load_policy, save_policy
+from daa_service.policy.network import NetworkSpec, QNetwork
 from sim.controllers import PolicyController, ReplanningOracle, Situation, StraightController
 from sim.evaluate import evaluate, rollout, sample_encounters
 from sim.scenarios import make_scenario
 from sim.simulator import RewardConfig
 from sim.train import build_config
 from sim.train.config import ConfigError, ImitationConfig, read_toml
-from sim.train.imitation import _Job, fly_and_label, train_by_imitation
+from sim.train.imitation import _Job, fit, fly_and_label, train_by_imitation
 from sim.train.report import as_policy
 
 torch.set_num_threads(1)
@@ -82,6 +84,91 @@ def test_conflict_weight_falls_on_the_states_where_straight_flight_loses_the_cle
     )
     assert (unweighted.weights == 1.0).all()
     assert np.array_equal(unweighted.labels, flights.labels)  # the weight does not change the teacher
+
+
+def test_regrets_are_the_teachers_plan_values_below_the_best_capped_at_the_clearance():
+    # Head-on: flying straight collides, so at the first step straight costs separation that a
+    # turn keeps; the best action of every state costs nothing; the labels do not change.
+    encounters = sample_encounters(HEAD_ON, 4, seed=2)
+    imitation = ImitationConfig(teacher="oracle-teacher", clearance_m=80.0, regret_weight=3.0)
+    flights = fly_and_label(
+        _Job(HEAD_ON, ActionSet(), RewardConfig(), SPEC, imitation, encounters, None, None)
+    )
+    clearance = 80.0 / 50.0
+    assert flights.regrets.shape == (len(flights.labels), ActionSet().size)
+    assert (flights.regrets >= 0.0).all() and (flights.regrets <= clearance).all()
+    assert (flights.regrets.min(axis=1) == 0.0).all()
+    assert (flights.regrets[: len(encounters), ActionSet().no_turn_index] > 0.0).all()
+    plain = ImitationConfig(teacher="oracle-teacher", clearance_m=80.0)
+    unweighted = fly_and_label(
+        _Job(HEAD_ON, ActionSet(), RewardConfig(), SPEC, plain, encounters, None, None)
+    )
+    assert unweighted.regrets.shape == (len(flights.labels), 0)
+    assert np.array_equal(unweighted.labels, flights.labels)
+    with pytest.raises(ValueError, match="regret_weight needs teacher oracle-teacher"):
+        ImitationConfig(regret_weight=1.0)
+
+
+def test_thin_margin_weight_falls_on_the_states_where_no_plan_keeps_the_clearance():
+    # Head-on at 50 m, until each encounter is resolved: a plan keeps 80 m, so conflicts weigh
+    # conflict_weight; none keeps 400 m, so then every state weighs thin_margin_weight.
+    encounters = sample_encounters(HEAD_ON, 4, seed=2)
+
+    def weights(clearance_m):
+        imitation = ImitationConfig(
+            teacher="oracle-teacher", clearance_m=clearance_m, conflict_weight=5.0,
+            thin_margin_weight=7.0, recovery_s=0.0,
+        )  # fmt: skip
+        return fly_and_label(
+            _Job(HEAD_ON, ActionSet(), RewardConfig(), SPEC, imitation, encounters, None, None)
+        ).weights
+
+    assert set(np.unique(weights(80.0)).tolist()) == {1.0, 5.0}
+    assert set(np.unique(weights(400.0)).tolist()) == {7.0}
+    with pytest.raises(ValueError, match="thin_margin_weight needs teacher oracle-teacher"):
+        ImitationConfig(thin_margin_weight=2.0)
+
+
+def test_regret_term_moves_the_choice_to_the_action_that_costs_nothing():
+    # Labels split evenly between actions 1 and 2; only action 2 keeps the separation. The
+    # cross-entropy alone cannot tell them apart, the regret term picks action 2.
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(512, 4)).astype(np.float32)
+    y = np.tile([1, 2], 256).astype(np.int64)
+    regrets = np.ones((512, 3), dtype=np.float32)
+    regrets[:, 2] = 0.0
+    weights = np.ones(512, dtype=np.float32)
+
+    def chosen(regret_weight):
+        torch.manual_seed(0)
+        network = QNetwork(NetworkSpec(input_size=4, output_size=3, hidden_layers=(16,)))
+        fit(network, x, y, weights, regrets, regret_weight, 30, 64, 0.01, torch.Generator().manual_seed(0))
+        with torch.no_grad():
+            return np.bincount(network(torch.from_numpy(x)).argmax(dim=1).numpy(), minlength=3)
+
+    assert chosen(5.0)[2] == 512
+    assert chosen(0.0)[2] < 400
+
+
+def test_dagger_from_init_policy_starts_every_refit_from_its_weights(tmp_path):
+    quick = dict(
+        scenario="head-on", observation=SPEC.model_dump(), episodes=2, simulations_per_episode=4,
+        hidden_layers=[16], eval_encounters=0,
+    )  # fmt: skip
+    first = build_config(imitation={"epochs": 1, "recovery_s": 0.0}, **quick)
+    started = train_by_imitation(first)
+    save_policy(tmp_path, started.network, as_policy(started.network, started.observation, first).metadata)
+    warm = build_config(
+        imitation={"epochs": 1, "recovery_s": 0.0, "teacher_episodes": 0}, init_policy=str(tmp_path),
+        learning_rate=1e-12, seed=5, **quick,
+    )  # fmt: skip
+    result = train_by_imitation(warm)
+    assert [m.teacher_share for m in result.metrics] == [0.0, 0.0]  # its network flew
+    start = load_policy(tmp_path).weights
+    for name, tensor in result.network.state_dict().items():
+        np.testing.assert_allclose(tensor.numpy(), start[name], atol=1e-6, err_msg=name)
+    with pytest.raises(ConfigError, match="init_policy"):
+        train_by_imitation(build_config(warm.model_dump(mode="json"), hidden_layers=[8]))
 
 
 def test_short_dagger_run_learns_to_avoid_head_on():

@@ -55,6 +55,28 @@ class ImitationConfig(BaseModel):
         description="Loss weight of the states where straight flight would not keep the clearance "
         "(the teacher must manoeuvre); every other state weighs 1.",
     )
+    regret_weight: float = Field(
+        default=0.0,
+        ge=0,
+        description="Weight of the network's expected regret beside the cross-entropy: its action "
+        "probabilities times how much less separation (volumes, capped at the clearance) the best "
+        "plan starting with each action keeps than the best plan (needs teacher oracle-teacher; 0: "
+        "cross-entropy only).",
+    )
+    thin_margin_weight: float | None = Field(
+        default=None,
+        gt=0,
+        description="Loss weight of the states where no plan of the teacher keeps the clearance, the "
+        "thinnest margins, instead of conflict_weight (needs teacher oracle-teacher; unset: "
+        "conflict_weight there too).",
+    )
+
+    @model_validator(mode="after")
+    def _plan_values_need_the_compiled_teacher(self) -> ImitationConfig:
+        uses = [name for name in ("regret_weight", "thin_margin_weight") if getattr(self, name)]
+        if uses and self.teacher != "oracle-teacher":
+            raise ValueError(f"{', '.join(uses)} needs teacher oracle-teacher (its plan values)")
+        return self
 
 
 class TrainConfig(BaseModel):
@@ -218,7 +240,7 @@ class TrainConfig(BaseModel):
         if self.epsilon_end > self.epsilon_start:
             raise ValueError("epsilon_end must not exceed epsilon_start")
         if self.imitation is not None:
-            dqn_only = [name for name in ("shaping", "demonstrations", "init_policy") if getattr(self, name)]
+            dqn_only = [name for name in ("shaping", "demonstrations") if getattr(self, name)]
             if dqn_only:
                 raise ValueError(
                     f"imitation learns from its teacher; {', '.join(dqn_only)} apply to DQN only"

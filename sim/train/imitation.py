@@ -17,8 +17,17 @@ intended course, and replans from whatever state it is shown. Each episode:
    ``learning_rate`` with a cosine decay, minibatches of ``batch_size``. With ``conflict_weight``
    the states where straight flight from now would not keep the teacher's clearance (where it
    must manoeuvre, a fifth of the states of ``random-3d``, and where the learner's mistakes cost
-   separation) weigh that much more than the others.
+   separation) weigh that much more than the others. With ``regret_weight`` the loss adds that
+   many times the network's expected regret: its action probabilities times how much less
+   separation (in units of the volume, capped at the clearance) the best plan starting with each
+   action keeps than the best plan (the compiled teacher's plan values), so where the margin is
+   thin a near-best action costs little and a much worse one a lot; ``thin_margin_weight`` weighs
+   the states where no plan keeps the clearance (a twentieth of the states of ``random-3d``
+   fitted to ``nmac``) that much.
 
+With ``init_policy`` every refit starts from that policy's weights instead of random ones (and,
+with ``teacher_episodes = 0``, its network flies the first episode): more DAgger episodes on a
+trained policy's own states.
 With ``checkpoint_every_episodes`` the best network of the episodes (on fixed encounters) is kept,
 as DAgger's guarantee is for the best of its iterates. The episode rewards in metrics.csv are the
 scenario's rewards of the flights flown in step 1 (until each encounter ended), so they compare
@@ -47,6 +56,7 @@ from sim.evaluate import Outcomes, rollout
 from sim.scenarios import Encounters, Scenario
 from sim.simulator import EncounterSimulator, RewardConfig, default_protection
 from sim.train.config import ImitationConfig, TrainConfig
+from sim.train.loop import initial_weights
 from sim.train.report import EpisodeMetrics, RunRecord, TrainResult, start_run, track_positions
 
 
@@ -57,6 +67,7 @@ class _Flights:
     observations: np.ndarray  # (M, size) every state visited
     labels: np.ndarray  # (M,) the teacher's action in each
     weights: np.ndarray  # (M,) each state's loss weight
+    regrets: np.ndarray  # (M, actions) each action's regret in volumes ((M, 0) without regret_weight)
     outcomes: Outcomes  # per encounter, as daa-eval measures them (returns under the config's reward)
     tracks: np.ndarray  # (T + 1, n, 1 + K, 2)
     present: np.ndarray  # (n, K)
@@ -97,6 +108,7 @@ class _LabellingController:
         self.observations: list[np.ndarray] = []
         self.labels: list[np.ndarray] = []
         self.weights: list[np.ndarray] = []
+        self.regrets: list[np.ndarray] = []
 
     def reset(self, sim: EncounterSimulator) -> None:
         pass
@@ -105,11 +117,23 @@ class _LabellingController:
         live = np.nonzero(~sim.done)[0]
         situation = Situation.of(sim, live)
         observation = self.job.observation.build(situation.picture)
-        label = self.teacher.actions_for(situation)
+        imitation = self.job.imitation
+        conflict = straight_separation(situation) < self.clearance
+        weight = np.where(conflict, imitation.conflict_weight, 1.0)
+        if isinstance(self.teacher, TeacherOracle):
+            label, by_action = self.teacher.decide(situation)
+            kept = np.clip(by_action, 0.0, self.clearance)
+            best = kept.max(axis=1, keepdims=True)
+            if imitation.thin_margin_weight is not None:
+                weight = np.where(best[:, 0] < self.clearance, imitation.thin_margin_weight, weight)
+            regret = best - kept if imitation.regret_weight else kept[:, :0]
+        else:
+            label = self.teacher.actions_for(situation)
+            regret = np.zeros((len(live), 0))
         self.observations.append(observation)
         self.labels.append(label)
-        conflict = straight_separation(situation) < self.clearance
-        self.weights.append(np.where(conflict, self.job.imitation.conflict_weight, 1.0).astype(np.float32))
+        self.weights.append(weight.astype(np.float32))
+        self.regrets.append(regret.astype(np.float32))
         action = np.full(sim.num_encounters, sim.actions.no_turn_index, dtype=np.int64)
         if self.network is None:
             action[live] = label
@@ -138,6 +162,7 @@ def fly_and_label(job: _Job) -> _Flights:
         np.concatenate(controller.observations),
         np.concatenate(controller.labels),
         np.concatenate(controller.weights),
+        np.concatenate(controller.regrets),
         outcomes,
         np.stack(tracks),
         present[0],
@@ -149,14 +174,18 @@ def fit(
     observations: np.ndarray,
     labels: np.ndarray,
     weights: np.ndarray,
+    regrets: np.ndarray,
+    regret_weight: float,
     epochs: int,
     batch_size: int,
     learning_rate: float,
     generator: torch.Generator,
 ) -> tuple[float, int]:
-    """Cross-entropy of the network's scores against ``labels``, each state weighted by ``weights``
-    (a minibatch's loss is its weighted mean); (last epoch's weighted mean loss, updates)."""
+    """Cross-entropy of the network's scores against ``labels``, plus ``regret_weight`` times the
+    expected regret under their softmax where ``regrets`` has columns, each state weighted by
+    ``weights`` (a minibatch's loss is its weighted mean); (last epoch's weighted mean loss, updates)."""
     x, y, w = torch.from_numpy(observations), torch.from_numpy(labels), torch.from_numpy(weights)
+    r = torch.from_numpy(regrets)
     optimiser = torch.optim.Adam(network.parameters(), lr=learning_rate)
     per_epoch = math.ceil(len(x) / batch_size)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=epochs * per_epoch)
@@ -166,7 +195,10 @@ def fit(
         total = 0.0
         for first in range(0, len(x), batch_size):
             rows = order[first : first + batch_size]
-            per_state = F.cross_entropy(network(x[rows]), y[rows], reduction="none")
+            scores = network(x[rows])
+            per_state = F.cross_entropy(scores, y[rows], reduction="none")
+            if r.shape[1]:
+                per_state = per_state + regret_weight * (F.softmax(scores, dim=1) * r[rows]).sum(dim=1)
             loss = (per_state * w[rows]).sum() / w[rows].sum()
             optimiser.zero_grad()
             loss.backward()
@@ -202,6 +234,10 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
     data_x: list[np.ndarray] = []
     data_y: list[np.ndarray] = []
     data_w: list[np.ndarray] = []
+    data_r: list[np.ndarray] = []
+    start = None if config.init_policy is None else initial_weights(config, observation, network)
+    if start is not None:
+        network.load_state_dict(start)
     env_steps = updates = 0
     bar = tqdm(range(config.episodes), desc="daa-train (DAgger)", unit="ep", disable=not progress)
     for episode in bar:
@@ -225,14 +261,18 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
         data_x += [f.observations for f in flights]
         data_y += [f.labels for f in flights]
         data_w += [f.weights for f in flights]
+        data_r += [f.regrets for f in flights]
         env_steps += sum(len(f.labels) for f in flights)
 
         torch.manual_seed(config.seed + episode)
         network = QNetwork(spec)
+        if start is not None:
+            network.load_state_dict(start)
         x, y, w = np.concatenate(data_x), np.concatenate(data_y), np.concatenate(data_w)
         loss, steps = fit(
-            network, x, y, w, imitation.epochs, config.batch_size, config.learning_rate, generator
-        )
+            network, x, y, w, np.concatenate(data_r), imitation.regret_weight, imitation.epochs,
+            config.batch_size, config.learning_rate, generator,
+        )  # fmt: skip
         updates += steps
         visited = sum(len(f.labels) for f in flights)
         with torch.no_grad():

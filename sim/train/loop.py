@@ -184,7 +184,7 @@ def run_episode(
     return Rollout(returns, collision, success, steps, q_sum / max(q_count, 1), np.stack(tracks))
 
 
-def _initial_weights(config: TrainConfig, observation: ObservationSpec, network: QNetwork) -> dict:
+def initial_weights(config: TrainConfig, observation: ObservationSpec, network: QNetwork) -> dict:
     """The state dict of ``config.init_policy``; refuses one of another network or observation."""
     try:
         start = load_policy(config.init_policy)
@@ -212,7 +212,7 @@ def train_dqn(
     begun = start_run(config)
     rng, scenario, observation, network = begun.rng, begun.scenario, begun.observation, begun.network
     if config.init_policy is not None:
-        network.load_state_dict(_initial_weights(config, observation, network))
+        network.load_state_dict(initial_weights(config, observation, network))
     learner = DQNLearner(
         network,
         learning_rate=config.learning_rate,
