@@ -24,6 +24,8 @@ PAGE = ROOT / "docs" / "benchmarks.md"
 
 HEADLINES: dict[str, list[tuple[str, str]]] = {
     "sim_throughput": [
+        ("batched 3-D head-on, encounter-steps/s", "batched_head_on_3d_steps_per_s"),
+        ("per CPU s", "batched_head_on_3d_steps_per_cpu_s"),
         ("batched head-on, encounter-steps/s", "batched_head_on_steps_per_s"),
         ("batched random (3 intruders), encounter-steps/s", "batched_random_3_intruders_steps_per_s"),
         ("single Gymnasium env, steps/s", "single_env_steps_per_s"),
