@@ -33,8 +33,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench._machine import machine_info
 from daa_service.core.protection import NMAC, PRESETS
 from daa_service.policy import load_policy
+from sim import controllers
 from sim.controllers import make_controller
-from sim.encounter_model.run import BlockFlyer, ModelRun, load_run_policy, run_blocks_here
+from sim.encounter_model.run import BlockFlyer, ModelRun, run_blocks_here
 from sim.evaluate import evaluate_outcomes, sample_encounters
 from sim.scenarios import make_scenario
 from sim.separation import build_observation
@@ -47,18 +48,14 @@ TARGET_PER_CORE = 2000
 
 
 class _Counting:
-    """Counts the rows a policy's observation is built for (one decision each)."""
+    """The controllers' ``build_observation``, counting the rows it builds (one decision each)."""
 
-    def __init__(self, spec) -> None:
-        self.spec = spec
+    def __init__(self) -> None:
         self.decisions = 0
 
-    def __getattr__(self, name: str):
-        return getattr(self.spec, name)
-
-    def build(self, picture, **options):
+    def __call__(self, spec, picture):
         self.decisions += len(picture.present)
-        return self.spec.build(picture, **options)
+        return build_observation(spec, picture)
 
 
 def encounter_model_rate(encounters: int, policy_dir: Path, controller: str) -> dict:
@@ -68,15 +65,14 @@ def encounter_model_rate(encounters: int, policy_dir: Path, controller: str) -> 
     )  # fmt: skip
     flyer = BlockFlyer(NMAC, PRESETS["f3442"], NMAC)
     run_blocks_here(run.model_copy(update={"encounters": 50, "block_size": 50}), flyer)  # compile, load
-    policy = load_run_policy(str(policy_dir))
-    counting = _Counting(policy.metadata.observation)
-    policy.metadata = policy.metadata.model_copy(update={"observation": counting})
+    counting = _Counting()
+    controllers.build_observation = counting
     try:
         began = time.process_time()
         results = run_blocks_here(run, flyer)
         cpu_s = time.process_time() - began
     finally:
-        policy.metadata = policy.metadata.model_copy(update={"observation": counting.spec})
+        controllers.build_observation = build_observation
     return {
         "encounters": encounters,
         "cpu_seconds": round(cpu_s, 2),
