@@ -32,8 +32,7 @@ def points(n: int, distance_m: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def microseconds_per_call(function, lat: np.ndarray, lon: np.ndarray) -> float:
-    ref_lat, ref_lon = np.full_like(lat, REF_LAT), np.full_like(lon, REF_LON)
-    timer = timeit.Timer(lambda: function(ref_lat, ref_lon, lat, lon), timer=time.thread_time)
+    timer = timeit.Timer(lambda: function(REF_LAT, REF_LON, lat, lon), timer=time.thread_time)
     return timer.timeit(number=CALLS) / CALLS * 1e6
 
 

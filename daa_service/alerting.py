@@ -96,8 +96,10 @@ def levels_reached(thresholds: Iterable[tuple[ThreatLevel, Threshold]], detectio
     levels = np.zeros(np.shape(detection.time_s), dtype=np.int64)  # NONE
     for level, limit in thresholds:
         soon = (detection.time_s <= limit.time_s) | (detection.range_m <= limit.modifier_m)
-        hit = soon & (detection.distance_m <= limit.distance_m) & ~(detection.vertical_m > limit.vertical_m)
-        levels = np.where(hit & detection.vertically_close, int(level), levels)
+        hit = soon & (detection.distance_m <= limit.distance_m) & detection.vertically_close
+        if limit.vertical_m < math.inf:  # no vertical limit: every altitude (NaN too) is within
+            hit &= ~(detection.vertical_m > limit.vertical_m)
+        levels = np.where(hit, int(level), levels)
     return levels
 
 

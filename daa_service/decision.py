@@ -80,7 +80,7 @@ class Decider:
 
     def decide(self, encounter: Encounter) -> Decision:
         observation = self.spec.build_encounter(encounter)
-        scores = self.policy.scores(observation[None])[0]
+        scores = self.policy.scores_one(observation)
         action = int(scores.argmax())
         return Decision(
             observation,

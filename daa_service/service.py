@@ -420,6 +420,8 @@ class Service:
         decision = reason = None
         if alerts.worst is ThreatLevel.HIGH:
             close = alerts.vertically_close
+            if close.all():  # every track: views rather than copies
+                close = slice(None)
             position, velocity = projection.position[close], projection.velocity[close]
             lead = math.radians(self.settings.max_heading_lead_deg)
             high = alerts.level[close] == ThreatLevel.HIGH

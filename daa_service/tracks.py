@@ -7,15 +7,20 @@ dropped. The table holds at most ``max_tracks``; when full, a report of a new ai
 the least threatening track (largest predicted miss distance, vertically separated ones first)
 if the newcomer is more threatening, and is dropped otherwise (decided at the next projection).
 
-Trust (:class:`TrustRules`). Plausibility: at each projection, a track's newest report is
-compared with its report at the previous projection, moved by the mean of the two reported
-velocities; a miss larger than ``jump_tolerance_m`` plus what timing and manoeuvring can explain
-(:data:`TIME_SLACK_S` of its speed, half :data:`MAX_TRAFFIC_ACCEL_MPS2` times the interval
-squared) flags the track, which stays untrusted for ``distrust_s`` after its last jump:
-untrusted tracks are left out of the projection (unless ``use_untrusted``) and evicted first.
-Ownship echo: a track within ``echo_distance_m`` horizontally and ``echo_vertical_m`` vertically
-(unknown altitude does not contradict) of the ownship, moving within ``echo_speed_mps`` of its
-velocity, is the ownship's own ADS-B out heard back (or rebroadcast); it is dropped.
+Work per report is done when the report arrives, so that a fix costs a fixed number of array
+operations over all tracks: each report's point on the ellipsoid (for the projection,
+:class:`~daa_service.geodesy.TangentPlane`) and its plausibility.
+
+Trust (:class:`TrustRules`). Plausibility: a track's newest report is compared with its report
+held at the previous projection, moved by the mean of the two reported velocities (on each
+report's arrival; the newest one counts at the next projection); a miss larger than
+``jump_tolerance_m`` plus what timing and manoeuvring can explain (:data:`TIME_SLACK_S` of its
+speed, half :data:`MAX_TRAFFIC_ACCEL_MPS2` times the interval squared) flags the track, which
+stays untrusted for ``distrust_s`` after its last jump: untrusted tracks are left out of the
+projection (unless ``use_untrusted``) and evicted first. Ownship echo: a track within
+``echo_distance_m`` horizontally and ``echo_vertical_m`` vertically (unknown altitude does not
+contradict) of the ownship, moving within ``echo_speed_mps`` of its velocity, is the ownship's own
+ADS-B out heard back (or rebroadcast); it is dropped.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ import numpy as np
 
 from daa_service.core.geometry import closest_approach, heading_of
 from daa_service.decode import Attitude, OwnshipFix, TrafficReport, VfrHud
-from daa_service.geodesy import metres_per_degree, nearby_offset, offsets_from, wrap_lon_deg
+from daa_service.geodesy import TangentPlane, metres_per_degree, nearby_offset, surface_ecef, wrap_lon_deg
 
 MIN_COURSE_SPEED_MPS = 0.5
 """Below this ground speed the velocity gives no course; the heading is used instead."""
@@ -168,8 +173,9 @@ class Projection:
 class TrackTable:
     """At most ``max_tracks`` tracks, one per (source, id), dropped when older than ``stale_s``.
 
-    Each track is a row of a numpy array, written when its report arrives, so projecting
-    the whole table at every ownship fix needs no Python loop over tracks. While the table is
+    Each track is a row of one preallocated numpy array, written when its report arrives (with its
+    point on the ellipsoid and its plausibility), so projecting the whole table at every ownship
+    fix is a fixed number of array operations, whatever the number of tracks. While the table is
     full, reports of new aircraft wait (at most ``max_tracks`` of them, the latest report of each)
     for the next :meth:`project`, which ranks tracks and newcomers together in one pass and keeps
     the ``max_tracks`` most threatening. When the waiting room is full too, a newcomer takes the
@@ -197,6 +203,9 @@ class TrackTable:
         self.newly_flagged: list[tuple[int, int]] = []
         """Keys flagged by the latest :meth:`project`."""
         self._rows = np.empty((max_tracks, _WIDTH))
+        self._updated: set[tuple[int, int]] = set()  # tracks with a report since the last projection
+        self._jumps: dict[tuple[int, int], float] = {}  # newest report implausible: its time
+        self._latest_jump_s = -math.inf  # no held track jumped later than this
         self._keys: list[tuple[int, int]] = []
         self._row_of: dict[tuple[int, int], int] = {}
         self._waiting_rows = np.empty((max_tracks, _WIDTH))  # the newcomers' latest reports
@@ -229,6 +238,9 @@ class TrackTable:
     def clear(self) -> None:
         self._keys.clear()
         self._row_of.clear()
+        self._updated.clear()
+        self._jumps.clear()
+        self._latest_jump_s = -math.inf
         self._clear_newcomers()
         self._own = None
 
@@ -242,7 +254,7 @@ class TrackTable:
         key = report.key
         row = self._row_of.get(key)
         if row is None and len(self._keys) < self.max_tracks:
-            self._rows[len(self._keys), : len(_FIELDS)] = _row(report)
+            self._rows[len(self._keys), :_REPORT] = _row(report)
             _start(self._rows[len(self._keys) : len(self._keys) + 1])
             self._row_of[key] = len(self._keys)
             self._keys.append(key)
@@ -253,10 +265,14 @@ class TrackTable:
         if report.time_s < track[0]:
             self.dropped["out_of_order"] += 1
             return False
-        if not track[_UNCHECKED]:  # keep the report the next plausibility check starts from
+        if key not in self._updated:  # first since the last projection: checks start from the held one
             track[_CHECKED] = track[_CHECKED_FROM]
-            track[_UNCHECKED] = 1.0
-        track[: len(_FIELDS)] = _row(report)
+            self._updated.add(key)
+        track[:_REPORT] = _row(report)
+        if _implausible(track[_CHECKED].tolist(), report, self.trust.jump_tolerance_m):
+            self._jumps[key] = report.time_s
+        else:
+            self._jumps.pop(key, None)
         return True
 
     def _wait(self, key: tuple[int, int], report: TrafficReport) -> bool:
@@ -266,7 +282,7 @@ class TrackTable:
             self.dropped["out_of_order"] += 1
             return False
         if self._own_scale is None and self._own is not None:  # once per projection, when one waits
-            self._own_scale = tuple(float(m) for m in metres_per_degree(self._own.lat_deg))
+            self._own_scale = metres_per_degree(self._own.lat_deg)
         score = _rough_score(report, self._own, self._own_scale, self.horizon_s, self.vertical_threshold_m)
         if waiting is None and len(self._newcomers) >= self.max_tracks:
             if self._least is None:
@@ -282,7 +298,7 @@ class TrackTable:
         elif waiting is None:
             waiting = len(self._newcomers)
         self._newcomers[key] = waiting
-        self._waiting_rows[waiting, : len(_FIELDS)] = _row(report)
+        self._waiting_rows[waiting, :_REPORT] = _row(report)
         self._rough[key] = score
         if self._least is not None and (key == self._least[0] or score > self._least[1]):
             self._least = None
@@ -298,7 +314,7 @@ class TrackTable:
             fresh = now - rows[:, 0] <= self.stale_s
             self.dropped["stale"] += int((~fresh).sum())
             self._keep(rows[fresh], [key for key, ok in zip(self._keys, fresh.tolist(), strict=True) if ok])
-        self._check_plausibility()
+        self._flag_jumps()
         newcomers, arrived = self._take_newcomers(now)
         if not newcomers:
             projection = _project(list(self._keys), self._rows[: len(self._keys)], ownship, self.horizon_s)
@@ -328,29 +344,18 @@ class TrackTable:
         self._clear_newcomers()
         return keys, _start(waiting[fresh])
 
-    def _check_plausibility(self) -> None:
-        """Flag tracks whose newest report is not where the previous one's velocity puts it."""
-        self.newly_flagged = []
-        rows = self._rows[: len(self._keys)]
-        index = rows[:, _UNCHECKED].nonzero()[0]
-        if not index.size:
+    def _flag_jumps(self) -> None:
+        """Flag the tracks whose newest report was implausible (:func:`_implausible`, on arrival)."""
+        self._updated.clear()
+        jumps, self._jumps = self._jumps, {}
+        rows = [(self._row_of[key], at) for key, at in jumps.items() if key in self._row_of]
+        self.newly_flagged = [self._keys[row] for row, _ in sorted(rows)]
+        if not rows:
             return
-        checked = rows[index]
-        new, old = checked[:, : len(_FIELDS)], checked[:, _CHECKED]
-        rows[index, _UNCHECKED] = 0.0
-        interval = new[:, 0] - old[:, 0]
-        east, north = nearby_offset(old[:, 1], old[:, 2], new[:, 1], new[:, 2])
-        moved = 0.5 * (old[:, 3:5] + new[:, 4:6]) * interval[:, None]
-        miss = np.hypot(east - moved[:, 0], north - moved[:, 1])
-        speed = np.maximum(np.hypot(*old[:, 3:5].T), np.hypot(*new[:, 4:6].T))
-        allowed = (
-            self.trust.jump_tolerance_m + TIME_SLACK_S * speed + 0.5 * MAX_TRAFFIC_ACCEL_MPS2 * interval**2
-        )
-        jumped = index[miss > allowed]
-        if jumped.size:
-            rows[jumped, _JUMP_AT] = rows[jumped, 0]
-            self.flagged["implausible_jump"] += int(jumped.size)
-            self.newly_flagged = [self._keys[i] for i in jumped.tolist()]
+        for row, at in rows:
+            self._rows[row, _JUMP_AT] = at
+        self._latest_jump_s = max(self._latest_jump_s, *(at for _, at in rows))
+        self.flagged["implausible_jump"] += len(rows)
 
     def _screen(self, projection: Projection, ownship: OwnshipState) -> Projection:
         """Drop ownship echoes from the table; leave untrusted tracks out (rows align with keys)."""
@@ -368,8 +373,8 @@ class TrackTable:
                 kept = np.flatnonzero(~echo)
                 self._keep(rows[kept], [self._keys[i] for i in kept.tolist()])
                 projection, rows = projection.take(kept), self._rows[: len(self._keys)]
-        if rule.use_untrusted:
-            return projection
+        if rule.use_untrusted or not ownship.time_s - self._latest_jump_s < rule.distrust_s:
+            return projection  # no track jumped within distrust_s
         trusted = ~(ownship.time_s - rows[:, _JUMP_AT] < rule.distrust_s)
         if trusted.all():
             return projection
@@ -388,27 +393,43 @@ class TrackTable:
 
 
 _FIELDS = ("time_s", "lat_deg", "lon_deg", "alt_m", "v_east_mps", "v_north_mps", "v_up_mps")
-# After the report's fields, each row holds the report the next plausibility check starts from
-# (time, lat, lon, v_east, v_north), whether a newer one arrived since, and the time of the last jump.
+# After the report's fields, each row holds the report's point on the ellipsoid (ECEF x, y, z), the
+# report the next plausibility check starts from (time, lat, lon, v_east, v_north) and the time of
+# the last jump.
+_ECEF = slice(len(_FIELDS), len(_FIELDS) + 3)
+_REPORT = _ECEF.stop  # the columns written from a report
 _CHECKED_FROM = [0, 1, 2, 4, 5]
-_CHECKED = slice(len(_FIELDS), len(_FIELDS) + len(_CHECKED_FROM))
-_UNCHECKED = _CHECKED.stop
-_JUMP_AT = _UNCHECKED + 1
+_CHECKED = slice(_REPORT, _REPORT + len(_CHECKED_FROM))
+_JUMP_AT = _CHECKED.stop
 _WIDTH = _JUMP_AT + 1
 
 
 def _row(r: TrafficReport) -> tuple[float, ...]:
     alt = np.nan if r.alt_m is None else r.alt_m
-    return (r.time_s, r.lat_deg, r.lon_deg, alt, r.v_east_mps, r.v_north_mps, r.v_up_mps)
+    return (r.time_s, r.lat_deg, r.lon_deg, alt, r.v_east_mps, r.v_north_mps, r.v_up_mps,
+            *surface_ecef(r.lat_deg, r.lon_deg))  # fmt: skip
 
 
 def _start(rows: np.ndarray) -> np.ndarray:
-    """``rows`` (holding their first report's fields) made rows of new tracks, in place: the first
+    """``rows`` (holding their first report's columns) made rows of new tracks, in place: the first
     report is where plausibility checks start; never jumped."""
     rows[:, _CHECKED] = rows[:, _CHECKED_FROM]
-    rows[:, _UNCHECKED] = 0.0
     rows[:, _JUMP_AT] = -np.inf
     return rows
+
+
+def _implausible(start: list[float], report: TrafficReport, tolerance_m: float) -> bool:
+    """Is ``report`` farther from where the report ``start`` (time, lat, lon, v_east, v_north) and
+    the mean of their velocities put it than ``tolerance_m`` and what timing and manoeuvring explain?"""
+    time_s, lat_deg, lon_deg, v_east, v_north = start
+    interval = report.time_s - time_s
+    east, north = nearby_offset(lat_deg, lon_deg, report.lat_deg, report.lon_deg)
+    miss = math.hypot(
+        east - 0.5 * (v_east + report.v_east_mps) * interval,
+        north - 0.5 * (v_north + report.v_north_mps) * interval,
+    )
+    speed = max(math.hypot(v_east, v_north), math.hypot(report.v_east_mps, report.v_north_mps))
+    return miss > tolerance_m + TIME_SLACK_S * speed + 0.5 * MAX_TRAFFIC_ACCEL_MPS2 * interval**2
 
 
 def _rough_score(
@@ -439,7 +460,7 @@ def _project(
     """Tracks (rows of ``_FIELDS``) at the ownship's time, relative to the ownship, with their
     closest approach within ``horizon_s``; the projection shares no memory with ``rows``."""
     age = ownship.time_s - rows[:, 0]
-    east, north = offsets_from(ownship.lat_deg, ownship.lon_deg, rows[:, 1], rows[:, 2])
+    east, north = TangentPlane(ownship.lat_deg, ownship.lon_deg).offsets(rows[:, _ECEF])
     velocity = rows[:, 4:6].copy()
     position = velocity * age[:, None]
     position[:, 0] += east

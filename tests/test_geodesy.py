@@ -8,8 +8,15 @@ d³/(6R²) ≈ 3 cm at 20 km, so 1 m is a meaningful bound.
 
 import numpy as np
 import pytest
+from pyproj import Geod
 
-from daa_service.geodesy import east_north_offset, nearby_offset, offset_to_lat_lon
+from daa_service.geodesy import (
+    TangentPlane,
+    east_north_offset,
+    nearby_offset,
+    offset_to_lat_lon,
+    surface_ecef,
+)
 
 A = 6378137.0
 F = 1 / 298.257223563
@@ -81,3 +88,36 @@ def test_the_flat_shortcut_stays_within_its_bound_of_the_geodesic(distance_m, bo
     east, north = east_north_offset(ref_lat, ref_lon, lat, lon)
     flat_east, flat_north = nearby_offset(ref_lat, ref_lon, lat, lon)
     assert np.hypot(flat_east - east, flat_north - north).max() <= bound_m
+
+
+@pytest.mark.parametrize(
+    ("distance_m", "bound_m"), [(3_000.0, 1e-4), (30_000.0, 1e-3), (100_000.0, 0.02), (300_000.0, 0.5)]
+)
+@pytest.mark.parametrize("ref_lat", [0.0, 47.0, -70.0, 85.0, 89.9])
+@pytest.mark.parametrize("ref_lon", [8.0, 179.99])
+def test_the_tangent_plane_stays_within_its_bound_of_the_geodesic(distance_m, bound_m, ref_lat, ref_lon):
+    # The track table projects every track with it at every fix: the bound is its docstring's, at
+    # every bearing and distance up to the one given (ADS-B is heard to a few hundred kilometres),
+    # across the antimeridian and next to the pole, against pyproj's geodesic (Karney).
+    bearing = np.radians(np.arange(0.0, 360.0, 7.5))
+    distance = np.linspace(0.0, distance_m, 11)[:, None]
+    east_true, north_true = (distance * np.sin(bearing)).ravel(), (distance * np.cos(bearing)).ravel()
+    lat, lon = offset_to_lat_lon(ref_lat, ref_lon, east_true, north_true)
+    points = np.array([surface_ecef(a, b) for a, b in zip(lat.tolist(), lon.tolist(), strict=True)])
+    east, north = TangentPlane(ref_lat, ref_lon).offsets(points)
+    geodesic_east, geodesic_north = east_north_offset(ref_lat, ref_lon, lat, lon)
+    assert np.hypot(east - geodesic_east, north - geodesic_north).max() <= bound_m
+
+
+@pytest.mark.parametrize("ref_lat", [0.0, 47.0, -85.0])
+def test_the_tangent_plane_never_brings_a_far_point_near(ref_lat):
+    # A report from the other side of the earth (a bad position) must stay far: within 1 % of its
+    # geodesic distance at any range, up to nearly the antipode.
+    rng = np.random.default_rng(0)
+    distance = rng.uniform(300e3, 19_900e3, 400)
+    bearing = rng.uniform(0.0, 2 * np.pi, 400)
+    lat, lon = offset_to_lat_lon(ref_lat, 8.0, distance * np.sin(bearing), distance * np.cos(bearing))
+    points = np.array([surface_ecef(a, b) for a, b in zip(lat.tolist(), lon.tolist(), strict=True)])
+    east, north = TangentPlane(ref_lat, 8.0).offsets(points)
+    _, _, geodesic = Geod(ellps="WGS84").inv(np.full(400, 8.0), np.full(400, ref_lat), lon, lat)
+    assert (np.abs(np.hypot(east, north) - geodesic) <= 0.01 * geodesic).all()

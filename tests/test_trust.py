@@ -102,6 +102,23 @@ def test_a_track_that_jumps_is_flagged_left_out_and_trusted_again_after_distrust
     assert table.flagged["implausible_jump"] == 1
 
 
+def test_between_two_projections_the_newest_report_is_the_one_checked():
+    # Reports are checked as they arrive, against the report held at the previous projection; of
+    # several between two fixes the newest counts: a bad report corrected before the fix is not a
+    # jump, a good one followed by a bad one is.
+    table = TrackTable(trust=TrustRules())
+    key = (int(TrafficSource.ADSB), 0xC3)
+    table.update(_report(0xC3, 0.0, 0.0, 3000.0, 50.0, 0.0))
+    table.project(_ownship(0.0))
+    table.update(_report(0xC3, 0.5, 2025.0, 3000.0, 50.0, 0.0))  # 2 km off …
+    table.update(_report(0xC3, 1.0, 50.0, 3000.0, 50.0, 0.0))  # … and back where it should be
+    assert key in table.project(_ownship(1.0)).keys and table.flagged["implausible_jump"] == 0
+    table.update(_report(0xC3, 1.5, 75.0, 3000.0, 50.0, 0.0))
+    table.update(_report(0xC3, 2.0, 2100.0, 3000.0, 50.0, 0.0))  # the newest 2 km off
+    assert key not in table.project(_ownship(2.0)).keys and table.newly_flagged == [key]
+    assert table.untrusted(2.0) == [key]
+
+
 def test_untrusted_tracks_are_used_when_the_setting_says_so_and_evicted_first():
     table = TrackTable(max_tracks=2, trust=TrustRules(use_untrusted=True))
     table.update(_report(0xC1, 0.0, 0.0, 2000.0, 0.0, -20.0))  # head-on, the biggest threat

@@ -35,6 +35,7 @@ Three specs exist:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Annotated, Literal
@@ -341,24 +342,39 @@ class RelativeStateSpec(_SpecBase):
         return observation
 
     def build_encounter(self, encounter: Encounter) -> np.ndarray:
-        """:meth:`build` of one encounter, the same arithmetic on its intruders alone."""
+        """:meth:`build` of one encounter, the same arithmetic on its intruders alone: the slots in
+        Python floats (a handful of values, where each numpy operation would cost more than its
+        arithmetic; the same IEEE operations in the same order), the transcendental functions and
+        the bands in numpy."""
         slots, own_velocity = self.max_intruders, encounter.own_velocity
         min_range = encounter.closest_approach_m(self.horizon_s)
         chosen = min_range.argsort(kind="stable")[:slots]
         chosen = chosen[np.isfinite(min_range[chosen])]
         own_east, own_north = own_velocity.tolist()  # the ownship's scalars: numpy's ufuncs on floats
         heading = heading_of(own_east, own_north)
-        cos, sin = np.cos(-heading), np.sin(-heading)
-        rel_vel = encounter.intruder_velocity[chosen] - own_velocity
-        state = np.concatenate([encounter.intruder_position[chosen], rel_vel], axis=-1)
-        observation = np.zeros(self.size, dtype=np.float32)
-        values = observation[: 5 * slots].reshape(slots, 5)
-        values[: len(chosen), 0:4:2], values[: len(chosen), 1:4:2] = self._frame(
-            state.reshape(len(chosen), 2, 2), cos, sin
-        )
-        values[: len(chosen), 4] = 1.0
+        cos, sin = float(np.cos(-heading)), float(np.sin(-heading))
+        position_scale, velocity_scale = self.position_scale_m, self.velocity_scale_mps
+        values = []
+        for (east, north), (v_east, v_north) in zip(
+            encounter.intruder_position[chosen].tolist(),
+            encounter.intruder_velocity[chosen].tolist(),
+            strict=True,
+        ):
+            v_east, v_north = v_east - own_east, v_north - own_north
+            values += (
+                (east * cos + north * sin) / position_scale,
+                (north * cos - east * sin) / position_scale,
+                (v_east * cos + v_north * sin) / velocity_scale,
+                (v_north * cos - v_east * sin) / velocity_scale,
+                1.0,
+            )
+        values += (0.0,) * (5 * (slots - len(chosen)))
+        values.append(float(wrap_angle_rad(float(heading) - encounter.intended_course_rad)) / math.pi)
         speed = np.hypot(own_east, own_north)
-        self._own(observation[5 * slots :], heading, encounter.intended_course_rad, speed)
+        if self.ownship_speed:
+            values.append(float(speed) / velocity_scale)
+        observation = np.empty(self.size, dtype=np.float32)
+        observation[: len(values)] = values
         if self.bands is not None:
             bands = self.bands.build_encounter(encounter, self.horizon_s, heading, speed)
             observation[self.size - self.bands.size :] = bands

@@ -136,6 +136,10 @@ class Policy:
         """The network's outputs (N, actions) for observations (N, size): ``metadata.outputs`` says what."""
         return self.forward(observations)
 
+    def scores_one(self, observation: np.ndarray) -> np.ndarray:
+        """The network's outputs (actions,) for one observation (size,), as :meth:`scores` of a batch."""
+        return self.forward.one(observation)
+
     def act(self, observations: np.ndarray) -> np.ndarray:
         """Greedy action indices (N,)."""
         return np.argmax(self.scores(observations), axis=1)

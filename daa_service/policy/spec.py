@@ -107,5 +107,20 @@ class NumpyNetwork:
         return q
 
 
+    def one(self, observation: np.ndarray) -> np.ndarray:
+        """Q-values (actions,) for one observation (size,): the same layers as vector-matrix products,
+        which cost about two thirds of a batch of one."""
+        features = np.asarray(observation, dtype=np.float32)
+        for weight, bias in self.layers:
+            features = np.dot(features, weight)
+            features += bias
+            features = self.activation(features, out=features)
+        q = np.dot(features, self.head[0])
+        q += self.head[1]
+        if self.value is not None:
+            q = (np.dot(features, self.value[0]) + self.value[1]) + q - q.mean(keepdims=True)
+        return q
+
+
 def _relu(x: np.ndarray, out: np.ndarray) -> np.ndarray:
     return np.maximum(x, 0.0, out=out)
