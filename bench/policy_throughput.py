@@ -12,7 +12,8 @@ the network's forward pass, each on a batch of 1000 (the observation as the simu
 and, for ``volume_state``, as the runtime's numpy definition does: ``runtime_observation_us``), the
 decisions per encounter each controller asked for, and ``network_bound_encounters_per_s``, the rate
 the forward pass alone would allow at one decision a second.
-Usage: ``python bench/policy_throughput.py [--encounters N]``.
+Each encounter-model rate is the median of ``--rounds`` flights of the run.
+Usage: ``python bench/policy_throughput.py [--encounters N] [--rounds R]``.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ os.environ["OMP_NUM_THREADS"] = "1"
 
 import argparse
 import json
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -58,7 +60,8 @@ class _Counting:
         return build_observation(spec, picture)
 
 
-def encounter_model_rate(encounters: int, policy_dir: Path, controller: str) -> dict:
+def encounter_model_rate(encounters: int, policy_dir: Path, controller: str, rounds: int) -> dict:
+    """The run flown ``rounds`` times: the median CPU time (the load moves each round's)."""
     run = ModelRun(
         model="fwse", encounters=encounters, seed=0, block_size=BLOCK, controllers=(controller,),
         policy=str(policy_dir),
@@ -67,18 +70,23 @@ def encounter_model_rate(encounters: int, policy_dir: Path, controller: str) -> 
     run_blocks_here(run.model_copy(update={"encounters": 50, "block_size": 50}), flyer)  # compile, load
     counting = _Counting()
     controllers.build_observation = counting
+    cpu_s, wall_s = [], []
     try:
-        began = time.process_time()
-        results = run_blocks_here(run, flyer)
-        cpu_s = time.process_time() - began
+        for _ in range(rounds):
+            began = time.process_time()
+            results = run_blocks_here(run, flyer)
+            cpu_s.append(time.process_time() - began)
+            wall_s.append(sum(r.seconds[controller] for r in results))
     finally:
         controllers.build_observation = build_observation
     return {
         "encounters": encounters,
-        "cpu_seconds": round(cpu_s, 2),
-        "encounters_per_cpu_s": round(encounters / cpu_s, 1),
-        "flying_wall_seconds": round(sum(r.seconds[controller] for r in results), 2),
-        "decisions_per_encounter": round(counting.decisions / encounters, 2),
+        "rounds": rounds,
+        "cpu_seconds": round(statistics.median(cpu_s), 2),
+        "encounters_per_cpu_s": round(encounters / statistics.median(cpu_s), 1),
+        "rounds_encounters_per_cpu_s": [round(encounters / s, 1) for s in cpu_s],
+        "flying_wall_seconds": round(statistics.median(wall_s), 2),
+        "decisions_per_encounter": round(counting.decisions / encounters / rounds, 2),
         "seconds_per_encounter": run.pairing.duration_s,
     }
 
@@ -128,6 +136,7 @@ def per_decision_costs(policy, name: str) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--encounters", type=int, default=2000)
+    parser.add_argument("--rounds", type=int, default=3, help="flights of each encounter-model run")
     args = parser.parse_args()
     rows = {}
     for name in POLICIES:
@@ -143,7 +152,7 @@ def main() -> None:
             "network_bound_encounters_per_s": round(1e6 / (costs["forward_us"] * 90), 1),
         }
         for controller in ("policy", "service"):
-            model = encounter_model_rate(args.encounters, directory, controller)
+            model = encounter_model_rate(args.encounters, directory, controller, args.rounds)
             row[f"fwse_{controller}"] = model
         if name == "general":
             row["random_scenario_policy"] = random_scenario_rate(args.encounters, policy)
