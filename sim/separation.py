@@ -1,9 +1,8 @@
 """The predicted normalised separation, compiled: the simulator's twin of the runtime's numpy definition.
 
-:func:`min_normalised_separation` takes the arguments of
+:func:`normalised_separation` takes one intruder's arguments of
 :func:`daa_service.core.separation.min_normalised_separation` and performs the same floating-point
-operations in the same order, one element at a time (a numba ufunc, so arrays broadcast without
-copies and no temporaries are made), so its results are bit for bit those of the numpy definition
+operations in the same order, so its results are bit for bit those of the numpy definition
 (``tests/test_separation_kernel.py``). :func:`build_observation` builds a policy's observation; a
 ``volume_state`` vector whole, compiled (:func:`volume_state`: the spec's operations row by row,
 bit for bit those of ``VolumeStateSpec.build``). The runtime keeps the numpy definitions (it
@@ -63,8 +62,10 @@ def _piece_min(px, py, vx, vy, z0, w, r2, h2, t0, t1):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _separation(px, py, vx, vy, dz, iw, z, c, horizon_s, r2, h2, floor, ceiling):
-    """The predicted normalised separation of one intruder (the numpy definition's operations)."""
+def normalised_separation(px, py, vx, vy, dz, iw, z, c, horizon_s, r2, h2, floor, ceiling):
+    """The predicted normalised separation of one intruder: relative position and velocity, relative
+    height, intruder climb, own height and climb, horizon, 1/R², 1/H² (0: no vertical limit), floor
+    and ceiling."""
     if c > 0:
         limit = float_maximum(z, ceiling)
     elif c < 0:
@@ -79,27 +80,6 @@ def _separation(px, py, vx, vy, dz, iw, z, c, horizon_s, r2, h2, floor, ceiling)
     held_dz = dz - (limit - z if math.isfinite(limit) else 0.0)
     held = _piece_min(px, py, vx, vy, held_dz, iw, r2, h2, reach, horizon_s)
     return np.sqrt(float_minimum(moving, held))
-
-
-@numba.vectorize(
-    ["float64(float64, float64, float64, float64, float64, float64, float64, float64, "
-     "float64, float64, float64, float64, float64)"],
-    cache=True,
-)  # fmt: skip
-def _min_separation(px, py, vx, vy, dz, iw, z, c, horizon_s, r2, h2, floor, ceiling):
-    return _separation(px, py, vx, vy, dz, iw, z, c, horizon_s, r2, h2, floor, ceiling)
-
-
-def min_normalised_separation(p, v, dz, iw, z, c, horizon_s, radius_m, half_height_m, limits):
-    """:func:`daa_service.core.separation.min_normalised_separation` compiled, its arguments in order
-    (relative position and velocity, relative height, intruder climb, own height and climb, ...)."""
-    p, v = np.asarray(p, dtype=np.float64), np.asarray(v, dtype=np.float64)
-    inv_h2 = 0.0 if np.isinf(half_height_m) else 1.0 / half_height_m**2
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        return _min_separation(
-            p[..., 0], p[..., 1], v[..., 0], v[..., 1], dz, iw, z, c,
-            float(horizon_s), 1.0 / radius_m**2, inv_h2, float(limits[0]), float(limits[1]),
-        )  # fmt: skip
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -136,7 +116,7 @@ def _volume_state(
             now[j], key[j] = np.inf, np.inf
             if present[i, j]:
                 px, py = intruder_position[i, j, 0] - ox, intruder_position[i, j, 1] - oy
-                sep = _separation(
+                sep = normalised_separation(
                     px, py, intruder_velocity[i, j, 0] - ovx, intruder_velocity[i, j, 1] - ovy,
                     intruder_vertical[i, j, 0] - oz, intruder_vertical[i, j, 1], oz, ovz,
                     horizon_s, r2, h2, floor, ceiling,
@@ -194,7 +174,7 @@ def _volume_state(
                     sep = np.inf
                     if present[i, j]:
                         sep = float_minimum(
-                            _separation(
+                            normalised_separation(
                                 intruder_position[i, j, 0] - ox, intruder_position[i, j, 1] - oy,
                                 intruder_velocity[i, j, 0] - vx, intruder_velocity[i, j, 1] - vy,
                                 intruder_vertical[i, j, 0] - oz, intruder_vertical[i, j, 1], oz, climbs[v],

@@ -1,5 +1,6 @@
-"""The simulator's compiled predicted separation is the runtime's numpy definition, bit for bit."""
+"""The simulator's compiled separation and observation are the runtime's numpy definitions, bit for bit."""
 
+import numba
 import numpy as np
 import pytest
 
@@ -9,11 +10,26 @@ from daa_service.core.protection import PRESETS
 from daa_service.core.separation import min_normalised_separation as numpy_separation
 from sim.evaluate import sample_encounters
 from sim.scenarios import for_protection, make_scenario
-from sim.separation import build_observation
-from sim.separation import min_normalised_separation as compiled_separation
+from sim.separation import build_observation, normalised_separation
 from sim.simulator import EncounterSimulator
 
 NMAC = PRESETS["nmac"]
+
+
+@numba.vectorize(["float64(" + ", ".join(["float64"] * 13) + ")"])
+def _separations(px, py, vx, vy, dz, iw, z, c, horizon_s, r2, h2, floor, ceiling):
+    return normalised_separation(px, py, vx, vy, dz, iw, z, c, horizon_s, r2, h2, floor, ceiling)
+
+
+def compiled_separation(p, v, dz, iw, z, c, horizon_s, radius_m, half_height_m, limits):
+    """The compiled kernel over arrays, with the numpy definition's arguments."""
+    p, v = np.asarray(p, dtype=np.float64), np.asarray(v, dtype=np.float64)
+    inv_h2 = 0.0 if np.isinf(half_height_m) else 1.0 / half_height_m**2
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return _separations(
+            p[..., 0], p[..., 1], v[..., 0], v[..., 1], dz, iw, z, c,
+            float(horizon_s), 1.0 / radius_m**2, inv_h2, float(limits[0]), float(limits[1]),
+        )  # fmt: skip
 
 
 def _random_cases(rng, n):
