@@ -222,7 +222,7 @@ class TrainConfig(BaseModel):
     flush_denormal: bool = Field(
         default=False,
         description="Treat subnormal floats as zero in torch's CPU arithmetic (torch.set_flush_denormal): "
-        "far faster updates once Adam's second moments underflow, slightly different numbers.",
+        "faster CPU arithmetic where values underflow (docs/training.md), slightly different numbers.",
     )
 
     @field_validator("scenario", mode="before")
