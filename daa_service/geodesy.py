@@ -36,27 +36,16 @@ def east_north_offset(
 ) -> tuple[np.ndarray, np.ndarray]:
     """East and north (m) of points from the reference point; arrays broadcast."""
     if np.ndim(ref_lat_deg) == np.ndim(ref_lon_deg) == 0 and np.ndim(lat_deg) == np.ndim(lon_deg) == 1:
-        return offsets_from(float(ref_lat_deg), float(ref_lon_deg), lat_deg, lon_deg)
-    ref_lat, ref_lon, lat, lon = _float_arrays(ref_lat_deg, ref_lon_deg, lat_deg, lon_deg)
-    azimuth_deg, _, distance_m = _WGS84.inv(ref_lon, ref_lat, lon, lat)
-    return _east_north(azimuth_deg, distance_m)
-
-
-def offsets_from(
-    ref_lat_deg: float, ref_lon_deg: float, lat_deg: np.ndarray, lon_deg: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`east_north_offset` of points (1-D arrays) from one reference point (the ownship at
-    every fix): fresh arrays that pyproj overwrites with its results (inplace), which spares it
-    copying each input."""
-    count = len(lat_deg)
-    lon, lat = np.array(lon_deg, dtype=np.float64), np.array(lat_deg, dtype=np.float64)
-    ref_lon = np.full(count, ref_lon_deg, dtype=np.float64)
-    ref_lat = np.full(count, ref_lat_deg, dtype=np.float64)
-    azimuth_deg, _, distance_m = _WGS84.inv(ref_lon, ref_lat, lon, lat, inplace=True)
-    return _east_north(azimuth_deg, distance_m)
-
-
-def _east_north(azimuth_deg: np.ndarray, distance_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # One reference (the ownship) and its points: fresh arrays that pyproj overwrites with its
+        # results (inplace), which spares it copying each input.
+        count = len(lat_deg)
+        lon, lat = np.array(lon_deg, dtype=np.float64), np.array(lat_deg, dtype=np.float64)
+        ref_lon = np.full(count, ref_lon_deg, dtype=np.float64)
+        ref_lat = np.full(count, ref_lat_deg, dtype=np.float64)
+        azimuth_deg, _, distance_m = _WGS84.inv(ref_lon, ref_lat, lon, lat, inplace=True)
+    else:
+        ref_lat, ref_lon, lat, lon = _float_arrays(ref_lat_deg, ref_lon_deg, lat_deg, lon_deg)
+        azimuth_deg, _, distance_m = _WGS84.inv(ref_lon, ref_lat, lon, lat)
     azimuth = np.radians(azimuth_deg)
     return distance_m * np.sin(azimuth), distance_m * np.cos(azimuth)
 

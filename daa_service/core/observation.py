@@ -329,14 +329,19 @@ class RelativeStateSpec(_SpecBase):
         rows = np.arange(n)[:, None]
         # (N, slots, [position, velocity], [east, north]) of the chosen intruders
         state = np.concatenate([rel_pos, rel_vel], axis=-1)[rows, chosen].reshape(n, slots, 2, 2)
+        east, north = state[..., 0], state[..., 1]
+        scale = np.array([self.position_scale_m, self.velocity_scale_mps])
         values = np.empty((n, slots, 5))
-        values[..., 0:4:2], values[..., 1:4:2] = self._frame(state, cos, sin)
+        values[..., 0:4:2] = (east * cos + north * sin) / scale  # right: position, velocity
+        values[..., 1:4:2] = (north * cos - east * sin) / scale  # forward
         values[..., 4] = present
         values[~present] = 0.0
         observation = np.empty((n, self.size), dtype=np.float32)
         observation[:, : 5 * slots] = values.reshape(n, -1)
-        speed = np.hypot(picture.own_velocity[:, 0], picture.own_velocity[:, 1])
-        self._own(observation.T[5 * slots :], heading, picture.intended_course_rad, speed)
+        observation[:, 5 * slots] = wrap_angle_rad(heading - picture.intended_course_rad) / np.pi
+        if self.ownship_speed:
+            speed = np.hypot(picture.own_velocity[:, 0], picture.own_velocity[:, 1])
+            observation[:, 5 * slots + 1] = speed / self.velocity_scale_mps
         if self.bands is not None:
             observation[:, self.size - self.bands.size :] = self.bands.build(picture, self.horizon_s)
         return observation
@@ -379,19 +384,6 @@ class RelativeStateSpec(_SpecBase):
             bands = self.bands.build_encounter(encounter, self.horizon_s, heading, speed)
             observation[self.size - self.bands.size :] = bands
         return observation
-
-    def _frame(self, state: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Right and forward components (..., 2) of ``state`` (..., [position, velocity], [east, north])
-        rotated clockwise by -heading (``cos``, ``sin`` of it), over the scales."""
-        east, north = state[..., 0], state[..., 1]
-        scale = np.array([self.position_scale_m, self.velocity_scale_mps])
-        return (east * cos + north * sin) / scale, (north * cos - east * sin) / scale
-
-    def _own(self, out: np.ndarray, heading: np.ndarray, intended_course_rad, speed_mps: np.ndarray) -> None:
-        """Write the ownship's elements into ``out`` (rows): heading offset, then its ground speed."""
-        out[0] = wrap_angle_rad(heading - intended_course_rad) / np.pi
-        if self.ownship_speed:
-            out[1] = speed_mps / self.velocity_scale_mps
 
 
 class VolumeBands(BaseModel):

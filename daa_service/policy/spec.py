@@ -106,7 +106,6 @@ class NumpyNetwork:
             q = (features @ self.value[0] + self.value[1]) + q - q.mean(axis=-1, keepdims=True)
         return q
 
-
     def one(self, observation: np.ndarray) -> np.ndarray:
         """Q-values (actions,) for one observation (size,): the same layers as vector-matrix products,
         which cost about two thirds of a batch of one."""
