@@ -11,7 +11,8 @@ scenario (``z``, ``vz`` and ``level_off_z`` are optional there: an old file is l
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -83,6 +84,11 @@ class Encounters:
             self.intruder_vertical[index],
             self.level_off_z[index],
         )
+
+    @classmethod
+    def concatenate(cls, parts: Sequence[Encounters]) -> Encounters:
+        """The encounters of ``parts`` one after the other (same number of intruder slots)."""
+        return cls(*(np.concatenate([getattr(part, f.name) for part in parts]) for f in fields(cls)))
 
 
 def _states(x: np.ndarray, y: np.ndarray, vx: np.ndarray, vy: np.ndarray) -> np.ndarray:

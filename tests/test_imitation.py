@@ -8,15 +8,22 @@ import torch
 
 from daa_service.core.actions import ActionSet
 from daa_service.core.observation import HeadingBands, RelativeStateSpec, TrafficPicture
+from daa_service.core.protection import resolve_protection
 from daa_service.policy import load_policy, save_policy
 from daa_service.policy.network import NetworkSpec, QNetwork
-from sim.controllers import PolicyController, ReplanningOracle, Situation, StraightController
+from sim.controllers import (
+    PolicyController,
+    ReplanningOracle,
+    Situation,
+    StraightController,
+    best_hold_separation,
+)
 from sim.evaluate import evaluate, rollout, sample_encounters
-from sim.scenarios import make_scenario
-from sim.simulator import RewardConfig
+from sim.scenarios import for_protection, make_scenario
+from sim.simulator import EncounterSimulator, RewardConfig
 from sim.train import build_config
 from sim.train.config import ConfigError, ImitationConfig, read_toml
-from sim.train.imitation import _Job, fit, fly_and_label, train_by_imitation
+from sim.train.imitation import _Job, fit, fly_and_label, thin_starts, train_by_imitation
 from sim.train.report import as_policy
 
 torch.set_num_threads(1)
@@ -127,6 +134,26 @@ def test_thin_margin_weight_falls_on_the_states_where_no_plan_keeps_the_clearanc
     assert set(np.unique(weights(400.0)).tolist()) == {7.0}
     with pytest.raises(ValueError, match="thin_margin_weight needs teacher oracle-teacher"):
         ImitationConfig(thin_margin_weight=2.0)
+
+
+def test_thin_starts_are_the_first_draws_whose_first_state_has_no_plan_keeping_the_clearance():
+    volume = resolve_protection("nmac")
+    scenario = for_protection(make_scenario("random-3d"), volume)
+    actions = ActionSet(vertical={"speeds_mps": [-2.5, 0.0, 2.5]})
+
+    def first_separations(encounters):
+        sim = EncounterSimulator(scenario, len(encounters), actions, protection=volume)
+        sim.load(encounters)
+        return best_hold_separation(Situation.of(sim))
+
+    thin = thin_starts(scenario, actions, volume, 1.8, 4, np.random.default_rng(3))
+    drawn = scenario.sample(np.random.default_rng(3), 32)  # the first draw of 8 * 4 candidates
+    expected = np.nonzero(first_separations(drawn) < 1.8)[0][:4]
+    assert len(expected) == 4  # a sixth of the draws start thin
+    np.testing.assert_array_equal(thin.ownship, drawn.ownship[expected])
+    assert (first_separations(thin) < 1.8).all()
+    with pytest.raises(ValueError, match="0 of 4 encounters found in 64 draws"):
+        thin_starts(scenario, actions, volume, 0.0, 4, np.random.default_rng(3), attempts=2)
 
 
 def test_regret_term_moves_the_choice_to_the_action_that_costs_nothing():

@@ -70,6 +70,13 @@ class ImitationConfig(BaseModel):
         "thinnest margins, instead of conflict_weight (needs teacher oracle-teacher; unset: "
         "conflict_weight there too).",
     )
+    thin_start_encounters: int = Field(
+        default=0,
+        ge=0,
+        description="Encounters added to every episode whose first state already has no plan of the "
+        "teacher keeping the clearance (drawn from the scenario by rejection): the encounters a learner "
+        "most often loses, a sixth of random-3d fitted to nmac.",
+    )
 
     @model_validator(mode="after")
     def _plan_values_need_the_compiled_teacher(self) -> ImitationConfig:
@@ -266,7 +273,8 @@ class TrainConfig(BaseModel):
     def encounters(self) -> int:
         """Training encounters the run flies (the DQN's demonstrations before the first episode included)."""
         demonstrated = self.demonstrations.pretrain_encounters if self.demonstrations else 0
-        return self.episodes * self.simulations_per_episode + demonstrated
+        thin_starts = self.imitation.thin_start_encounters if self.imitation else 0
+        return self.episodes * (self.simulations_per_episode + thin_starts) + demonstrated
 
     @property
     def volume(self) -> ProtectedVolume:

@@ -25,6 +25,12 @@ intended course, and replans from whatever state it is shown. Each episode:
    the states where no plan keeps the clearance (a twentieth of the states of ``random-3d``
    fitted to ``nmac``) that much.
 
+With ``thin_start_encounters`` every episode also flies that many encounters whose first state
+already has no plan keeping the clearance (drawn from the scenario by rejection): where the margin
+is thin from the start, one poor first action loses the volume, and such encounters are a sixth of
+``random-3d`` fitted to ``nmac`` (a thirtieth start below 1.3 volumes), so they are rare in the
+data otherwise.
+
 With ``init_policy`` every refit starts from that policy's weights instead of random ones (and,
 with ``teacher_episodes = 0``, its network flies the first episode): more DAgger episodes on a
 trained policy's own states.
@@ -51,7 +57,13 @@ from daa_service.core.actions import ActionSet
 from daa_service.core.observation import ObservationSpec
 from daa_service.core.protection import ProtectedVolume
 from daa_service.policy.network import NetworkSpec, QNetwork
-from sim.controllers import ReplanningOracle, Situation, TeacherOracle, straight_separation
+from sim.controllers import (
+    ReplanningOracle,
+    Situation,
+    TeacherOracle,
+    best_hold_separation,
+    straight_separation,
+)
 from sim.evaluate import Outcomes, rollout
 from sim.scenarios import Encounters, Scenario
 from sim.simulator import EncounterSimulator, RewardConfig, default_protection
@@ -243,6 +255,11 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
     for episode in bar:
         by_teacher = episode < imitation.teacher_episodes
         encounters = scenario.sample(rng, config.simulations_per_episode)
+        if imitation.thin_start_encounters:
+            clearance = imitation.clearance_m / config.volume.horizontal_m
+            count = imitation.thin_start_encounters
+            more = thin_starts(scenario, config.actions, config.volume, clearance, count, rng)
+            encounters = Encounters.concatenate([encounters, more])
         jobs = [
             _Job(
                 scenario,
@@ -294,6 +311,35 @@ def _train(config, imitation, pool, progress, track_episodes) -> TrainResult:
         record.add(row, (flights[0].tracks, flights[0].present))
         bar.set_postfix(data=len(x), loss=f"{loss:.3f}", success=f"{row.success_rate:.3f}")
     return record.finish(network, env_steps, updates)
+
+
+def thin_starts(
+    scenario: Scenario,
+    actions: ActionSet,
+    protection: ProtectedVolume,
+    clearance: float,
+    count: int,
+    rng: np.random.Generator,
+    attempts: int = 50,
+) -> Encounters:
+    """The first ``count`` encounters drawn from ``scenario`` with ``rng`` whose first state has no
+    plan "hold an action, then fly straight" keeping ``clearance`` (in volumes); refuses a scenario
+    that yields too few in ``attempts`` draws of ``8 * count``."""
+    found: list[Encounters] = []
+    missing = count
+    for _ in range(attempts):
+        candidates = scenario.sample(rng, 8 * count)
+        sim = EncounterSimulator(scenario, len(candidates), actions, protection=protection)
+        sim.load(candidates)
+        thin = np.nonzero(best_hold_separation(Situation.of(sim)) < clearance)[0][:missing]
+        found.append(candidates.take(thin))
+        missing -= len(thin)
+        if not missing:
+            return Encounters.concatenate(found)
+    raise ValueError(
+        f"thin_start_encounters: {count - missing} of {count} encounters found in {attempts * 8 * count} "
+        f"draws start without a plan keeping {clearance:g} volumes"
+    )
 
 
 def _chunks(n: int, parts: int) -> list[slice]:
