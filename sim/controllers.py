@@ -122,6 +122,9 @@ class ControllerError(ValueError):
 
 
 class Controller(Protocol):
+    """Picks every slot's action each step. One that never looks at traffic may say so with a class
+    attribute ``reads_traffic = False``: evaluations then simulate no sensor for it."""
+
     name: str
 
     def reset(self, sim: EncounterSimulator) -> None:
@@ -226,6 +229,7 @@ class StraightController:
     """No avoidance: always the no-turn action."""
 
     name = "straight"
+    reads_traffic = False
 
     def reset(self, sim: EncounterSimulator) -> None:
         pass

@@ -34,7 +34,7 @@ import numba
 import numpy as np
 
 from daa_service.core.observation import TrafficPicture
-from sim.controllers import Controller, StraightController
+from sim.controllers import Controller
 from sim.encounter_model.pairing import PairedEncounters
 from sim.encounter_model.sensor import AdsbSensorModel, TrafficTracker
 from sim.scenarios import Encounters, make_scenario
@@ -349,9 +349,9 @@ def fly(
     """Fly ``controller`` through ``encounters`` (one simulator); per-encounter outcomes.
 
     ``seed`` drives the sensor's errors; ``truth`` shows the controller the true traffic (the oracle).
-    The straight controller never looks at traffic, so no sensor is simulated for it.
+    No sensor is simulated for a controller that never reads traffic (the straight one).
     """
-    if isinstance(controller, StraightController):
+    if not getattr(controller, "reads_traffic", True):
         sensor = None
     n = len(encounters)
     duration = encounters.intruder_m.shape[1] - 1
