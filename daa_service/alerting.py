@@ -4,7 +4,8 @@ As in DAIDALUS, detection answers one question for relative states — time and 
 closest approach under constant velocity, and whether the aircraft are vertically close enough
 to matter to a 2-D policy — and alerting turns detections into NONE / LOW / HIGH with
 thresholds and hysteresis: a level rises at once and falls only after the lower level has held
-for ``hold_s``.
+for ``hold_s``; a level already held is supported within its threshold's keep limit, which may
+be wider than the limit that raises it.
 """
 
 from __future__ import annotations
@@ -63,10 +64,15 @@ class Threshold:
     distance_m: float  # horizontal miss distance at the closest approach
     vertical_m: float = math.inf  # altitude difference at the closest approach
     range_m: float | None = None  # range now that counts as soon (the distance modifier); default distance_m
+    keep_vertical_m: float | None = None  # vertical limit once the level is held; default vertical_m
 
     @property
     def modifier_m(self) -> float:
         return self.distance_m if self.range_m is None else self.range_m
+
+    @property
+    def kept_vertical_m(self) -> float:
+        return self.vertical_m if self.keep_vertical_m is None else self.keep_vertical_m
 
 
 @dataclass(frozen=True)
@@ -85,20 +91,27 @@ class Alerts:
         return len(self.keys)
 
 
-def levels_reached(thresholds: Iterable[tuple[ThreatLevel, Threshold]], detection: Detection) -> np.ndarray:
+def levels_reached(
+    thresholds: Iterable[tuple[ThreatLevel, Threshold]], detection: Detection, held: np.ndarray | None = None
+) -> np.ndarray:
     """The highest level whose threshold each detection (any shape) is within, vertically close only.
 
     Within a threshold: the closest approach within its distance and its vertical limit (an
     unknown altitude is within), and either within its time or the intruder already within its
     range (``modifier_m``: a slow overtaking intruder comes close long before the time limit;
-    DO-365's modified tau has the same distance modifier).
+    DO-365's modified tau has the same distance modifier). A level ``held`` already (the same
+    shape) is within its threshold up to the keep limit, a hysteresis band: for ``nmac`` a threat
+    raised when it will pass within 45.7 m vertically stays while it will pass within 61 m.
     """
     levels = np.zeros(np.shape(detection.time_s), dtype=np.int64)  # NONE
     for level, limit in thresholds:
         soon = (detection.time_s <= limit.time_s) | (detection.range_m <= limit.modifier_m)
         hit = soon & (detection.distance_m <= limit.distance_m) & detection.vertically_close
-        if limit.vertical_m < math.inf:  # no vertical limit: every altitude (NaN too) is within
-            hit &= ~(detection.vertical_m > limit.vertical_m)
+        vertical = limit.vertical_m
+        if held is not None and limit.kept_vertical_m > vertical:
+            vertical = np.where(held >= int(level), limit.kept_vertical_m, vertical)
+        if np.any(vertical < math.inf):  # no vertical limit: every altitude (NaN too) is within
+            hit &= ~(detection.vertical_m > vertical)
         levels = np.where(hit, int(level), levels)
     return levels
 
@@ -126,9 +139,9 @@ class Alerter:
     def update(self, now_s: float, projection: Projection) -> Alerts:
         """A level rises at once; it falls once the lower level has held for ``hold_s``."""
         detection = self.detector.detect(projection)
-        raw = self.raw_levels(detection)
         keys = projection.keys
         held, since = self._previous(keys, now_s)
+        raw = levels_reached(self.thresholds, detection, held)
         change = (raw >= held) | (now_s - since >= self.hold_s)
         level = np.where(change, raw, held)
         self._keys, self._level, self._since = keys, level, np.where(change, now_s, since)

@@ -118,7 +118,9 @@ class Service:
         self.alerter = Alerter(
             CpaDetector(s.horizon_s, s.vertical_threshold_m),
             low=Threshold(s.low_time_s, s.low_distance_m),
-            high=Threshold(s.high_time_s, s.high_distance_m, s.high_vertical_m, s.high_range_m),
+            high=Threshold(
+                s.high_time_s, s.high_distance_m, s.high_vertical_m, s.high_range_m, s.high_keep_vertical_m
+            ),
             hold_s=s.hold_s,
         )
         self.engagement = Engagement(s.hold_s, s.hold_limit_s)

@@ -161,7 +161,13 @@ class ServiceSettings(BaseSettings):
     )
     high_vertical_m: Positive | None = Field(
         default=None,
-        description="… and this altitude difference at it (default 2 half-heights; none for paper).",
+        description="… and this altitude difference at it (default 2 half-heights, 1.5 for nmac; none "
+        "for paper).",
+    )
+    high_keep_vertical_m: Positive | None = Field(
+        default=None,
+        description="A HIGH threat stays HIGH within this altitude difference at the closest approach "
+        "(default high_vertical_m; 2 half-heights for nmac).",
     )
     high_range_m: Positive | None = Field(
         default=None,
@@ -206,15 +212,21 @@ class ServiceSettings(BaseSettings):
     @model_validator(mode="after")
     def _thresholds_nest(self) -> ServiceSettings:
         defaults = alert_defaults(self.volume)
+        vertical_set = self.high_vertical_m is not None
         self.high_time_s = self.high_time_s or defaults.high_time_s
         self.high_distance_m = self.high_distance_m or defaults.high_distance_m
         self.high_vertical_m = self.high_vertical_m or defaults.high_vertical_m
         self.high_range_m = self.high_range_m or defaults.high_range_m
+        self.high_keep_vertical_m = self.high_keep_vertical_m or (
+            self.high_vertical_m if vertical_set else defaults.high_keep_vertical_m
+        )
         self.low_time_s = self.low_time_s or defaults.low_time_s
         self.low_distance_m = self.low_distance_m or defaults.low_distance_m
         self.vertical_threshold_m = self.vertical_threshold_m or defaults.vertical_m
         if self.high_time_s > self.low_time_s or self.high_distance_m > self.low_distance_m:
             raise ValueError("HIGH thresholds must lie within the LOW ones (high_* <= low_*)")
+        if self.high_keep_vertical_m < self.high_vertical_m:
+            raise ValueError("high_keep_vertical_m must not be below high_vertical_m")
         return self
 
     @property

@@ -85,6 +85,11 @@ class ApAvoidanceController:
         self._mission_z = np.array(_own_altitude(sim), dtype=np.float64, copy=True)
         self._vertical = np.zeros(n)
 
+    @property
+    def engaged(self) -> np.ndarray:
+        """Acting (HIGH): the fail action has taken the vehicle off its mission."""
+        return self.level == HIGH
+
     def threat_levels(self, sim) -> tuple[np.ndarray, np.ndarray]:
         """Per intruder (n, k): its level, and its closest horizontal approach within the fail horizon."""
         picture = sim.picture()

@@ -123,7 +123,9 @@ class ControllerError(ValueError):
 
 class Controller(Protocol):
     """Picks every slot's action each step. One that never looks at traffic may say so with a class
-    attribute ``reads_traffic = False``: evaluations then simulate no sensor for it."""
+    attribute ``reads_traffic = False``: evaluations then simulate no sensor for it. One that takes
+    the vehicle off its mission at an alert level has ``engaged`` (N,): the encounter evaluation
+    counts its alert from the first engaged step, even one that holds the course."""
 
     name: str
 
@@ -724,12 +726,12 @@ class ServiceController:
     The service's alerting (:class:`~daa_service.alerting.CpaDetector` and the HIGH threshold of
     :class:`~daa_service.alerting.Alerter`, as ``alert_defaults`` derives it from the protected
     volume; hold and horizon from the service's defaults) and its engagement
-    (:mod:`daa_service.engagement`), for a batch: a threat level rises at once and falls after
-    ``hold_s``; engaged at the first HIGH; while engaged the policy decides whenever a threat is
-    HIGH (on the vertically close intruders), and heading and height are held otherwise; released
-    once nothing has been HIGH for ``hold_s`` and the intended course is clear of every vertically
-    close intruder over the horizon (``resume``), after which the ownship turns back to its course
-    and height as the autopilot's mission would.
+    (:mod:`daa_service.engagement`), for a batch: a threat level rises at once, is kept within its
+    threshold's keep limit and falls after ``hold_s`` without it; engaged at the first HIGH; while
+    engaged the policy decides whenever a threat is HIGH (on the vertically close intruders), and
+    heading and height are held otherwise; released once nothing has been HIGH for ``hold_s`` and
+    the intended course is clear of every vertically close intruder over the horizon (``resume``),
+    after which the ownship turns back to its course and height as the autopilot's mission would.
     The envelope monitor's fallback to the heading-bands resolver is not modelled, nor the
     service's steering while holding (towards the resume course through clear courses), its check of
     the turn onto the resume course and its hold limit: here the heading is held until release. The network
@@ -769,6 +771,7 @@ class ServiceController:
             self.high_distance_m or alerting.high_distance_m,
             self.high_vertical_m or alerting.high_vertical_m,
             alerting.high_range_m,
+            self.high_vertical_m or alerting.high_keep_vertical_m,
         )
         n, k = sim.present.shape
         self.level = np.zeros((n, k), dtype=np.int64)  # held threat level of each intruder
@@ -819,8 +822,9 @@ class ServiceController:
 
     def _update_levels(self, detection, present: np.ndarray, now: np.ndarray) -> np.ndarray:
         """The held HIGH-or-not level of every intruder (``Alerter.update``); whether any is HIGH."""
-        raw = np.where(present, levels_reached(((ThreatLevel.HIGH, self.high),), detection), ThreatLevel.NONE)
         held = np.where(present, self.level, ThreatLevel.NONE)  # a track not seen before starts at NONE
+        high = ((ThreatLevel.HIGH, self.high),)
+        raw = np.where(present, levels_reached(high, detection, held), ThreatLevel.NONE)
         since = np.where(present, self.since, now[:, None])
         change = (raw >= held) | (now[:, None] - since >= self.hold_s)
         self.level = np.where(change, raw, held)

@@ -134,3 +134,19 @@ def test_an_intruder_already_within_the_distance_is_a_threat_before_the_time_lim
         a.detector.detect(projection([[0.0, -140.0], [0.0, -160.0]], [[0.0, 2.0], [0.0, 2.0]]))
     )
     assert levels.tolist() == [2, 1]  # 140 m: within 150 m, HIGH; 160 m: within 300 m only, LOW
+
+
+def test_a_held_level_is_kept_within_its_keep_limit():
+    """HIGH raised within 45.7 m vertically at the closest approach and kept within 61 m: a threat
+    passing 50 m above is not raised; one raised at 40 m stays HIGH at 50 m and falls after the hold
+    once it will pass 70 m above."""
+    a = Alerter(
+        CpaDetector(60.0, 300.0), low=Threshold(60.0, 300.0),
+        high=Threshold(30.0, 150.0, 45.72, keep_vertical_m=60.96), hold_s=2.0,
+    )  # fmt: skip
+    head_on = ([500.0, 0.0], [-20.0, 0.0])
+    assert level(a, 0.0, projection(*head_on, dz=50.0)) is ThreatLevel.LOW
+    assert level(a, 1.0, projection(*head_on, dz=40.0)) is ThreatLevel.HIGH
+    assert [level(a, t, projection(*head_on, dz=50.0)) for t in (2.0, 5.0)] == [ThreatLevel.HIGH] * 2
+    assert [level(a, t, projection(*head_on, dz=70.0)) for t in (6.0, 6.5)] == [ThreatLevel.HIGH] * 2
+    assert level(a, 7.0, projection(*head_on, dz=70.0)) is ThreatLevel.LOW  # 2 s without support

@@ -286,3 +286,23 @@ def test_vertical_actions_of_the_action_set_are_flown_and_judged():
     out = fly(Climber(), encounter, NMAC, F3442, NMAC)
     assert not out.nmac[0] and out.vertical_at_min_m[0] > NMAC.half_height_m and out.alerted[0]
     assert fly(StraightController(), encounter, NMAC, F3442, NMAC).nmac[0]
+
+
+class _EngagedOnCourse(StraightController):
+    """Flies its course throughout, but has taken the vehicle off its mission (engaged) from 10 s on."""
+
+    def reset(self, sim) -> None:
+        self.engaged = np.zeros(sim.num_encounters, dtype=bool)
+
+    def act(self, sim) -> np.ndarray:
+        self.engaged = np.full(sim.num_encounters, sim.steps[0] * sim.scenario.dt_s >= 10.0)
+        return super().act(sim)
+
+
+def test_an_engagement_is_an_alert_even_on_course():
+    """The alert is the first step off the mission: an engagement that holds the course counts, as the
+    service's engagement switches the vehicle to GUIDED whatever the policy then commands."""
+    encounters = combined(straight_encounter(1000.0, 0.0), straight_encounter(1200.0, 0.0))
+    out = fly(_EngagedOnCourse(), encounters, NMAC, F3442, NMAC, sensor=None)
+    assert out.alerted.all() and out.alert_time_s.tolist() == [10.0, 10.0]
+    assert not fly(StraightController(), encounters, NMAC, F3442, NMAC, sensor=None).alerted.any()

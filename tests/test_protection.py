@@ -96,8 +96,10 @@ def test_alert_thresholds_derive_from_the_volume():
     )
     assert (f3442.high_time_s, f3442.low_time_s) == (30, 60)
     assert (paper.high_vertical_m, f3442.high_vertical_m) == (math.inf, pytest.approx(2 * 76.2))
-    nmac = alert_defaults(PRESETS["nmac"])  # DAIDALUS's 25 s warning time, 2 radii, 2 half-heights
-    assert (nmac.high_time_s, nmac.high_distance_m, nmac.high_vertical_m) == pytest.approx((25, 304.8, 60.96))
+    nmac = alert_defaults(PRESETS["nmac"])  # DAIDALUS's 25 s warning time, 2 radii, 1.5 half-heights
+    assert (nmac.high_time_s, nmac.high_distance_m, nmac.high_vertical_m) == pytest.approx((25, 304.8, 45.72))
+    assert nmac.high_keep_vertical_m == pytest.approx(60.96)  # a HIGH threat is kept within 2 half-heights
+    assert (f3442.high_keep_vertical_m, paper.high_keep_vertical_m) == (pytest.approx(2 * 76.2), math.inf)
     assert (nmac.high_range_m, f3442.high_range_m) == pytest.approx((3 * 152.4, 3 * 609.6))
     assert (nmac.low_time_s, nmac.low_distance_m, nmac.vertical_m) == pytest.approx((60, 6 * 152.4, 121.92))
 

@@ -47,7 +47,11 @@ def _service_reference(steps, row: int, volume) -> tuple[list[bool], list[bool]]
         CpaDetector(s["horizon_s"].default, alerting.vertical_m),
         low=Threshold(alerting.low_time_s, alerting.low_distance_m),
         high=Threshold(
-            alerting.high_time_s, alerting.high_distance_m, alerting.high_vertical_m, alerting.high_range_m
+            alerting.high_time_s,
+            alerting.high_distance_m,
+            alerting.high_vertical_m,
+            alerting.high_range_m,
+            alerting.high_keep_vertical_m,
         ),
         hold_s=s["hold_s"].default,
     )

@@ -164,6 +164,7 @@ class AlertDefaults:
     high_distance_m: float
     high_vertical_m: float
     high_range_m: float
+    high_keep_vertical_m: float
     low_time_s: float
     low_distance_m: float
     vertical_m: float
@@ -171,21 +172,26 @@ class AlertDefaults:
 
 @dataclass(frozen=True)
 class HighAlertScale:
-    """Where a volume's HIGH alert begins: a closest approach within ``time_s`` and ``radii`` radii."""
+    """Where a volume's HIGH alert begins: a closest approach within ``time_s`` and ``radii`` radii,
+    and vertically within ``half_heights``; a HIGH threat stays within ``keep_half_heights``."""
 
     time_s: float
     radii: float
+    half_heights: float = 2.0
+    keep_half_heights: float | None = None  # default half_heights
 
 
 HIGH_ALERT_SCALE = HighAlertScale(time_s=30.0, radii=3.0)
 """HIGH for a volume without its own scale: within 30 s and 3 radii (the paper volume's 150 m)."""
 
 PRESET_HIGH_ALERT_SCALES: dict[ProtectedVolume, HighAlertScale] = {
-    NMAC: HighAlertScale(time_s=25.0, radii=2.0),
+    NMAC: HighAlertScale(time_s=25.0, radii=2.0, half_heights=1.5, keep_half_heights=2.0),
 }
 """Presets whose HIGH alert is measured apart. NMAC: DAIDALUS's DO-365 warning time, 25 s, and
 2 radii (304.8 m: more than the 1.8 volumes its policy keeps, so the policy is not cut off before
-it has its margin); docs/encounter-model.md measures it."""
+it has its margin); raised within 1.5 half-heights at the closest approach (45.7 m, the NMAC's
+30.5 m and a margin for the altitude and vertical-rate errors) and kept within 2 (61 m), so that
+the policy is not cut off while its manoeuvre separates; docs/encounter-model.md measures it."""
 
 
 def alert_defaults(volume: ProtectedVolume) -> AlertDefaults:
@@ -194,13 +200,15 @@ def alert_defaults(volume: ProtectedVolume) -> AlertDefaults:
 
     LOW within 60 s and 6 radii; traffic is vertically relevant within 4 half-heights (300 m
     without a vertical limit). HIGH, where the service acts: a closest approach within the
-    volume's :class:`HighAlertScale` and vertically within 2 half-heights, or the intruder already
-    within 3 radii (for ``nmac``, 457.2 m: a slowly overtaking intruder).
+    volume's :class:`HighAlertScale` (vertically within 2 half-heights unless it says otherwise),
+    or the intruder already within 3 radii (for ``nmac``, 457.2 m: a slowly overtaking intruder).
     """
     vertical = 300.0 if volume.vertical_m is None else 4.0 * volume.vertical_m
-    high_vertical = math.inf if volume.vertical_m is None else 2.0 * volume.vertical_m
     high = PRESET_HIGH_ALERT_SCALES.get(volume, HIGH_ALERT_SCALE)
+    keep = high.half_heights if high.keep_half_heights is None else high.keep_half_heights
+    half = volume.half_height_m
     radius = volume.horizontal_m
     return AlertDefaults(
-        high.time_s, high.radii * radius, high_vertical, 3.0 * radius, 60.0, 6.0 * radius, vertical
-    )
+        high.time_s, high.radii * radius, high.half_heights * half, 3.0 * radius, keep * half, 60.0,
+        6.0 * radius, vertical,
+    )  # fmt: skip

@@ -21,8 +21,10 @@ simulator's compiled kernel stays what it is:
 Judged on every one-second segment with straight motion inside it (so a fast crossing between two
 samples is not missed): NMAC (152.4 m / 30.5 m), loss of well clear (``well_clear``, F3442 by
 default) and a violation of the chosen volume; the closest horizontal approach and the vertical
-separation then. An **alert** is the first step at which a controller departs from flying its
-intended course level (turns or climbs); ``alert_time_s`` is when.
+separation then. An **alert** is the first step at which a controller takes the vehicle off its
+mission: it engages (a controller with an ``engaged`` state: the service at its first HIGH,
+AP_Avoidance at its HIGH) or departs from flying its intended course level (turns or climbs);
+``alert_time_s`` is when.
 """
 
 from __future__ import annotations
@@ -328,8 +330,11 @@ class _Wrapped:
         vertical = getattr(self.inner, "vertical_rate_mps", None)
         if vertical is not None:
             flight.own_vz = vertical(self.view)
-        departs = (action != sim.actions.no_turn_index) | (np.abs(flight.own_vz) > 1e-9)
-        first = departs & np.isnan(flight.alert_time_s)
+        alert = (action != sim.actions.no_turn_index) | (np.abs(flight.own_vz) > 1e-9)
+        engaged = getattr(self.inner, "engaged", None)  # off its mission, even holding its course
+        if engaged is not None:
+            alert |= engaged
+        first = alert & np.isnan(flight.alert_time_s)
         flight.alert_time_s[first] = flight.now_s()[first]
         return action
 
