@@ -27,6 +27,9 @@ class ThreatLevel(IntEnum):
     HIGH = 2
 
 
+_LEVELS = tuple(ThreatLevel)  # by value: a tuple lookup costs a tenth of the enum's call
+
+
 @dataclass(frozen=True)
 class Detection:
     """Per track: closest approach within the horizon, vertical separation at it, relevance."""
@@ -93,14 +96,38 @@ def levels_reached(thresholds: Iterable[tuple[ThreatLevel, Threshold]], detectio
     range (``modifier_m``: a slow overtaking intruder comes close long before the time limit;
     DO-365's modified tau has the same distance modifier).
     """
-    levels = np.zeros(np.shape(detection.time_s), dtype=np.int64)  # NONE
-    for level, limit in thresholds:
-        soon = (detection.time_s <= limit.time_s) | (detection.range_m <= limit.modifier_m)
-        hit = soon & (detection.distance_m <= limit.distance_m) & detection.vertically_close
-        if limit.vertical_m < math.inf:  # no vertical limit: every altitude (NaN too) is within
-            hit &= ~(detection.vertical_m > limit.vertical_m)
-        levels = np.where(hit, int(level), levels)
-    return levels
+    return StackedThresholds(tuple(thresholds)).levels(detection)
+
+
+class StackedThresholds:
+    """The thresholds of :func:`levels_reached` as arrays along a leading axis, so that each test
+    is one operation for every level at once."""
+
+    def __init__(self, thresholds: tuple[tuple[ThreatLevel, Threshold], ...]) -> None:
+        limits = [limit for _, limit in thresholds]
+        self._level = np.array([int(level) for level, _ in thresholds], dtype=np.int64)
+        self._limits = np.array(
+            [[limit.time_s, limit.modifier_m, limit.distance_m, limit.vertical_m] for limit in limits]
+        ).T.copy()  # (4, L): rows time, modifier, distance, vertical
+        self._vertical = any(limit.vertical_m < math.inf for limit in limits)  # else every altitude is within
+        self._shaped: dict[int, tuple[np.ndarray, ...]] = {}
+
+    def levels(self, detection: Detection) -> np.ndarray:
+        ndim = np.ndim(detection.time_s)
+        if not len(self._level):
+            return np.zeros(np.shape(detection.time_s), dtype=np.int64)  # NONE
+        shaped = self._shaped.get(ndim)
+        if shaped is None:  # (L, 1, ...): broadcast against the detections
+            shape = (-1,) + (1,) * ndim
+            shaped = tuple(row.reshape(shape) for row in (self._level, *self._limits))
+            self._shaped[ndim] = shaped
+        level, time_s, modifier_m, distance_m, vertical_m = shaped
+        hit = (detection.time_s <= time_s) | (detection.range_m <= modifier_m)
+        hit &= detection.distance_m <= distance_m
+        hit &= detection.vertically_close
+        if self._vertical:
+            hit &= ~(detection.vertical_m > vertical_m)
+        return (hit * level).max(axis=0)
 
 
 class Alerter:
@@ -109,6 +136,7 @@ class Alerter:
     def __init__(self, detector: CpaDetector, low: Threshold, high: Threshold, hold_s: float) -> None:
         self.detector = detector
         self.thresholds = ((ThreatLevel.LOW, low), (ThreatLevel.HIGH, high))
+        self._stacked = StackedThresholds(self.thresholds)
         self.hold_s = hold_s
         self._keys: list[tuple[int, int]] = []
         self._level = np.zeros(0, dtype=np.int64)
@@ -121,7 +149,7 @@ class Alerter:
 
     def raw_levels(self, detection: Detection) -> np.ndarray:
         """Levels (K,) without hysteresis."""
-        return levels_reached(self.thresholds, detection)
+        return self._stacked.levels(detection)
 
     def update(self, now_s: float, projection: Projection) -> Alerts:
         """A level rises at once; it falls once the lower level has held for ``hold_s``."""
@@ -139,7 +167,7 @@ class Alerter:
             detection.distance_m,
             detection.vertical_m,
             detection.vertically_close,
-            ThreatLevel(int(level.max())) if len(keys) else ThreatLevel.NONE,
+            _LEVELS[level.max()] if len(keys) else ThreatLevel.NONE,
         )
 
     def _previous(self, keys: list[tuple[int, int]], now_s: float) -> tuple[np.ndarray, np.ndarray]:

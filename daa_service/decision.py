@@ -38,6 +38,8 @@ def encounter(
     *,
     cpa_distance_m: np.ndarray | None = None,
     cpa_horizon_s: float | None = None,
+    range_m: np.ndarray | None = None,
+    intruder_speed_mps: np.ndarray | None = None,
 ) -> Encounter:
     """The ownship at the origin, intruders at their relative east/north positions (float64 (K, 2)).
 
@@ -45,9 +47,15 @@ def encounter(
     is 3-D: the ownship at its height above home (above ground) and vertical speed, an intruder of
     unknown altitude at the ownship's height and vertical speed (unknown counts as close), the
     intended height ``intended_height_m`` (default: the current one). ``cpa_distance_m``: the
-    intruders' closest approach within ``cpa_horizon_s``, when already known.
+    intruders' closest approach within ``cpa_horizon_s``, ``range_m`` and ``intruder_speed_mps``
+    their range and ground speed, when already known.
     """
-    known = {"cpa_distance_m": cpa_distance_m, "cpa_horizon_s": cpa_horizon_s}
+    known = {
+        "cpa_distance_m": cpa_distance_m,
+        "cpa_horizon_s": cpa_horizon_s,
+        "range_m": range_m,
+        "intruder_speed_mps": intruder_speed_mps,
+    }
     if altitude_delta_m is None:
         return Encounter(ownship.velocity, intended_course_rad, intruder_position, intruder_velocity, **known)
     height = 0.0 if ownship.height_m is None else ownship.height_m

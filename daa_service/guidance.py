@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from daa_service.core.geometry import closest_approach_xy, heading_to_unit, wrap_angle_rad
+from daa_service.core.geometry import closest_approach_xy, heading_to_unit, wrap_angle, wrap_angle_rad
 
 TWO_PI = 2.0 * math.pi
 TURN_STEP_RAD = math.radians(5.0)
@@ -34,7 +34,7 @@ def heading_command(observed_course_rad: float, previous_command_rad: float, ste
                     max_lead_rad: float) -> float:  # fmt: skip
     """The next commanded heading in [0, 2π): the previous command plus the step, within ±max_lead of
     the observed course."""
-    lead = float(wrap_angle_rad(previous_command_rad + step_rad - observed_course_rad))
+    lead = wrap_angle(previous_command_rad + step_rad - observed_course_rad)
     lead = max(-max_lead_rad, min(max_lead_rad, lead))
     heading = (observed_course_rad + lead) % TWO_PI
     return 0.0 if heading >= TWO_PI else heading  # -1e-22 % 2π rounds to 2π
@@ -84,7 +84,7 @@ def course_is_clear(
 def turn_courses(course_rad: float, target_rad: float) -> np.ndarray:
     """The courses of the shorter turn from ``course_rad`` to ``target_rad``, both included, at most
     :data:`TURN_STEP_RAD` apart."""
-    turn = float(wrap_angle_rad(target_rad - course_rad))
+    turn = wrap_angle(target_rad - course_rad)
     count = math.ceil(abs(turn) / TURN_STEP_RAD - 1e-9) + 1
     return course_rad + np.linspace(0.0, turn, count)
 

@@ -64,15 +64,20 @@ class HeadingBandsResolver:
         self.headings = np.radians(np.arange(0.0, 360.0, step_deg))
         self._units = heading_to_unit(self.headings)  # (H, 2)
 
-    def bands(self, speed_mps: float, relative_position: np.ndarray, intruder_velocity: np.ndarray) -> Bands:
-        """Separation per candidate heading against intruders (relative positions, velocities (K, 2))."""
+    def bands(
+        self, speed_mps: float, relative_position: np.ndarray, intruder_velocity: np.ndarray,
+        range_m: np.ndarray | None = None, intruder_speed_mps: np.ndarray | None = None,
+    ) -> Bands:  # fmt: skip
+        """Separation per candidate heading against intruders (relative positions, velocities (K, 2);
+        their ranges and speeds, the ``hypot`` of those, when already known)."""
         if not len(relative_position):
             zeros = np.zeros(len(self.headings))
             return Bands(self.headings, np.full(len(self.headings), np.inf), zeros)
         if len(relative_position) >= MANY_INTRUDERS:  # leave out those that cannot be the nearest
-            range_m = np.hypot(relative_position[:, 0], relative_position[:, 1])
-            speed = np.hypot(intruder_velocity[:, 0], intruder_velocity[:, 1])
-            near = ~beyond_reach(range_m, speed, speed_mps, self.horizon_s, range_m.min())
+            if range_m is None:
+                range_m = np.hypot(relative_position[:, 0], relative_position[:, 1])
+                intruder_speed_mps = np.hypot(intruder_velocity[:, 0], intruder_velocity[:, 1])
+            near = ~beyond_reach(range_m, intruder_speed_mps, speed_mps, self.horizon_s, range_m.min())
             relative_position, intruder_velocity = relative_position[near], intruder_velocity[near]
         own = speed_mps * self._units  # (H, 2)
         time, miss = nearest_approach_xy(
@@ -126,8 +131,16 @@ class EnvelopeMonitor:
         return None
 
     def late(self, heading_rad: float, speed_mps: float, relative_position: np.ndarray,
-             intruder_velocity: np.ndarray) -> bool:  # fmt: skip
-        """Does ``heading_rad``, flown straight, reach the protected radius within ``late_s``?"""
+             intruder_velocity: np.ndarray, range_m: np.ndarray | None = None,
+             intruder_speed_mps: np.ndarray | None = None) -> bool:  # fmt: skip
+        """Does ``heading_rad``, flown straight, reach the protected radius within ``late_s``? With the
+        intruders' ranges and speeds, only those that any heading could bring that near that soon
+        (:func:`beyond_reach`) are predicted."""
+        if range_m is not None:
+            radius_m = self.resolver.protected_radius_m
+            near = ~beyond_reach(range_m, intruder_speed_mps, speed_mps, self.late_s, radius_m)
+            if not near.all():
+                relative_position, intruder_velocity = relative_position[near], intruder_velocity[near]
         if not len(relative_position):
             return False
         own_east, own_north = speed_mps * np.sin(heading_rad), speed_mps * np.cos(heading_rad)

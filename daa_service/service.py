@@ -33,7 +33,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from daa_service.actuation import Setpoint, SetpointMode
 from daa_service.alerting import Alerter, Alerts, CpaDetector, ThreatLevel, Threshold
 from daa_service.commanding import Commander
-from daa_service.core.geometry import wrap_angle_rad
+from daa_service.core.geometry import wrap_angle
 from daa_service.decision import Decider, encounter
 from daa_service.decode import (
     Attitude,
@@ -423,9 +423,10 @@ class Service:
             if close.all():  # every track: views rather than copies
                 close = slice(None)
             position, velocity = projection.position[close], projection.velocity[close]
+            reach = {"range_m": projection.range_m[close], "intruder_speed_mps": projection.speed_mps[close]}
             lead = math.radians(self.settings.max_heading_lead_deg)
             high = alerts.level[close] == ThreatLevel.HIGH
-            reason = self.monitor.outside(own.ground_speed_mps, np.hypot(*velocity[high].T))
+            reason = self.monitor.outside(own.ground_speed_mps, reach["intruder_speed_mps"][high])
             if reason is None and self.decider is None:
                 reason = FallbackReason.NO_POLICY
             if reason is None:
@@ -437,6 +438,7 @@ class Service:
                     seen = encounter(
                         own, position, velocity, self._intended_course, *vertical,
                         cpa_distance_m=alerts.distance_m[close], cpa_horizon_s=self.settings.horizon_s,
+                        **reach,
                     )  # fmt: skip
                     decision = self.decider.decide(seen)
                 except Exception as error:  # a policy that raises is replaced, never fatal
@@ -447,18 +449,18 @@ class Service:
                 heading = heading_command(
                     own.course_rad, self._commanded_heading, decision.heading_change_rad, lead
                 )
-                if self.monitor.late(heading, self._intended_speed, position, velocity):
-                    bands = self.resolver.bands(self._intended_speed, position, velocity)
+                if self.monitor.late(heading, self._intended_speed, position, velocity, **reach):
+                    bands = self.resolver.bands(self._intended_speed, position, velocity, **reach)
                     if self.monitor.unsafe(bands):
                         reason = FallbackReason.UNSAFE
             if reason is not None:
                 if bands is None:
-                    bands = self.resolver.bands(self._intended_speed, position, velocity)
-                side = float(wrap_angle_rad(self._commanded_heading - self._intended_course))
+                    bands = self.resolver.bands(self._intended_speed, position, velocity, **reach)
+                side = wrap_angle(self._commanded_heading - self._intended_course)
                 if not side and decision is not None:
-                    side = float(wrap_angle_rad(heading - self._intended_course))  # the policy's proposal
+                    side = wrap_angle(heading - self._intended_course)  # the policy's proposal
                 target, _ = self.resolver.resolve(bands, self._intended_course, own.course_rad, side)
-                step = float(wrap_angle_rad(target - self._commanded_heading))
+                step = wrap_angle(target - self._commanded_heading)
                 heading = heading_command(own.course_rad, self._commanded_heading, step, lead)
             self._commanded_heading = heading
             self._climb(own, decision.climb_mps if reason is None else 0.0)

@@ -136,6 +136,7 @@ class Projection:
     cpa_distance_m: np.ndarray | None = None  # (K,)
     cpa_horizon_s: float | None = None
     range_m: np.ndarray | None = None  # (K,) horizontal range; None when not computed
+    speed_mps: np.ndarray | None = None  # (K,) the intruders' ground speed; None when not computed
 
     def __len__(self) -> int:
         return len(self.keys)
@@ -167,6 +168,7 @@ class Projection:
             cpa_distance_m=self.cpa_distance_m[index] if cpa else None,
             cpa_horizon_s=self.cpa_horizon_s,
             range_m=None if self.range_m is None else self.range_m[index],
+            speed_mps=None if self.speed_mps is None else self.speed_mps[index],
         )
 
 
@@ -480,4 +482,5 @@ def _project(
         cpa_distance_m=cpa_distance,
         cpa_horizon_s=horizon_s,
         range_m=np.hypot(position[:, 0], position[:, 1]),
+        speed_mps=np.hypot(velocity[:, 0], velocity[:, 1]),
     )

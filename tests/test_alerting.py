@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from daa_service.alerting import Alerter, CpaDetector, ThreatLevel, Threshold, levels_reached
+from daa_service.alerting import Alerter, CpaDetector, Detection, ThreatLevel, Threshold, levels_reached
 from daa_service.core.geometry import closest_approach
 from daa_service.tracks import Projection
 
@@ -134,3 +134,30 @@ def test_an_intruder_already_within_the_distance_is_a_threat_before_the_time_lim
         a.detector.detect(projection([[0.0, -140.0], [0.0, -160.0]], [[0.0, 2.0], [0.0, 2.0]]))
     )
     assert levels.tolist() == [2, 1]  # 140 m: within 150 m, HIGH; 160 m: within 300 m only, LOW
+
+
+@pytest.mark.parametrize("shape", [(40,), (6, 7)])
+def test_levels_reached_is_the_highest_level_whose_threshold_holds(shape):
+    # Every level's test at once (stacked thresholds) against each threshold tested on its own.
+    rng = np.random.default_rng(len(shape))
+    vertical = rng.uniform(0.0, 200.0, shape)
+    vertical[rng.random(shape) < 0.2] = np.nan  # unknown altitude: within any vertical limit
+    detection = Detection(
+        time_s=rng.uniform(0.0, 60.0, shape),
+        distance_m=rng.uniform(0.0, 400.0, shape),
+        range_m=rng.uniform(0.0, 3000.0, shape),
+        vertical_m=vertical,
+        vertically_close=rng.random(shape) < 0.8,
+    )
+    thresholds = (
+        (ThreatLevel.LOW, Threshold(50.0, 300.0)),
+        (ThreatLevel.HIGH, Threshold(25.0, 150.0, 61.0, 400.0)),
+    )
+    expected = np.zeros(shape, dtype=np.int64)
+    for level, limit in thresholds:
+        soon = (detection.time_s <= limit.time_s) | (detection.range_m <= limit.modifier_m)
+        within = (detection.distance_m <= limit.distance_m) & ~(detection.vertical_m > limit.vertical_m)
+        expected = np.where(soon & within & detection.vertically_close, int(level), expected)
+    assert (expected == ThreatLevel.HIGH).any() and (expected == ThreatLevel.LOW).any()
+    np.testing.assert_array_equal(levels_reached(thresholds, detection), expected)
+    assert levels_reached((), detection).tolist() == np.zeros(shape, dtype=np.int64).tolist()

@@ -194,3 +194,23 @@ def test_the_bands_leave_out_only_intruders_that_cannot_be_the_nearest(seed, k, 
         every = resolver.bands(speed, position, velocity)
     np.testing.assert_array_equal(pruned.separation_m, every.separation_m)
     np.testing.assert_array_equal(pruned.time_s, every.time_s)
+
+
+@settings(max_examples=150, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), k=st.integers(1, 60), spread_m=st.sampled_from([100.0, 500.0, 3000.0]))
+def test_late_with_ranges_and_speeds_predicts_only_intruders_that_could_be_late(seed, k, spread_m):
+    # Given the ranges and speeds, `late` leaves out intruders no heading brings within the protected
+    # radius within late_s: the answer must be the one over every intruder, for every heading.
+    rng = np.random.default_rng(seed)
+    position, velocity = rng.normal(0, spread_m, (k, 2)), rng.normal(0, 25, (k, 2))
+    speed = float(rng.uniform(3, 30))
+    known = {"range_m": np.hypot(*position.T), "intruder_speed_mps": np.hypot(*velocity.T)}
+    check = EnvelopeMonitor(ENVELOPE, HeadingBandsResolver(60.0, 50.0), late_s=10.0)
+    answers = [
+        (
+            check.late(heading, speed, position, velocity, **known),
+            check.late(heading, speed, position, velocity),
+        )
+        for heading in np.radians(np.arange(0.0, 360.0, 15.0))
+    ]
+    assert all(pruned == every for pruned, every in answers)

@@ -1,9 +1,11 @@
 """Plane geometry in SI units: x east, y north, metres, m/s, headings clockwise from north.
 
-All functions are vectorised over leading array dimensions.
+All functions but :func:`wrap_angle` (one float) are vectorised over leading array dimensions.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -11,6 +13,8 @@ try:  # the clip ufunc itself: np.clip adds microseconds of argument checks to e
     from numpy._core.umath import clip as _clip
 except ImportError:  # numpy 1.x
     from numpy.core.umath import clip as _clip
+
+TWO_PI = 2.0 * math.pi
 
 
 def heading_to_unit(heading_rad: np.ndarray | float) -> np.ndarray:
@@ -37,6 +41,11 @@ def heading_of(east: np.ndarray | float, north: np.ndarray | float) -> np.ndarra
 def wrap_angle_rad(angle_rad: np.ndarray | float) -> np.ndarray:
     """Wrap angles to [-π, π)."""
     return np.mod(np.asarray(angle_rad) + np.pi, 2.0 * np.pi) - np.pi
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """:func:`wrap_angle_rad` of one float, in Python arithmetic (the same IEEE operations)."""
+    return (angle_rad + math.pi) % TWO_PI - math.pi
 
 
 def rotate_clockwise(vectors: np.ndarray, angle_rad: np.ndarray | float) -> np.ndarray:
@@ -173,7 +182,10 @@ def _closest_offsets(
     speed_sq = v_east_mps * v_east_mps + v_north_mps * v_north_mps
     moving = np.asarray(speed_sq > 1e-12)
     t = np.asarray(-(east_m * v_east_mps + north_m * v_north_mps))
-    np.divide(t, speed_sq, out=t, where=moving)
-    t[~moving] = 0.0
+    if moving.all():  # the usual case: one plain division
+        np.divide(t, speed_sq, out=t)
+    else:
+        np.divide(t, speed_sq, out=t, where=moving)
+        t[~moving] = 0.0
     _clip(t, 0.0, horizon_s, out=t)
     return t, east_m + v_east_mps * t, north_m + v_north_mps * t

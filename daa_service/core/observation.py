@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from typing import Annotated, Literal
 
 import numpy as np
@@ -52,6 +52,7 @@ from daa_service.core.geometry import (
     nearest_miss_xy,
     rotate_clockwise,
     velocity_heading_rad,
+    wrap_angle,
     wrap_angle_rad,
 )
 from daa_service.core.separation import min_normalised_separation
@@ -155,6 +156,10 @@ class Encounter:
     """(K,) when known: :func:`~daa_service.core.geometry.closest_approach` distances of the
     intruders relative to the ownship within ``cpa_horizon_s`` (the track table's, computed once)."""
     cpa_horizon_s: float | None = None
+    range_m: np.ndarray | None = None
+    """(K,) when known: the intruders' horizontal range, ``hypot`` of their positions."""
+    intruder_speed_mps: np.ndarray | None = None
+    """(K,) when known: the intruders' ground speed, ``hypot`` of their velocities."""
 
     def picture(self) -> TrafficPicture:
         """The encounter as a batch of one (N = 1), every intruder present, the ownship at the origin."""
@@ -179,6 +184,16 @@ class Encounter:
             return self.cpa_distance_m
         rel_vel = self.intruder_velocity - self.own_velocity
         return closest_approach(self.intruder_position, rel_vel, horizon_s=horizon_s)[1]
+
+    def within_reach(self, distance_m: float, own_speed_mps: float, horizon_s: float) -> np.ndarray:
+        """(K,) the intruders that some heading flown at ``own_speed_mps`` may bring within
+        ``distance_m`` over ``horizon_s`` (the others are :func:`beyond_reach`)."""
+        position, velocity = self.intruder_position, self.intruder_velocity
+        range_m = np.hypot(position[:, 0], position[:, 1]) if self.range_m is None else self.range_m
+        speed = self.intruder_speed_mps
+        if speed is None:
+            speed = np.hypot(velocity[:, 0], velocity[:, 1])
+        return ~beyond_reach(range_m, speed, own_speed_mps, horizon_s, distance_m)
 
 
 class _SpecBase(BaseModel):
@@ -259,20 +274,36 @@ class HeadingBands(BaseModel):
         return np.minimum(nearest, self.range_cap_m) / self.range_cap_m
 
     def build_encounter(
-        self, encounter: Encounter, horizon_s: float, heading_rad: np.ndarray, own_speed_mps: np.ndarray
+        self, encounter: Encounter, horizon_s: float, heading_rad: float, own_speed_mps: float
     ) -> np.ndarray:
         """The (size,) band values of one encounter (the ownship's heading and speed given): those of
-        :meth:`build`, candidates × intruders."""
-        v_east, v_north = self._candidates(encounter.own_velocity, encounter.intended_course_rad, heading_rad)
+        :meth:`build`, candidates × intruders, the candidates' velocities from the turns' cosines
+        computed once (:attr:`_turns`) and the intended course's in Python floats."""
+        east, north = encounter.own_velocity.tolist()
+        cos, sin = self._turns
+        v_east, v_north = east * cos + north * sin, north * cos - east * sin
+        if self.course:  # the last candidate: the same operations on the turn to the intended course
+            to_course = wrap_angle(encounter.intended_course_rad - heading_rad)
+            cos_c, sin_c = float(np.cos(to_course)), float(np.sin(to_course))
+            v_east[-1], v_north[-1] = east * cos_c + north * sin_c, north * cos_c - east * sin_c
         rel, velocity = encounter.intruder_position, encounter.intruder_velocity
         if len(rel) >= MANY_INTRUDERS:
-            near = self._within_reach(rel, velocity, own_speed_mps, horizon_s)
+            near = encounter.within_reach(self.range_cap_m, own_speed_mps, horizon_s)
             rel, velocity = rel[near], velocity[near]
         nearest = nearest_miss_xy(
             rel[:, 0], rel[:, 1], velocity[:, 0] - v_east[:, None], velocity[:, 1] - v_north[:, None],
             horizon_s,
         )  # (B, K) pairs, intruders last  # fmt: skip
         return np.minimum(nearest, self.range_cap_m) / self.range_cap_m
+
+    @cached_property
+    def _turns(self) -> tuple[np.ndarray, np.ndarray]:
+        """Cosines and sines (size,) of the fixed turns, then (``course``) a slot filled per encounter."""
+        cos, sin = np.zeros((2, self.size))
+        cos[: len(self.offsets_deg)], sin[: len(self.offsets_deg)] = _cos_sin(self.offsets_deg)
+        cos.setflags(write=False)
+        sin.setflags(write=False)
+        return cos, sin
 
     def _candidates(self, own_velocity: np.ndarray, intended_course_rad, heading_rad: np.ndarray):
         """East and north velocities (..., B) of the candidates: ``own_velocity`` (..., 2), of heading
@@ -356,7 +387,7 @@ class RelativeStateSpec(_SpecBase):
         chosen = min_range.argsort(kind="stable")[:slots]
         chosen = chosen[np.isfinite(min_range[chosen])]
         own_east, own_north = own_velocity.tolist()  # the ownship's scalars: numpy's ufuncs on floats
-        heading = heading_of(own_east, own_north)
+        heading = float(heading_of(own_east, own_north))
         cos, sin = float(np.cos(-heading)), float(np.sin(-heading))
         position_scale, velocity_scale = self.position_scale_m, self.velocity_scale_mps
         values = []
@@ -374,10 +405,10 @@ class RelativeStateSpec(_SpecBase):
                 1.0,
             )
         values += (0.0,) * (5 * (slots - len(chosen)))
-        values.append(float(wrap_angle_rad(float(heading) - encounter.intended_course_rad)) / math.pi)
-        speed = np.hypot(own_east, own_north)
+        values.append(wrap_angle(heading - encounter.intended_course_rad) / math.pi)
+        speed = float(np.hypot(own_east, own_north))
         if self.ownship_speed:
-            values.append(float(speed) / velocity_scale)
+            values.append(speed / velocity_scale)
         observation = np.empty(self.size, dtype=np.float32)
         observation[: len(values)] = values
         if self.bands is not None:
