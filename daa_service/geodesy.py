@@ -108,15 +108,19 @@ class TangentPlane:
         meridian_m, normal_m = _radii_m(ref_lat_deg)
         self.radius_m = math.sqrt(meridian_m * normal_m)
 
-    def offsets(self, ecef_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """East and north (K,) of points (K, 3): the tangent-plane offset lengthened from the
+    def offsets(self, ecef_m: np.ndarray) -> np.ndarray:
+        """East and north (K, 2) of points (K, 3): the tangent-plane offset lengthened from the
         chord's projection to the arc, on the sphere of radius ``radius_m``."""
-        east, north, up = ((ecef_m - self.origin) @ self.rotation).T
+        enu = (ecef_m - self.origin) @ self.rotation
+        east, north, up = enu.T
         chord = np.hypot(east, north)
         arc = np.arctan2(chord, up + self.radius_m)
         arc *= self.radius_m
-        np.divide(arc, chord, out=arc, where=chord > 0.0)  # the scale; at the reference 0 · 0
-        return east * arc, north * arc
+        if chord.all():  # the scale; at the reference 0 · 0
+            np.divide(arc, chord, out=arc)
+        else:
+            np.divide(arc, chord, out=arc, where=chord > 0.0)
+        return enu[:, :2] * arc[:, None]
 
 
 def _radii_m(lat_deg: float) -> tuple[float, float]:

@@ -26,6 +26,7 @@ import numpy as np
 from daa_service.core.geometry import (
     MANY_INTRUDERS,
     beyond_reach,
+    closest_approach_of,
     closest_approach_xy,
     heading_to_unit,
     nearest_approach_xy,
@@ -35,6 +36,8 @@ from daa_service.policy import Envelope
 
 SPEED_MARGIN = 0.1
 """Speeds up to 10 % outside the trained range are still inside the envelope."""
+FEW_INTRUDERS = 4
+"""Up to this many intruders the monitor predicts the policy's heading in Python floats."""
 
 
 class FallbackReason(StrEnum):
@@ -97,13 +100,14 @@ class HeadingBandsResolver:
         clear = bands.separation_m > self.protected_radius_m
         if not clear.any():
             return float(bands.heading_rad[int(np.argmax(bands.separation_m))]), False
-        deviation = np.round(wrap_angle_rad(bands.heading_rad - intended_course_rad), 9)
+        headings = bands.heading_rad[clear]
+        deviation = np.round(wrap_angle_rad(headings - intended_course_rad), 9)
         other_side = deviation * np.sign(side) < 0
-        turn = np.round(wrap_angle_rad(bands.heading_rad - course_rad), 9)
-        # the side kept, then nearest the intended course, then the smaller turn, then the right turn
-        # (lexsort: last key first)
-        order = np.lexsort((turn < 0, np.abs(turn), np.abs(deviation), other_side, ~clear))
-        return float(bands.heading_rad[order[0]]), True
+        turn = np.round(wrap_angle_rad(headings - course_rad), 9)
+        # of the clear headings: the side kept, then nearest the intended course, then the smaller
+        # turn, then the right turn (lexsort: last key first)
+        order = np.lexsort((turn < 0, np.abs(turn), np.abs(deviation), other_side))
+        return float(headings[order[0]]), True
 
 
 class EnvelopeMonitor:
@@ -124,9 +128,10 @@ class EnvelopeMonitor:
         if len(intruder_speeds_mps) > envelope.max_intruders:
             return FallbackReason.INTRUDERS
         low, high = envelope.intruder_speed_mps
-        if (intruder_speeds_mps < low * (1 - SPEED_MARGIN)).any() or (
-            intruder_speeds_mps > high * (1 + SPEED_MARGIN)
-        ).any():
+        if len(intruder_speeds_mps) and (
+            intruder_speeds_mps.min() < low * (1 - SPEED_MARGIN)
+            or intruder_speeds_mps.max() > high * (1 + SPEED_MARGIN)
+        ):
             return FallbackReason.INTRUDER_SPEED
         return None
 
@@ -144,11 +149,22 @@ class EnvelopeMonitor:
         if not len(relative_position):
             return False
         own_east, own_north = speed_mps * np.sin(heading_rad), speed_mps * np.cos(heading_rad)
+        radius_m, horizon_s = self.resolver.protected_radius_m, self.resolver.horizon_s
+        if len(relative_position) <= FEW_INTRUDERS:  # in floats: numpy's per-call cost exceeds the arithmetic
+            for (east, north), (v_east, v_north) in zip(
+                relative_position.tolist(), intruder_velocity.tolist(), strict=True
+            ):
+                time, miss = closest_approach_of(
+                    east, north, v_east - own_east, v_north - own_north, horizon_s
+                )
+                if miss <= radius_m and time <= self.late_s:
+                    return True
+            return False
         time, miss = closest_approach_xy(
             relative_position[:, 0], relative_position[:, 1],
-            intruder_velocity[:, 0] - own_east, intruder_velocity[:, 1] - own_north, self.resolver.horizon_s,
+            intruder_velocity[:, 0] - own_east, intruder_velocity[:, 1] - own_north, horizon_s,
         )  # fmt: skip
-        return bool(((miss <= self.resolver.protected_radius_m) & (time <= self.late_s)).any())
+        return bool(((miss <= radius_m) & (time <= self.late_s)).any())
 
     def unsafe(self, bands: Bands) -> bool:
         """Given a late heading: is there another that keeps clear (then the policy's choice is unsafe)?"""

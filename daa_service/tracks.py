@@ -326,11 +326,10 @@ class TrackTable:
         projection = _project(keys, rows, ownship, self.horizon_s)
         scores = self._threat_scores(projection, now - rows[:, _JUMP_AT] < self.trust.distrust_s)
         keep = np.sort(np.argsort(scores, kind="stable")[: self.max_tracks])
-        kept = np.zeros(len(keys), dtype=bool)
-        kept[keep] = True
         held = len(self._keys)
-        self.dropped["evicted"] += int((~kept[:held]).sum())
-        self.dropped["table_full"] += int((~kept[held:]).sum())
+        held_kept = int(np.count_nonzero(keep < held))
+        self.dropped["evicted"] += held - held_kept
+        self.dropped["table_full"] += len(newcomers) - (len(keep) - held_kept)
         self._keep(rows[keep], [keys[i] for i in keep.tolist()])
         return self._screen(projection.take(keep), ownship)
 
@@ -342,9 +341,13 @@ class TrackTable:
             return [], self._waiting_rows[:0]
         waiting = self._waiting_rows[list(self._newcomers.values())]
         fresh = now_s - waiting[:, 0] <= self.stale_s
-        keys = [key for key, ok in zip(self._newcomers, fresh.tolist(), strict=True) if ok]
+        if fresh.all():
+            keys = list(self._newcomers)
+        else:
+            keys = [key for key, ok in zip(self._newcomers, fresh.tolist(), strict=True) if ok]
+            waiting = waiting[fresh]
         self._clear_newcomers()
-        return keys, _start(waiting[fresh])
+        return keys, _start(waiting)
 
     def _flag_jumps(self) -> None:
         """Flag the tracks whose newest report was implausible (:func:`_implausible`, on arrival)."""
@@ -462,11 +465,9 @@ def _project(
     """Tracks (rows of ``_FIELDS``) at the ownship's time, relative to the ownship, with their
     closest approach within ``horizon_s``; the projection shares no memory with ``rows``."""
     age = ownship.time_s - rows[:, 0]
-    east, north = TangentPlane(ownship.lat_deg, ownship.lon_deg).offsets(rows[:, _ECEF])
+    position = TangentPlane(ownship.lat_deg, ownship.lon_deg).offsets(rows[:, _ECEF])
     velocity = rows[:, 4:6].copy()
-    position = velocity * age[:, None]
-    position[:, 0] += east
-    position[:, 1] += north
+    position += velocity * age[:, None]
     relative_velocity = velocity - ownship.velocity
     v_up = rows[:, 6]
     cpa_time, cpa_distance = closest_approach(position, relative_velocity, horizon_s)

@@ -104,7 +104,7 @@ def test_the_tangent_plane_stays_within_its_bound_of_the_geodesic(distance_m, bo
     east_true, north_true = (distance * np.sin(bearing)).ravel(), (distance * np.cos(bearing)).ravel()
     lat, lon = offset_to_lat_lon(ref_lat, ref_lon, east_true, north_true)
     points = np.array([surface_ecef(a, b) for a, b in zip(lat.tolist(), lon.tolist(), strict=True)])
-    east, north = TangentPlane(ref_lat, ref_lon).offsets(points)
+    east, north = TangentPlane(ref_lat, ref_lon).offsets(points).T
     geodesic_east, geodesic_north = east_north_offset(ref_lat, ref_lon, lat, lon)
     assert np.hypot(east - geodesic_east, north - geodesic_north).max() <= bound_m
 
@@ -118,6 +118,6 @@ def test_the_tangent_plane_never_brings_a_far_point_near(ref_lat):
     bearing = rng.uniform(0.0, 2 * np.pi, 400)
     lat, lon = offset_to_lat_lon(ref_lat, 8.0, distance * np.sin(bearing), distance * np.cos(bearing))
     points = np.array([surface_ecef(a, b) for a, b in zip(lat.tolist(), lon.tolist(), strict=True)])
-    east, north = TangentPlane(ref_lat, 8.0).offsets(points)
+    east, north = TangentPlane(ref_lat, 8.0).offsets(points).T
     _, _, geodesic = Geod(ellps="WGS84").inv(np.full(400, 8.0), np.full(400, ref_lat), lon, lat)
     assert (np.abs(np.hypot(east, north) - geodesic) <= 0.01 * geodesic).all()

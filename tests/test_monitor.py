@@ -9,6 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daa_service import monitor
+from daa_service.core import geometry
+from daa_service.core.geometry import closest_approach_xy
 from daa_service.monitor import Bands, EnvelopeMonitor, FallbackReason, HeadingBandsResolver
 from daa_service.policy import Envelope, load_policy
 from tests.support.harness import HEAD_ON, Harness
@@ -214,3 +216,33 @@ def test_late_with_ranges_and_speeds_predicts_only_intruders_that_could_be_late(
         for heading in np.radians(np.arange(0.0, 360.0, 15.0))
     ]
     assert all(pruned == every for pruned, every in answers)
+
+
+def test_one_pair_in_floats_is_the_closest_approach_of_the_arrays_bit_for_bit():
+    # closest_approach_of repeats closest_approach_xy's operations on floats: closing, opening,
+    # beyond the horizon, no relative motion and a near-zero one.
+    rng = np.random.default_rng(7)
+    east, north = rng.normal(0, 3000, (2, 2000))
+    v_east, v_north = rng.normal(0, 30, (2, 2000))
+    v_east[:3], v_north[:3] = 0.0, 0.0
+    v_east[3:6], v_north[3:6] = 1e-7, -1e-7
+    time, miss = closest_approach_xy(east, north, v_east, v_north, 60.0)
+    pairs = [
+        geometry.closest_approach_of(*pair, 60.0) for pair in zip(east, north, v_east, v_north, strict=True)
+    ]
+    np.testing.assert_array_equal(np.array(pairs).view(np.uint64), np.stack([time, miss], 1).view(np.uint64))
+    assert {0.0, 60.0} <= set(time.tolist())
+
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), k=st.integers(1, 6))
+def test_late_in_floats_is_late_in_arrays(seed, k):
+    rng = np.random.default_rng(seed)
+    position, velocity = rng.normal(0, 300, (k, 2)), rng.normal(0, 25, (k, 2))
+    check = EnvelopeMonitor(ENVELOPE, HeadingBandsResolver(60.0, 50.0), late_s=10.0)
+    headings = np.radians(np.arange(0.0, 360.0, 10.0))
+    floats = [check.late(heading, 12.0, position, velocity) for heading in headings]
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(monitor, "FEW_INTRUDERS", 0)
+        arrays = [check.late(heading, 12.0, position, velocity) for heading in headings]
+    assert floats == arrays

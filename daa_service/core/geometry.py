@@ -85,6 +85,17 @@ def closest_approach_xy(
     return t, np.hypot(east, north)
 
 
+def closest_approach_of(
+    east_m: float, north_m: float, v_east_mps: float, v_north_mps: float, horizon_s: float
+) -> tuple[float, float]:
+    """:func:`closest_approach_xy` of one pair in Python floats: the same IEEE operations in the
+    same order (numpy's clip included: -0 and below become 0), so the same time and distance."""
+    speed_sq = v_east_mps * v_east_mps + v_north_mps * v_north_mps
+    t = -(east_m * v_east_mps + north_m * v_north_mps) / speed_sq if speed_sq > 1e-12 else 0.0
+    t = (t if t > 0.0 else 0.0) if t < horizon_s else horizon_s
+    return t, float(np.hypot(east_m + v_east_mps * t, north_m + v_north_mps * t))
+
+
 def nearest_approach_xy(
     east_m: np.ndarray,
     north_m: np.ndarray,
@@ -145,7 +156,8 @@ def _nearest_along(
         miss_sq[absent] = np.inf
     first = miss_sq.argmin(axis=1)
     least = miss_sq[rows, first]
-    ties = (miss_sq <= (least * (1.0 + 1e-9) + 1e-200)[:, None]).sum(axis=1) > 1
+    miss_sq[rows, first] = np.inf  # then the second smallest: is another within 1e-9 of the least?
+    ties = miss_sq[rows, miss_sq.argmin(axis=1)] <= least * (1.0 + 1e-9) + 1e-200
     nearest = np.hypot(east[rows, first], north[rows, first])
     if ties.any():
         miss = np.hypot(east[ties], north[ties])
@@ -180,11 +192,11 @@ def _closest_offsets(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Time of closest approach in [0, horizon_s] and the offsets then (:func:`closest_approach`)."""
     speed_sq = v_east_mps * v_east_mps + v_north_mps * v_north_mps
-    moving = np.asarray(speed_sq > 1e-12)
     t = np.asarray(-(east_m * v_east_mps + north_m * v_north_mps))
-    if moving.all():  # the usual case: one plain division
+    if speed_sq.min(initial=np.inf) > 1e-12:  # the usual case: every pair moving, one plain division
         np.divide(t, speed_sq, out=t)
     else:
+        moving = np.asarray(speed_sq > 1e-12)
         np.divide(t, speed_sq, out=t, where=moving)
         t[~moving] = 0.0
     _clip(t, 0.0, horizon_s, out=t)
