@@ -151,6 +151,7 @@ class Service:
         self._landed: LandedState | None = None  # None: the autopilot does not say
         self._takeoff_told = False
         self._errors_logged: set[str] = set()
+        self._notices: list[tuple[int, str]] | None = None  # held while a fix is handled
 
     @property
     def heartbeat(self) -> Heartbeat | None:
@@ -175,7 +176,11 @@ class Service:
         if isinstance(value, TrafficReport):
             self.tracks.update(value)
         elif isinstance(value, OwnshipFix):
-            self._on_fix(value)
+            self._notices = []  # the operator's notices raised by a fix are sent after its setpoint
+            try:
+                self._on_fix(value)
+            finally:
+                self._tell_notices()
         elif isinstance(value, Attitude):
             self.ownship.attitude(value)
         elif isinstance(value, VfrHud):
@@ -260,6 +265,7 @@ class Service:
             self._fly(own, projection)
         elif self.commander.handing_back and self.commander.repeat_due(own.time_s):
             self._send_setpoint(self.commander.last_setpoint, own.time_s)
+        self._tell_notices()
         for report in self.collisions.due(now, self.alerts):  # after the setpoint: it is the urgent one
             self._send(report, "collision_reports")
 
@@ -524,7 +530,16 @@ class Service:
         self.commander.command(setpoint, vehicle_time_s, boot_ms)
 
     def _status(self, severity: int, text: str) -> None:
+        if self._notices is not None:
+            self._notices.append((severity, text))
+            return
         self._send(statustext(severity, text), "statustexts")
+
+    def _tell_notices(self) -> None:
+        """Send the STATUSTEXTs held while a fix was handled; from now on they go at once."""
+        notices, self._notices = self._notices, None
+        for severity, text in notices or ():
+            self._send(statustext(severity, text), "statustexts")
 
     def _log_event(self, record: dict[str, Any]) -> None:
         if self.decision_log.enabled:

@@ -304,3 +304,20 @@ def test_a_timesync_request_is_answered_after_everything_sent_before_it(right_tu
     h.send(stranger.timesync_encode(0, 1).pack(stranger))  # not our autopilot
     h.send(vehicle.autopilot.timesync_encode(5, 2).pack(vehicle.autopilot))  # an answer, not a request
     assert len(h.sent("TIMESYNC")) == 1
+
+
+def test_the_setpoint_goes_before_the_notices_its_fix_raised(right_turner):
+    # At engagement the setpoint is the urgent message: "DAA engaged" follows it (and precedes the next
+    # setpoint); a notice raised outside a fix (the ownship going stale) goes at once.
+    h = Harness(right_turner, HEAD_ON)
+    while not h.service.engagement.engaged:
+        h.step()
+    h.run(1.0)
+    kinds = [(m.get_type(), getattr(m, "text", "")) for m in h.link.sent_messages]
+    setpoints = [i for i, (kind, _) in enumerate(kinds) if kind == "SET_POSITION_TARGET_LOCAL_NED"]
+    engaged = next(i for i, (_, text) in enumerate(kinds) if text.startswith("DAA engaged"))
+    assert setpoints[0] < engaged < setpoints[1]
+    h.run(3.0, feed=False)
+    assert h.service.stale and "DAA: ownship state stale, not commanding" in [
+        m.text for m in h.sent("STATUSTEXT")
+    ]
