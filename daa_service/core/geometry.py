@@ -1,9 +1,11 @@
 """Plane geometry in SI units: x east, y north, metres, m/s, headings clockwise from north.
 
-All functions are vectorised over leading array dimensions.
+All functions but :func:`wrap_angle` (one float) are vectorised over leading array dimensions.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -11,6 +13,8 @@ try:  # the clip ufunc itself: np.clip adds microseconds of argument checks to e
     from numpy._core.umath import clip as _clip
 except ImportError:  # numpy 1.x
     from numpy.core.umath import clip as _clip
+
+TWO_PI = 2.0 * math.pi
 
 
 def heading_to_unit(heading_rad: np.ndarray | float) -> np.ndarray:
@@ -37,6 +41,11 @@ def heading_of(east: np.ndarray | float, north: np.ndarray | float) -> np.ndarra
 def wrap_angle_rad(angle_rad: np.ndarray | float) -> np.ndarray:
     """Wrap angles to [-π, π)."""
     return np.mod(np.asarray(angle_rad) + np.pi, 2.0 * np.pi) - np.pi
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """:func:`wrap_angle_rad` of one float, in Python arithmetic (the same IEEE operations)."""
+    return (angle_rad + math.pi) % TWO_PI - math.pi
 
 
 def rotate_clockwise(vectors: np.ndarray, angle_rad: np.ndarray | float) -> np.ndarray:
@@ -74,6 +83,17 @@ def closest_approach_xy(
     without the pairs' last axis, so that candidate velocities × intruders are one broadcast."""
     t, east, north = _closest_offsets(east_m, north_m, v_east_mps, v_north_mps, horizon_s)
     return t, np.hypot(east, north)
+
+
+def closest_approach_of(
+    east_m: float, north_m: float, v_east_mps: float, v_north_mps: float, horizon_s: float
+) -> tuple[float, float]:
+    """:func:`closest_approach_xy` of one pair in Python floats: the same IEEE operations in the
+    same order (numpy's clip included: -0 and below become 0), so the same time and distance."""
+    speed_sq = v_east_mps * v_east_mps + v_north_mps * v_north_mps
+    t = -(east_m * v_east_mps + north_m * v_north_mps) / speed_sq if speed_sq > 1e-12 else 0.0
+    t = (t if t > 0.0 else 0.0) if t < horizon_s else horizon_s
+    return t, float(np.hypot(east_m + v_east_mps * t, north_m + v_north_mps * t))
 
 
 def nearest_approach_xy(
@@ -136,7 +156,8 @@ def _nearest_along(
         miss_sq[absent] = np.inf
     first = miss_sq.argmin(axis=1)
     least = miss_sq[rows, first]
-    ties = (miss_sq <= (least * (1.0 + 1e-9) + 1e-200)[:, None]).sum(axis=1) > 1
+    miss_sq[rows, first] = np.inf  # then the second smallest: is another within 1e-9 of the least?
+    ties = miss_sq[rows, miss_sq.argmin(axis=1)] <= least * (1.0 + 1e-9) + 1e-200
     nearest = np.hypot(east[rows, first], north[rows, first])
     if ties.any():
         miss = np.hypot(east[ties], north[ties])
@@ -171,9 +192,12 @@ def _closest_offsets(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Time of closest approach in [0, horizon_s] and the offsets then (:func:`closest_approach`)."""
     speed_sq = v_east_mps * v_east_mps + v_north_mps * v_north_mps
-    moving = np.asarray(speed_sq > 1e-12)
     t = np.asarray(-(east_m * v_east_mps + north_m * v_north_mps))
-    np.divide(t, speed_sq, out=t, where=moving)
-    t[~moving] = 0.0
+    if speed_sq.min(initial=np.inf) > 1e-12:  # the usual case: every pair moving, one plain division
+        np.divide(t, speed_sq, out=t)
+    else:
+        moving = np.asarray(speed_sq > 1e-12)
+        np.divide(t, speed_sq, out=t, where=moving)
+        t[~moving] = 0.0
     _clip(t, 0.0, horizon_s, out=t)
     return t, east_m + v_east_mps * t, north_m + v_north_mps * t
