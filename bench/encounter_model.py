@@ -231,14 +231,15 @@ def _interval(bounds) -> str:
 
 
 ALERTING_GRID = {
-    "nmac": ((30, 3, None), (30, 3, 2), (30, 2, 2), (25, 2, None), (20, 2, 2), (25, 1.5, 2),
-             (25, 1.5, None), (30, 1.5, None), (25, 1.2, None)),
+    "nmac": ((30, 3, None), (30, 3, 2), (30, 2, 2), (25, 2, 2), (25, 2, 1.5), (25, 2, None), (20, 2, 2),
+             (25, 1.5, 2), (25, 1.5, None), (30, 1.5, None), (25, 1.2, None)),
     "f3442": ((30, 3, None), (30, 2, 2), (35, 1.5, 2), (30, 1.5, None), (25, 1.5, 2),
               (30, 1.2, 1), (30, 1, None), (30, 1, 1.2), (20, 1, 1), (15, 1, None)),
 }  # fmt: skip
 """HIGH thresholds of the alerting study per volume: time (s), miss distance (volume radii),
-altitude difference at the closest approach (half-heights; None: no limit); the distance
-modifier stays the volume's default (3 radii) and the default threshold is flown first."""
+altitude difference at the closest approach (half-heights; None: no limit), each raised and kept
+within it; the distance modifier stays the volume's default (3 radii) and the default threshold
+is flown first."""
 
 
 def alerting(encounters: int, block_size: int, volumes: list[str]) -> dict:
@@ -249,9 +250,11 @@ def alerting(encounters: int, block_size: int, volumes: list[str]) -> dict:
         volume = PRESETS[volume_name]
         default = alert_defaults(volume)
         vertical = default.high_vertical_m / volume.vertical_m
+        keep = default.high_keep_vertical_m / volume.vertical_m
+        kept = f", kept {keep:g} H" if keep != vertical else ""
         thresholds = {
             f"service HIGH {default.high_time_s:g} s, {default.high_distance_m / volume.horizontal_m:g} R, "
-            f"{vertical:g} H (default)": (None, None, None)
+            f"{vertical:g} H{kept} (default)": (None, None, None)
         }
         for time_s, radii, half_heights in ALERTING_GRID[volume_name]:
             vertical_label = "no H" if half_heights is None else f"{half_heights:g} H"
