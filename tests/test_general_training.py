@@ -139,7 +139,8 @@ def test_the_3d_teacher_demonstrates_climbs_and_turns_that_keep_its_clearance_in
     config = build_config(read_toml(NMAC_DQFD_CONFIG))
     sim = EncounterSimulator(config.scenario, 48, config.actions, config.reward, config.volume)
     sim.load(config.scenario.sample(np.random.default_rng(5), 48))
-    demonstrator = Demonstrator(config.demonstrations, 48, everyone=True)
+    teacher = DemonstrationConfig(controller="oracle-teacher", clearance_m=274.32)
+    demonstrator = Demonstrator(teacher, 48, everyone=True)
     demonstrator.begin(sim)
     assert isinstance(demonstrator.controller, TeacherOracle)
     assert demonstrator.controller.clearance == pytest.approx(1.8)
@@ -206,15 +207,68 @@ def test_a_policy_records_its_algorithm_and_names_its_outputs_by_it(name):
     assert as_policy(network, metadata.observation, config).metadata.outputs == metadata.outputs
 
 
-def test_init_policy_starts_from_the_policy_weights_and_refuses_another_network(tmp_path):
+QUICK = dict(episodes=1, simulations_per_episode=4, learning_starts=10**6, eval_encounters=0)
+
+
+def saved_start(directory: Path) -> dict:
+    """The DQN config's table, a quick run of it (no updates: learning_starts) saved into ``directory``."""
     base = read_toml(DQN_CONFIG)
-    quick = dict(episodes=1, simulations_per_episode=4, learning_starts=10**6, eval_encounters=0)
-    first = build_config(base, **quick)
+    first = build_config(base, **QUICK)
     started = train(first)
-    save_policy(tmp_path, started.network, as_policy(started.network, started.observation, first).metadata)
+    save_policy(directory, started.network, as_policy(started.network, started.observation, first).metadata)
+    return base
+
+
+def test_init_policy_starts_from_the_policy_weights_and_refuses_another_network(tmp_path):
+    base, quick = saved_start(tmp_path), QUICK
     result = train(build_config(base, init_policy=str(tmp_path), seed=7, **quick))
     start = load_policy(tmp_path).weights
     for name, tensor in result.network.state_dict().items():
         assert np.array_equal(tensor.numpy(), start[name]), name
     with pytest.raises(ConfigError, match="init_policy"):
         train(build_config(base, init_policy=str(tmp_path), hidden_layers=[32], **quick))
+    sha256 = load_policy(tmp_path).metadata.weights_sha256
+    train(build_config(base, init_policy=str(tmp_path), init_policy_sha256=sha256, **quick))
+    with pytest.raises(ConfigError, match="another start"):
+        train(build_config(base, init_policy=str(tmp_path), init_policy_sha256="0" * 64, **quick))
+
+
+def test_the_start_margin_holds_the_starting_decisions_against_the_td_loss():
+    """TD targets that price the start's greedy action low in every state overturn it without the
+    start margin (or, with start_margin_where_lost off, in the transitions of encounters that lost
+    separation); with it that action stays ahead (the others pushed below it) while TD learns its value."""
+    rng = np.random.default_rng(0)
+    obs = torch.from_numpy(rng.normal(size=(32, 3)).astype(np.float32))
+    held = {}
+    for weight, where_lost in ((0.0, True), (1.0, True), (1.0, False)):
+        torch.manual_seed(0)
+        network = QNetwork(NetworkSpec(input_size=3, output_size=4, hidden_layers=(16,)))
+        start = network(obs).argmax(dim=1).detach()
+        learner = DQNLearner(
+            network,
+            learning_rate=1e-2,
+            gamma=0.9,
+            start_margin_weight=weight,
+            start_margin_where_lost=where_lost,
+        )
+        lost = torch.ones(32, dtype=torch.bool)
+        priced_low = Batch(obs, start, torch.full((32,), -5.0), obs, torch.ones(32), lost=lost)
+        for _ in range(1000):
+            learner.update(priced_low)
+        q = learner.q_values(obs.numpy())
+        assert np.allclose(q[np.arange(32), start.numpy()], -5.0, atol=0.5)  # TD learns its value
+        held[weight, where_lost] = (q.argmax(axis=1) == start.numpy()).mean()
+    assert held[1.0, True] == 1.0
+    assert held[0.0, True] < 0.25 and held[1.0, False] < 0.25  # all but where the others fell with it
+
+
+def test_a_run_from_a_policy_measures_the_start_on_the_checkpoint_encounters(tmp_path):
+    base, quick = saved_start(tmp_path), QUICK
+    with pytest.raises(ConfigError, match="init_policy"):
+        build_config(base, start_margin_weight=1.0, **quick)
+    checkpoints = dict(checkpoint_every_episodes=1, checkpoint_encounters=20)
+    config = build_config(base, init_policy=str(tmp_path), start_margin_weight=1.0, **quick, **checkpoints)
+    result = train(config)
+    # no update happened (learning_starts), so the episode's checkpoint flies the start's network
+    assert result.start_checkpoint_collisions == result.metrics[0].checkpoint_collisions
+    assert result.start_checkpoint_collisions is not None

@@ -192,6 +192,28 @@ class TrainConfig(BaseModel):
         default=None,
         description="Start from this policy's weights (same network and observation; unset: random).",
     )
+    init_policy_sha256: str | None = Field(
+        default=None,
+        pattern=r"^[0-9a-f]{64}$",
+        description="Refuse an init_policy whose weights have another SHA-256 (the start a run was "
+        "built from; unset: any).",
+    )
+    start_margin_weight: float = Field(
+        default=0.0,
+        ge=0,
+        description="DQN with init_policy: weight of the large-margin loss (sim.train.demonstrations) "
+        "towards the starting network's greedy action on every state of every minibatch, beside the "
+        "TD loss, which holds the start's decisions where the TD loss does not overrule them by more "
+        "than start_margin (0: none).",
+    )
+    start_margin: float = Field(
+        default=1.0, gt=0, description="The large margin of start_margin_weight, in Q-value units."
+    )
+    start_margin_where_lost: bool = Field(
+        default=True,
+        description="Apply start_margin_weight on the transitions of encounters that lost separation too "
+        "(false: there the TD loss alone decides).",
+    )
 
     # Beyond the paper: keep the best network seen
     checkpoint_every_episodes: int = Field(
@@ -244,8 +266,12 @@ class TrainConfig(BaseModel):
             object.__setattr__(self, "observation", self.observation.fitted(self.volume, self.actions))
         if self.epsilon_end > self.epsilon_start:
             raise ValueError("epsilon_end must not exceed epsilon_start")
+        if self.start_margin_weight and self.init_policy is None:
+            raise ValueError("start_margin_weight holds the decisions of init_policy: set init_policy")
         if self.imitation is not None:
-            dqn_only = [name for name in ("shaping", "demonstrations") if getattr(self, name)]
+            dqn_only = [
+                name for name in ("shaping", "demonstrations", "start_margin_weight") if getattr(self, name)
+            ]
             if dqn_only:
                 raise ValueError(
                     f"imitation learns from its teacher; {', '.join(dqn_only)} apply to DQN only"

@@ -57,12 +57,16 @@ class DemonstrationConfig(BaseModel):
     )
 
 
-def large_margin_loss(q: torch.Tensor, expert_action: torch.Tensor, margin: float) -> torch.Tensor:
-    """``mean(max_a [Q(s,a) + margin·(a≠a_E)] - Q(s,a_E))`` over a batch (B, A) of Q-values."""
+def large_margin_loss(
+    q: torch.Tensor, expert_action: torch.Tensor, margin: float, where: torch.Tensor | None = None
+) -> torch.Tensor:
+    """``mean(max_a [Q(s,a) + margin·(a≠a_E)] - Q(s,a_E))`` over a batch (B, A) of Q-values; with
+    ``where`` (B,) bool, the sum over those states divided by B."""
     penalty = torch.full_like(q, margin)
     penalty.scatter_(1, expert_action[:, None], 0.0)
     expert_q = q.gather(1, expert_action[:, None]).squeeze(1)
-    return ((q + penalty).max(dim=1).values - expert_q).mean()
+    excess = (q + penalty).max(dim=1).values - expert_q
+    return excess.mean() if where is None else (excess * where).mean()
 
 
 class Demonstrator:

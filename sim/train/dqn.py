@@ -7,7 +7,8 @@ to the simulator.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
+from functools import partial
 from typing import Literal
 
 import numpy as np
@@ -40,6 +41,7 @@ class Batch:
     next_observation: torch.Tensor  # (B, size) float32
     terminal: torch.Tensor  # (B,) float32, 1 where the episode ended (no bootstrap)
     weight: torch.Tensor | None = None  # (B,) float32 importance weights of the TD loss (None: all 1)
+    lost: torch.Tensor | None = None  # (B,) bool, True for a transition of an encounter that lost separation
 
 
 class ReplayBuffer:
@@ -141,6 +143,7 @@ class ReplayBuffer:
             next_observation=torch.from_numpy(self.next_observation[index]),
             terminal=torch.from_numpy(self.terminal[index]),
             weight=weight,
+            lost=torch.from_numpy(self.marked[index]),
         )
 
 
@@ -182,9 +185,18 @@ class DQNLearner:
         max_grad_norm: float | None = None,
         target_update_period: int = 100,
         tau: float = 1.0,
+        start_margin: float = 1.0,
+        start_margin_weight: float = 0.0,
+        start_margin_where_lost: bool = True,
     ) -> None:
         self.online = network
         self.target = copy.deepcopy(network).requires_grad_(False)
+        # With start_margin_weight: a frozen copy of the starting network, whose greedy action every
+        # state of a minibatch is pulled towards (the large-margin loss).
+        self.start = copy.deepcopy(network).requires_grad_(False) if start_margin_weight else None
+        self.start_margin = start_margin
+        self.start_margin_weight = start_margin_weight
+        self.start_margin_where_lost = start_margin_where_lost
         self.optimizer = torch.optim.Adam(network.parameters(), lr=learning_rate, fused=True)
         self.gamma = gamma
         self.double_dqn = double_dqn
@@ -205,7 +217,9 @@ class DQNLearner:
 
         ``demonstrations`` join the TD loss and add ``margin_weight`` times the large-margin loss
         (:func:`sim.train.demonstrations.large_margin_loss`) towards their actions; ``batch`` may be
-        None then (learning from demonstrations alone).
+        None then (learning from demonstrations alone). With ``start_margin_weight`` every state adds
+        that times the large-margin loss towards the starting network's greedy action (without
+        ``start_margin_where_lost``, only the states of encounters that kept separation).
         """
         if batch is None:
             if demonstrations is None:
@@ -217,6 +231,7 @@ class DQNLearner:
             next_q_target = self.target(batch.next_observation)
             next_q_online = self.online(batch.next_observation) if self.double_dqn else None
             target = td_target(batch.reward, batch.terminal, next_q_target, self.gamma, next_q_online)
+            start_action = None if self.start is None else self.start(batch.observation).argmax(dim=1)
         q_all = self.online(batch.observation)
         q = q_all.gather(1, batch.action[:, None]).squeeze(1)
         if batch.weight is None:
@@ -226,6 +241,13 @@ class DQNLearner:
         if demonstrations is not None:
             expert = q_all[len(batch.action) - len(demonstrations.action) :]
             loss = loss + margin_weight * large_margin_loss(expert, demonstrations.action, margin)
+        if start_action is not None:
+            held = None
+            if not self.start_margin_where_lost and batch.lost is not None:
+                held = ~batch.lost
+            loss = loss + self.start_margin_weight * large_margin_loss(
+                q_all, start_action, self.start_margin, held
+            )
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.max_grad_norm is not None:
@@ -243,13 +265,16 @@ class DQNLearner:
 
 
 def _joined(first: Batch, second: Batch) -> Batch:
-    """The two minibatches as one; a batch without importance weights has weights 1."""
-    if first.weight is not None or second.weight is not None:
-        first, second = (
-            b if b.weight is not None else replace(b, weight=torch.ones(len(b.action)))
-            for b in (first, second)
-        )
-        names = [f.name for f in fields(Batch)]
-    else:
-        names = [f.name for f in fields(Batch) if f.name != "weight"]
-    return Batch(**{name: torch.cat([getattr(first, name), getattr(second, name)]) for name in names})
+    """The two minibatches as one; where only one has importance weights (or lost marks), the other's
+    are 1 (not lost)."""
+    joined = {}
+    for field in fields(Batch):
+        one, other = getattr(first, field.name), getattr(second, field.name)
+        if one is None and other is None:
+            continue
+        if one is None or other is None:
+            fill = torch.ones if field.name == "weight" else partial(torch.zeros, dtype=torch.bool)
+            one = fill(len(first.action)) if one is None else one
+            other = fill(len(second.action)) if other is None else other
+        joined[field.name] = torch.cat([one, other])
+    return Batch(**joined)

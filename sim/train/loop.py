@@ -139,7 +139,7 @@ class _Agent:
                 self.demo_buffer, self.demo_n_step, live & shown, obs, action, reward, next_obs, result
             )
         lost = np.flatnonzero(live & result.collision)
-        if len(lost) and config.collision_replay_weight > 1:
+        if len(lost):
             self.buffer.mark((self.episodes_begun - 1) * self.slots + lost)
         self.sim_steps += 1
         if len(self.buffer) >= config.learning_starts and self.sim_steps % config.train_frequency == 0:
@@ -194,6 +194,12 @@ def initial_weights(config: TrainConfig, observation: ObservationSpec, network: 
         raise ConfigError(
             f"init_policy {config.init_policy}: its network or observation differs from the config's"
         )
+    expected = config.init_policy_sha256
+    if expected is not None and start.metadata.weights_sha256 != expected:
+        raise ConfigError(
+            f"init_policy {config.init_policy}: weights SHA-256 {start.metadata.weights_sha256[:12]}…, "
+            f"not the configured {expected[:12]}… (another start)"
+        )
     return {name: torch.from_numpy(value.copy()) for name, value in start.weights.items()}
 
 
@@ -222,6 +228,9 @@ def train_dqn(
         max_grad_norm=config.max_grad_norm,
         target_update_period=config.target_update_period,
         tau=config.tau,
+        start_margin=config.start_margin,
+        start_margin_weight=config.start_margin_weight,
+        start_margin_where_lost=config.start_margin_where_lost,
     )
     buffer = ReplayBuffer(
         config.replay_capacity,
@@ -237,6 +246,9 @@ def train_dqn(
     record = RunRecord(
         begun, config, default_track_episodes(config) if track_episodes is None else track_episodes
     )
+    if config.init_policy is not None and config.checkpoint_every_episodes:
+        record.checkpoint_start(network)
+        network.train()
     agent.pretrain(scenario)
     env_steps = 0
 

@@ -67,6 +67,7 @@ class TrainResult:
     env_steps: int  # encounter-steps simulated during training
     gradient_updates: int
     seconds: float
+    start_checkpoint_collisions: int | None = None  # the init_policy's, on the checkpoint encounters
 
 
 def track_positions(sim: EncounterSimulator) -> np.ndarray:
@@ -145,6 +146,7 @@ class RunRecord:
         self.metrics: list[EpisodeMetrics] = []
         self.tracks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.best: tuple[tuple[float, float, float], int, dict] | None = None  # score, episode, weights
+        self.start_collisions: int | None = None
         self.started = time.perf_counter()
 
     def add(self, row: EpisodeMetrics, tracks: tuple[np.ndarray, np.ndarray] | None = None) -> None:
@@ -153,15 +155,23 @@ class RunRecord:
         if tracks is not None and row.episode in self.track_episodes:
             self.tracks[row.episode] = tracks
 
-    def checkpoint(self, row: EpisodeMetrics, network: QNetwork) -> None:
-        """Fly the network, record its collisions in ``row`` and keep it if it is the best so far."""
+    def _fly_checkpoint(self, network: QNetwork) -> EvaluationReport:
         policy = as_policy(network, self.begun.observation, self.config)
-        report = evaluate(
+        return evaluate(
             PolicyController(policy),
             self.begun.scenario,
             encounters=self.checkpoint_encounters,
             protection=self.config.volume,
         )
+
+    def checkpoint_start(self, network: QNetwork) -> None:
+        """Fly the starting network on the checkpoint encounters and record its collisions (it is
+        no candidate for the saved network: that is one the run trained)."""
+        self.start_collisions = self._fly_checkpoint(network).collisions
+
+    def checkpoint(self, row: EpisodeMetrics, network: QNetwork) -> None:
+        """Fly the network, record its collisions in ``row`` and keep it if it is the best so far."""
+        report = self._fly_checkpoint(network)
         row.checkpoint_collisions = report.collisions
         score = checkpoint_score(report)
         if self.best is None or score >= self.best[0]:
@@ -185,6 +195,7 @@ class RunRecord:
             env_steps,
             gradient_updates,
             time.perf_counter() - self.started,
+            self.start_collisions,
         )
 
 
@@ -323,6 +334,8 @@ def write_outputs(result: TrainResult, evaluation: dict[str, Any]) -> dict[str, 
         "final_success_rate_10": float(np.mean([m.success_rate for m in result.metrics[-10:]])),
         "saved_episode": result.best_episode,
     }
+    if result.start_checkpoint_collisions is not None:
+        summary["start_checkpoint_collisions"] = result.start_checkpoint_collisions
     write_metrics(out / "metrics.csv", result.metrics)
     scenario = result.scenario.name
     save_curve(out / "reward.png", episodes, rewards, "average reward", f"{scenario}: reward per episode")
