@@ -33,7 +33,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from daa_service.actuation import Setpoint, SetpointMode
 from daa_service.alerting import Alerter, Alerts, CpaDetector, ThreatLevel, Threshold
 from daa_service.commanding import Commander
-from daa_service.core.geometry import wrap_angle_rad
+from daa_service.core.geometry import wrap_angle
 from daa_service.decision import Decider, encounter
 from daa_service.decode import (
     Attitude,
@@ -151,6 +151,7 @@ class Service:
         self._landed: LandedState | None = None  # None: the autopilot does not say
         self._takeoff_told = False
         self._errors_logged: set[str] = set()
+        self._notices: list[tuple[int, str]] | None = None  # held while a fix is handled
 
     @property
     def heartbeat(self) -> Heartbeat | None:
@@ -175,7 +176,11 @@ class Service:
         if isinstance(value, TrafficReport):
             self.tracks.update(value)
         elif isinstance(value, OwnshipFix):
-            self._on_fix(value)
+            self._notices = []  # the operator's notices raised by a fix are sent after its setpoint
+            try:
+                self._on_fix(value)
+            finally:
+                self._tell_notices()
         elif isinstance(value, Attitude):
             self.ownship.attitude(value)
         elif isinstance(value, VfrHud):
@@ -260,6 +265,7 @@ class Service:
             self._fly(own, projection)
         elif self.commander.handing_back and self.commander.repeat_due(own.time_s):
             self._send_setpoint(self.commander.last_setpoint, own.time_s)
+        self._tell_notices()
         for report in self.collisions.due(now, self.alerts):  # after the setpoint: it is the urgent one
             self._send(report, "collision_reports")
 
@@ -423,9 +429,10 @@ class Service:
             if close.all():  # every track: views rather than copies
                 close = slice(None)
             position, velocity = projection.position[close], projection.velocity[close]
+            reach = {"range_m": projection.range_m[close], "intruder_speed_mps": projection.speed_mps[close]}
             lead = math.radians(self.settings.max_heading_lead_deg)
             high = alerts.level[close] == ThreatLevel.HIGH
-            reason = self.monitor.outside(own.ground_speed_mps, np.hypot(*velocity[high].T))
+            reason = self.monitor.outside(own.ground_speed_mps, reach["intruder_speed_mps"][high])
             if reason is None and self.decider is None:
                 reason = FallbackReason.NO_POLICY
             if reason is None:
@@ -437,6 +444,7 @@ class Service:
                     seen = encounter(
                         own, position, velocity, self._intended_course, *vertical,
                         cpa_distance_m=alerts.distance_m[close], cpa_horizon_s=self.settings.horizon_s,
+                        **reach,
                     )  # fmt: skip
                     decision = self.decider.decide(seen)
                 except Exception as error:  # a policy that raises is replaced, never fatal
@@ -447,18 +455,18 @@ class Service:
                 heading = heading_command(
                     own.course_rad, self._commanded_heading, decision.heading_change_rad, lead
                 )
-                if self.monitor.late(heading, self._intended_speed, position, velocity):
-                    bands = self.resolver.bands(self._intended_speed, position, velocity)
+                if self.monitor.late(heading, self._intended_speed, position, velocity, **reach):
+                    bands = self.resolver.bands(self._intended_speed, position, velocity, **reach)
                     if self.monitor.unsafe(bands):
                         reason = FallbackReason.UNSAFE
             if reason is not None:
                 if bands is None:
-                    bands = self.resolver.bands(self._intended_speed, position, velocity)
-                side = float(wrap_angle_rad(self._commanded_heading - self._intended_course))
+                    bands = self.resolver.bands(self._intended_speed, position, velocity, **reach)
+                side = wrap_angle(self._commanded_heading - self._intended_course)
                 if not side and decision is not None:
-                    side = float(wrap_angle_rad(heading - self._intended_course))  # the policy's proposal
+                    side = wrap_angle(heading - self._intended_course)  # the policy's proposal
                 target, _ = self.resolver.resolve(bands, self._intended_course, own.course_rad, side)
-                step = float(wrap_angle_rad(target - self._commanded_heading))
+                step = wrap_angle(target - self._commanded_heading)
                 heading = heading_command(own.course_rad, self._commanded_heading, step, lead)
             self._commanded_heading = heading
             self._climb(own, decision.climb_mps if reason is None else 0.0)
@@ -522,7 +530,16 @@ class Service:
         self.commander.command(setpoint, vehicle_time_s, boot_ms)
 
     def _status(self, severity: int, text: str) -> None:
+        if self._notices is not None:
+            self._notices.append((severity, text))
+            return
         self._send(statustext(severity, text), "statustexts")
+
+    def _tell_notices(self) -> None:
+        """Send the STATUSTEXTs held while a fix was handled; from now on they go at once."""
+        notices, self._notices = self._notices, None
+        for severity, text in notices or ():
+            self._send(statustext(severity, text), "statustexts")
 
     def _log_event(self, record: dict[str, Any]) -> None:
         if self.decision_log.enabled:
