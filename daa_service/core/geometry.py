@@ -1,6 +1,7 @@
 """Plane geometry in SI units: x east, y north, metres, m/s, headings clockwise from north.
 
-All functions but :func:`wrap_angle` (one float) are vectorised over leading array dimensions.
+All functions but :func:`wrap_angle` and :func:`closest_approach_of` (Python floats) are vectorised over
+leading array dimensions.
 """
 
 from __future__ import annotations
