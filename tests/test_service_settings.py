@@ -29,6 +29,15 @@ def test_defaults():
     assert (settings.ownship_stale_s, settings.track_stale_s, settings.max_tracks) == (1.0, 5.0, 50)
 
 
+def test_the_nmac_high_threat_is_raised_within_1_5_half_heights_and_kept_within_2():
+    """The band comes with the volume's defaults; a vertical limit set alone is also the keep limit."""
+    nmac = load_settings(["--protection", "nmac"])
+    assert (nmac.high_vertical_m, nmac.high_keep_vertical_m) == pytest.approx((45.72, 60.96))
+    assert load_settings(["--protection", "nmac", "--high-vertical-m", "50"]).high_keep_vertical_m == 50
+    f3442 = load_settings(["--protection", "f3442"])
+    assert f3442.high_keep_vertical_m == f3442.high_vertical_m == pytest.approx(152.4)
+
+
 def test_flags_over_env_over_toml(tmp_path, monkeypatch):
     config = tmp_path / "daa.toml"
     config.write_text('max_tracks = 10\nhold_s = 4.0\nsetpoint_mode = "plane"\nown_icao = "0xABC123"\n')
@@ -55,6 +64,7 @@ def test_flags_over_env_over_toml(tmp_path, monkeypatch):
         ([], "hold_s = \n", {}, "not valid TOML"),
         ([], None, {"DAA_OWNSHIP_STALE_S": "-1"}, "ownship_stale_s"),
         (["--high-distance-m", "900"], None, {}, "HIGH thresholds"),
+        (["--protection", "nmac", "--high-keep-vertical-m", "40"], None, {}, "high_keep_vertical_m"),
     ],
 )
 def test_invalid_settings_raise_one_clear_message(tmp_path, monkeypatch, argv, toml, env, words):
