@@ -4,7 +4,8 @@ As in DAIDALUS, detection answers one question for relative states — time and 
 closest approach under constant velocity, and whether the aircraft are vertically close enough
 to matter to a 2-D policy — and alerting turns detections into NONE / LOW / HIGH with
 thresholds and hysteresis: a level rises at once and falls only after the lower level has held
-for ``hold_s``.
+for ``hold_s``; a level already held is supported within its threshold's keep limit, which may
+be wider than the limit that raises it.
 """
 
 from __future__ import annotations
@@ -66,10 +67,15 @@ class Threshold:
     distance_m: float  # horizontal miss distance at the closest approach
     vertical_m: float = math.inf  # altitude difference at the closest approach
     range_m: float | None = None  # range now that counts as soon (the distance modifier); default distance_m
+    keep_vertical_m: float | None = None  # vertical limit once the level is held; default vertical_m
 
     @property
     def modifier_m(self) -> float:
         return self.distance_m if self.range_m is None else self.range_m
+
+    @property
+    def kept_vertical_m(self) -> float:
+        return self.vertical_m if self.keep_vertical_m is None else self.keep_vertical_m
 
 
 @dataclass(frozen=True)
@@ -88,15 +94,19 @@ class Alerts:
         return len(self.keys)
 
 
-def levels_reached(thresholds: Iterable[tuple[ThreatLevel, Threshold]], detection: Detection) -> np.ndarray:
+def levels_reached(
+    thresholds: Iterable[tuple[ThreatLevel, Threshold]], detection: Detection, held: np.ndarray | None = None
+) -> np.ndarray:
     """The highest level whose threshold each detection (any shape) is within, vertically close only.
 
     Within a threshold: the closest approach within its distance and its vertical limit (an
     unknown altitude is within), and either within its time or the intruder already within its
     range (``modifier_m``: a slow overtaking intruder comes close long before the time limit;
-    DO-365's modified tau has the same distance modifier).
+    DO-365's modified tau has the same distance modifier). A level ``held`` already (the
+    detections' shape) is within its threshold up to the keep limit, a hysteresis band: for
+    ``nmac`` a threat raised when it will pass within 45.7 m vertically stays while within 61 m.
     """
-    return StackedThresholds(tuple(thresholds)).levels(detection)
+    return StackedThresholds(tuple(thresholds)).levels(detection, held)
 
 
 class StackedThresholds:
@@ -107,12 +117,16 @@ class StackedThresholds:
         limits = [limit for _, limit in thresholds]
         self._level = np.array([int(level) for level, _ in thresholds], dtype=np.int64)
         self._limits = np.array(
-            [[limit.time_s, limit.modifier_m, limit.distance_m, limit.vertical_m] for limit in limits]
-        ).T.copy()  # (4, L): rows time, modifier, distance, vertical
+            [
+                [limit.time_s, limit.modifier_m, limit.distance_m, limit.vertical_m, limit.kept_vertical_m]
+                for limit in limits
+            ]
+        ).T.copy()  # (5, L): rows time, modifier, distance, vertical, kept vertical
         self._vertical = any(limit.vertical_m < math.inf for limit in limits)  # else every altitude is within
+        self._keeps = any(limit.kept_vertical_m > limit.vertical_m for limit in limits)
         self._shaped: dict[int, tuple[np.ndarray, ...]] = {}
 
-    def levels(self, detection: Detection) -> np.ndarray:
+    def levels(self, detection: Detection, held: np.ndarray | None = None) -> np.ndarray:
         ndim = np.ndim(detection.time_s)
         if not len(self._level):
             return np.zeros(np.shape(detection.time_s), dtype=np.int64)  # NONE
@@ -121,10 +135,12 @@ class StackedThresholds:
             shape = (-1,) + (1,) * ndim
             shaped = tuple(row.reshape(shape) for row in (self._level, *self._limits))
             self._shaped[ndim] = shaped
-        level, time_s, modifier_m, distance_m, vertical_m = shaped
+        level, time_s, modifier_m, distance_m, vertical_m, kept_vertical_m = shaped
         hit = (detection.time_s <= time_s) | (detection.range_m <= modifier_m)
         hit &= detection.distance_m <= distance_m
         hit &= detection.vertically_close
+        if held is not None and self._keeps:
+            vertical_m = np.where(held >= level, kept_vertical_m, vertical_m)
         if self._vertical:
             hit &= ~(detection.vertical_m > vertical_m)
         return (hit * level).max(axis=0)
@@ -152,11 +168,12 @@ class Alerter:
         return self._stacked.levels(detection)
 
     def update(self, now_s: float, projection: Projection) -> Alerts:
-        """A level rises at once; it falls once the lower level has held for ``hold_s``."""
+        """A level rises at once; it is kept within its keep limit, and falls once the lower level
+        has held for ``hold_s``."""
         detection = self.detector.detect(projection)
-        raw = self.raw_levels(detection)
         keys = projection.keys
         held, since = self._previous(keys, now_s)
+        raw = self._stacked.levels(detection, held)
         change = (raw >= held) | (now_s - since >= self.hold_s)
         level = np.where(change, raw, held)
         self._keys, self._level, self._since = keys, level, np.where(change, now_s, since)
