@@ -21,8 +21,10 @@ simulator's compiled kernel stays what it is:
 Judged on every one-second segment with straight motion inside it (so a fast crossing between two
 samples is not missed): NMAC (152.4 m / 30.5 m), loss of well clear (``well_clear``, F3442 by
 default) and a violation of the chosen volume; the closest horizontal approach and the vertical
-separation then. An **alert** is the first step at which a controller departs from flying its
-intended course level (turns or climbs); ``alert_time_s`` is when.
+separation then. An **alert** is the first step at which a controller takes the vehicle off its
+mission: it engages (a controller with an ``engaged`` state: the service at its first HIGH,
+AP_Avoidance at its HIGH) or departs from flying its intended course level (turns or climbs);
+``alert_time_s`` is when.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ import numba
 import numpy as np
 
 from daa_service.core.observation import TrafficPicture
-from sim.controllers import Controller, StraightController
+from sim.controllers import Controller
 from sim.encounter_model.pairing import PairedEncounters
 from sim.encounter_model.sensor import AdsbSensorModel, TrafficTracker
 from sim.scenarios import Encounters, make_scenario
@@ -328,8 +330,11 @@ class _Wrapped:
         vertical = getattr(self.inner, "vertical_rate_mps", None)
         if vertical is not None:
             flight.own_vz = vertical(self.view)
-        departs = (action != sim.actions.no_turn_index) | (np.abs(flight.own_vz) > 1e-9)
-        first = departs & np.isnan(flight.alert_time_s)
+        alert = (action != sim.actions.no_turn_index) | (np.abs(flight.own_vz) > 1e-9)
+        engaged = getattr(self.inner, "engaged", None)  # off its mission, even holding its course
+        if engaged is not None:
+            alert |= engaged
+        first = alert & np.isnan(flight.alert_time_s)
         flight.alert_time_s[first] = flight.now_s()[first]
         return action
 
@@ -349,9 +354,9 @@ def fly(
     """Fly ``controller`` through ``encounters`` (one simulator); per-encounter outcomes.
 
     ``seed`` drives the sensor's errors; ``truth`` shows the controller the true traffic (the oracle).
-    The straight controller never looks at traffic, so no sensor is simulated for it.
+    No sensor is simulated for a controller that never reads traffic (the straight one).
     """
-    if isinstance(controller, StraightController):
+    if not getattr(controller, "reads_traffic", True):
         sensor = None
     n = len(encounters)
     duration = encounters.intruder_m.shape[1] - 1
