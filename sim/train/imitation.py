@@ -28,7 +28,7 @@ intended course, and replans from whatever state it is shown. Each episode:
 With ``thin_start_encounters`` every episode also flies that many encounters whose first state
 already has no plan keeping the clearance (drawn from the scenario by rejection): where the margin
 is thin from the start, one poor first action loses the volume, and such encounters are a sixth of
-``random-3d`` fitted to ``nmac`` (a thirtieth start below 1.3 volumes), so they are rare in the
+``random-3d`` fitted to ``nmac`` (4 % start below 1.3 volumes), so they are rare in the
 data otherwise.
 
 With ``init_policy`` every refit starts from that policy's weights instead of random ones (and,
