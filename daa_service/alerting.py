@@ -11,7 +11,6 @@ be wider than the limit that raises it.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -61,7 +60,7 @@ class CpaDetector:
 
 @dataclass(frozen=True)
 class Threshold:
-    """The limits of a level (see :func:`levels_reached`)."""
+    """The limits of a level (see :meth:`StackedThresholds.levels`)."""
 
     time_s: float
     distance_m: float  # horizontal miss distance at the closest approach
@@ -94,24 +93,9 @@ class Alerts:
         return len(self.keys)
 
 
-def levels_reached(
-    thresholds: Iterable[tuple[ThreatLevel, Threshold]], detection: Detection, held: np.ndarray | None = None
-) -> np.ndarray:
-    """The highest level whose threshold each detection (any shape) is within, vertically close only.
-
-    Within a threshold: the closest approach within its distance and its vertical limit (an
-    unknown altitude is within), and either within its time or the intruder already within its
-    range (``modifier_m``: a slow overtaking intruder comes close long before the time limit;
-    DO-365's modified tau has the same distance modifier). A level ``held`` already (the
-    detections' shape) is within its threshold up to the keep limit, a hysteresis band: for
-    ``nmac`` a threat raised when it will pass within 45.7 m vertically stays while within 61 m.
-    """
-    return StackedThresholds(tuple(thresholds)).levels(detection, held)
-
-
 class StackedThresholds:
-    """The thresholds of :func:`levels_reached` as arrays along a leading axis, so that each test
-    is one operation for every level at once."""
+    """Levels and their thresholds as arrays along a leading axis, so that each test is one
+    operation for every level at once."""
 
     def __init__(self, thresholds: tuple[tuple[ThreatLevel, Threshold], ...]) -> None:
         limits = [limit for _, limit in thresholds]
@@ -127,6 +111,15 @@ class StackedThresholds:
         self._shaped: dict[int, tuple[np.ndarray, ...]] = {}
 
     def levels(self, detection: Detection, held: np.ndarray | None = None) -> np.ndarray:
+        """The highest level whose threshold each detection (any shape) is within, vertically close only.
+
+        Within a threshold: the closest approach within its distance and its vertical limit (an
+        unknown altitude is within), and either within its time or the intruder already within its
+        range (``modifier_m``: a slow overtaking intruder comes close long before the time limit;
+        DO-365's modified tau has the same distance modifier). A level ``held`` already (the
+        detections' shape) is within its threshold up to the keep limit, a hysteresis band: for
+        ``nmac`` a threat raised when it will pass within 45.7 m vertically stays while within 61 m.
+        """
         ndim = np.ndim(detection.time_s)
         if not len(self._level):
             return np.zeros(np.shape(detection.time_s), dtype=np.int64)  # NONE

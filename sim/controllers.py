@@ -65,7 +65,7 @@ from typing import Protocol
 import numba
 import numpy as np
 
-from daa_service.alerting import CpaDetector, ThreatLevel, Threshold, levels_reached
+from daa_service.alerting import CpaDetector, StackedThresholds, ThreatLevel, Threshold
 from daa_service.core.actions import ActionSet
 from daa_service.core.geometry import (
     closest_approach,
@@ -773,6 +773,7 @@ class ServiceController:
             alerting.high_range_m,
             self.high_vertical_m or alerting.high_keep_vertical_m,
         )
+        self._high_levels = StackedThresholds(((ThreatLevel.HIGH, self.high),))
         n, k = sim.present.shape
         self.level = np.zeros((n, k), dtype=np.int64)  # held threat level of each intruder
         self.since = np.zeros((n, k))  # when it last changed
@@ -823,8 +824,7 @@ class ServiceController:
     def _update_levels(self, detection, present: np.ndarray, now: np.ndarray) -> np.ndarray:
         """The held HIGH-or-not level of every intruder (``Alerter.update``); whether any is HIGH."""
         held = np.where(present, self.level, ThreatLevel.NONE)  # a track not seen before starts at NONE
-        high = ((ThreatLevel.HIGH, self.high),)
-        raw = np.where(present, levels_reached(high, detection, held), ThreatLevel.NONE)
+        raw = np.where(present, self._high_levels.levels(detection, held), ThreatLevel.NONE)
         since = np.where(present, self.since, now[:, None])
         change = (raw >= held) | (now[:, None] - since >= self.hold_s)
         self.level = np.where(change, raw, held)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from daa_service.alerting import Alerter, CpaDetector, Detection, ThreatLevel, Threshold, levels_reached
+from daa_service.alerting import Alerter, CpaDetector, Detection, StackedThresholds, ThreatLevel, Threshold
 from daa_service.core.geometry import closest_approach
 from daa_service.tracks import Projection
 
@@ -95,8 +95,8 @@ def test_the_distance_modifier_can_reach_farther_than_the_miss_distance():
     overtaking = CpaDetector(60.0, 300.0).detect(projection([-400.0, 0.0], [10.0, 0.0]))
     late = Threshold(25.0, 228.6)
     modified = Threshold(25.0, 228.6, range_m=457.2)
-    assert levels_reached([(ThreatLevel.HIGH, late)], overtaking).tolist() == [0]
-    assert levels_reached([(ThreatLevel.HIGH, modified)], overtaking).tolist() == [2]
+    assert StackedThresholds(((ThreatLevel.HIGH, late),)).levels(overtaking).tolist() == [0]
+    assert StackedThresholds(((ThreatLevel.HIGH, modified),)).levels(overtaking).tolist() == [2]
 
 
 def level(alerter, now_s, projection):
@@ -137,7 +137,7 @@ def test_an_intruder_already_within_the_distance_is_a_threat_before_the_time_lim
 
 
 @pytest.mark.parametrize("shape", [(40,), (6, 7)])
-def test_levels_reached_is_the_highest_level_whose_threshold_holds(shape):
+def test_stacked_thresholds_give_the_highest_level_whose_threshold_holds(shape):
     # Every level's test at once (stacked thresholds) against each threshold tested on its own.
     rng = np.random.default_rng(len(shape))
     vertical = rng.uniform(0.0, 200.0, shape)
@@ -166,11 +166,11 @@ def test_levels_reached_is_the_highest_level_whose_threshold_holds(shape):
 
     expected = expected_levels(np.zeros(shape, dtype=np.int64))
     assert (expected == ThreatLevel.HIGH).any() and (expected == ThreatLevel.LOW).any()
-    np.testing.assert_array_equal(levels_reached(thresholds, detection), expected)
+    np.testing.assert_array_equal(StackedThresholds(tuple(thresholds)).levels(detection), expected)
     kept = expected_levels(held)  # held levels within their keep limit
     assert (kept > expected).any()
-    np.testing.assert_array_equal(levels_reached(thresholds, detection, held), kept)
-    assert levels_reached((), detection).tolist() == np.zeros(shape, dtype=np.int64).tolist()
+    np.testing.assert_array_equal(StackedThresholds(tuple(thresholds)).levels(detection, held), kept)
+    assert StackedThresholds(()).levels(detection).tolist() == np.zeros(shape, dtype=np.int64).tolist()
 
 
 def test_a_held_level_is_kept_within_its_keep_limit():

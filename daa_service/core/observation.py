@@ -258,7 +258,8 @@ class HeadingBands(BaseModel):
         velocity, present = picture.intruder_velocity, picture.present
         if present.shape[1] >= MANY_INTRUDERS:  # leave out those that no candidate brings within the cap
             own_speed = np.hypot(picture.own_velocity[:, 0:1], picture.own_velocity[:, 1:2])
-            present = present & self._within_reach(rel, velocity, own_speed, horizon_s)
+            range_m, speed = np.hypot(rel[..., 0], rel[..., 1]), np.hypot(velocity[..., 0], velocity[..., 1])
+            present = present & ~beyond_reach(range_m, speed, own_speed, horizon_s, self.range_cap_m)
             kept = present.any(axis=0).nonzero()[0]
             rel, velocity, present = rel[:, kept], velocity[:, kept], present[:, kept]
         _, nearest = nearest_approach_xy(
@@ -307,28 +308,15 @@ class HeadingBands(BaseModel):
 
     def _candidates(self, own_velocity: np.ndarray, intended_course_rad, heading_rad: np.ndarray):
         """East and north velocities (..., B) of the candidates: ``own_velocity`` (..., 2), of heading
-        ``heading_rad``, turned clockwise by each offset (cosines of the fixed ones once), then
-        towards the intended course."""
-        cos, sin = np.empty((2, *own_velocity.shape[:-1], self.size))
-        fixed_cos, fixed_sin = _cos_sin(self.offsets_deg)
-        cos[..., : len(fixed_cos)], sin[..., : len(fixed_sin)] = fixed_cos, fixed_sin
+        ``heading_rad``, turned clockwise by each offset (:attr:`_turns`), then towards the
+        intended course."""
+        shape = (*own_velocity.shape[:-1], self.size)
+        cos, sin = (np.broadcast_to(turns, shape).copy() for turns in self._turns)
         if self.course:
             to_course = wrap_angle_rad(intended_course_rad - heading_rad)
             cos[..., -1], sin[..., -1] = np.cos(to_course), np.sin(to_course)
         east, north = own_velocity[..., 0:1], own_velocity[..., 1:2]
         return east * cos + north * sin, north * cos - east * sin
-
-    def _within_reach(
-        self, rel: np.ndarray, velocity: np.ndarray, own_speed_mps: np.ndarray | float, horizon_s: float
-    ) -> np.ndarray:
-        """(..., K) the intruders some candidate may bring within the cap (:func:`beyond_reach`)."""
-        return ~beyond_reach(
-            np.hypot(rel[..., 0], rel[..., 1]),
-            np.hypot(velocity[..., 0], velocity[..., 1]),
-            own_speed_mps,
-            horizon_s,
-            self.range_cap_m,
-        )
 
 
 class RelativeStateSpec(_SpecBase):
