@@ -25,7 +25,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from daa_service.core.actions import ActionSet, VerticalActions
 from daa_service.core.protection import (
@@ -39,7 +38,6 @@ from sim.controllers import CONTROLLER_NAMES, ControllerError, PolicyController,
 from sim.encounter_model import cli as encounter_model_cli
 from sim.encounter_model.files import has_trajectories
 from sim.evaluate import EvaluationReport, Outcomes, encounter_tracks, evaluate_outcomes, sample_encounters
-from sim.plots import save_tracks_figure
 from sim.scenarios import (
     SCENARIO_NAMES,
     Encounters,
@@ -145,7 +143,6 @@ def build_parser() -> argparse.ArgumentParser:
         "--course-tolerance-deg", type=_non_negative, default=5.0, help="Heading error counted as on course."
     )
     parser.add_argument("--batch-size", type=_positive_int, default=10_000, help="Encounters per simulator.")
-    parser.add_argument("--threads", type=_positive_int, default=1, help="torch threads for the policy.")
     encounter_model_cli.add_arguments(parser)
     return parser
 
@@ -327,7 +324,6 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.vertical:
         actions = ActionSet(vertical=VerticalActions(speeds_mps=(-args.vertical, 0.0, args.vertical)))
     if args.policy is not None:
-        torch.set_num_threads(args.threads)
         policy = load_checked_policy(args, volume)
         actions = policy.actions
     results = []
@@ -363,6 +359,8 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             )
             for name in names
         ]
+        from sim.plots import save_tracks_figure  # matplotlib only when a picture is asked for
+
         save_tracks_figure(args.tracks, panels)
         print(f"daa-eval: tracks written to {args.tracks}", file=sys.stderr)
     seed = None if args.encounters_file else (args.seed or 0)

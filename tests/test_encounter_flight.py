@@ -222,6 +222,21 @@ def test_weighted_figures():
     assert ratio_with_interval(np.ones(3), np.zeros(3, bool), np.zeros(3, bool), 0)[0] is None
 
 
+def test_ratio_interval_is_the_paired_poisson_bootstrap():
+    # 100 of 400 unequipped NMACs remain: the bootstrap's ratio E*/(E*+F*) has the binomial-like
+    # spread sqrt(R(1-R)/400); with 400 replicates its 95 % width is within 20 % of 2*1.96 of that.
+    n, unequipped, equipped = 2000, np.arange(2000) < 400, np.arange(2000) < 100
+    ratio, (low, high) = ratio_with_interval(np.ones(n), equipped, unequipped, seed=3)
+    spread = math.sqrt(0.25 * 0.75 / 400)
+    assert ratio == pytest.approx(0.25) and 0.8 < (high - low) / (2 * 1.96 * spread) < 1.2
+    # Encounters with no event in either flight do not move a replicate: padding them changes nothing.
+    pad = np.zeros(5000, dtype=bool)
+    padded = ratio_with_interval(
+        np.ones(n + 5000), np.concatenate([pad, equipped]), np.concatenate([pad, unequipped]), seed=3
+    )
+    assert padded == (ratio, (low, high))
+
+
 def test_safety_figures_of_a_known_set():
     n = 4
     false = np.zeros(n, dtype=bool)

@@ -44,18 +44,24 @@ def weighted_rate(weight: np.ndarray, event: np.ndarray) -> tuple[float, tuple[f
 def ratio_with_interval(
     weight: np.ndarray, equipped: np.ndarray, unequipped: np.ndarray, seed: int
 ) -> tuple[float | None, tuple[float | None, float | None]]:
-    """Σ w·equipped / Σ w·unequipped and its paired-bootstrap 95 % interval (None when undefined)."""
+    """Σ w·equipped / Σ w·unequipped and its paired-bootstrap 95 % interval (None when undefined).
+
+    Each replicate gives every encounter a Poisson(1) multiplicity. Only the k encounters with an
+    event in either flight move a replicate, so only theirs are drawn, as a Poisson(k) number of
+    uniform picks among them (how often each is picked is an independent Poisson(1) draw).
+    """
     base = float((weight * unequipped).sum())
     if base == 0:
         return None, (None, None)
     ratio = float((weight * equipped).sum()) / base
+    involved = np.flatnonzero(equipped | unequipped)
+    a, b = (weight * equipped)[involved], (weight * unequipped)[involved]
     rng = np.random.default_rng(seed)
     replicates = np.empty(BOOTSTRAP_SAMPLES)
-    a, b = weight * equipped, weight * unequipped
     for r in range(BOOTSTRAP_SAMPLES):
-        multiplicity = rng.poisson(1.0, len(weight))
-        denominator = float((multiplicity * b).sum())
-        replicates[r] = float((multiplicity * a).sum()) / denominator if denominator > 0 else np.nan
+        picks = rng.integers(0, len(involved), rng.poisson(len(involved)))
+        denominator = float(b[picks].sum())
+        replicates[r] = float(a[picks].sum()) / denominator if denominator > 0 else np.nan
     low, high = np.nanpercentile(replicates, [2.5, 97.5])
     return ratio, (float(low), float(high))
 
