@@ -283,7 +283,8 @@ def alerting(encounters: int, block_size: int, volumes: list[str]) -> dict:
                 name: fly(c, encounters_b, volume, PRESETS["f3442"], NMAC, run.sensor, seed=seed)
                 for name, c in controllers.items()
             }
-            results.append(BlockResult(block, encounters_b, outcomes, dict.fromkeys(outcomes, 0.0)))
+            seconds = dict.fromkeys(outcomes, 0.0)
+            results.append(BlockResult(block, encounters_b.weight, encounters_b.tca_s, outcomes, seconds))
         _, figures = combine(run, results)
         study[volume_name] = {
             "model": "fwse",

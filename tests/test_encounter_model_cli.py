@@ -98,6 +98,7 @@ def test_ray_with_two_workers_gives_the_single_process_table(capsys, tmp_path):
         shared = run_blocks_on_ray(run, flyer, workers=2)
     assert on_ray.pop("blocks_flown_here") == 0 and single.pop("blocks_flown_here") == 4
     assert without_timing(single) == without_timing(on_ray)
+    assert all(r.encounters is None for r in shared)  # trajectories stay with the workers unless asked for
     flown_by = {r.flown_by for r in shared}
     assert FLOWN_HERE in flown_by and flown_by - {FLOWN_HERE}  # the driver flew some, Ray the others
     for here, there in zip(run_blocks_here(run, flyer), shared, strict=True):

@@ -171,14 +171,14 @@ def run(
         policy=None if args.policy is None else str(args.policy),
         sensor=sensor,
     )
-    flyer = BlockFlyer(volume, well_clear, nmac, given)
+    flyer = BlockFlyer(volume, well_clear, nmac, given, keep_encounters=args.encounters_out is not None)
     if args.ray is not None or args.workers is not None:
         address, driver_flies = args.ray or None, not args.driver_idle
         results = run_blocks_on_ray(model_run, flyer, address, args.workers, driver_flies)
     else:
         results = run_blocks_here(model_run, flyer)
     encounters, figures = combine(model_run, results)
-    if args.encounters_out is not None:
+    if encounters is not None:
         write_encounter_file(args.encounters_out, encounters, volume.horizontal_m)
         print(f"daa-eval: encounters written to {args.encounters_out}", file=sys.stderr)
     title = f"{model}: {count} encounters, seed {model_run.seed}, {volume.name}"

@@ -64,13 +64,17 @@ class ModelRun(BaseModel):
 
 @dataclass
 class BlockResult:
-    """One block: its encounters and every controller's outcomes and flying time."""
+    """One block: its encounters' weights and closest-approach times, every controller's outcomes
+    and flying time, and the encounters themselves when the run keeps them (``--encounters-out``:
+    a block's intruder trajectories are about 3 kB per encounter, too much to gather by default)."""
 
     block: int
-    encounters: PairedEncounters
+    weight: np.ndarray
+    tca_s: np.ndarray
     outcomes: dict[str, FlightOutcomes]
     seconds: dict[str, float]
     flown_by: str = ""  # host:pid of the process that flew it
+    encounters: PairedEncounters | None = None
 
 
 @cache
@@ -112,13 +116,15 @@ def make_run_controller(name: str, policy: str | None) -> Controller:
 class BlockFlyer:
     """Flies one block of a run (picklable, so Ray workers can run it): the volumes it judges by.
 
-    ``given`` replaces the model's encounters (a trajectory encounter file, cut into blocks).
+    ``given`` replaces the model's encounters (a trajectory encounter file, cut into blocks);
+    ``keep_encounters`` returns them with the outcomes.
     """
 
     volume: Cylinder
     well_clear: Cylinder
     nmac: Cylinder
     given: PairedEncounters | None = None
+    keep_encounters: bool = False
 
     def __call__(self, run: ModelRun, block: int) -> BlockResult:
         if self.given is None:
@@ -141,7 +147,8 @@ class BlockFlyer:
                 truth=name in TRUTH_CONTROLLERS,
             )
             seconds[name] = time.perf_counter() - began
-        return BlockResult(block, encounters, outcomes, seconds, flown_by=_process())
+        kept = encounters if self.keep_encounters else None
+        return BlockResult(block, encounters.weight, encounters.tca_s, outcomes, seconds, _process(), kept)
 
 
 def _process() -> str:
@@ -152,20 +159,26 @@ FLOWN_HERE = _process()
 """``BlockResult.flown_by`` of blocks flown by this process."""
 
 
-def combine(run: ModelRun, results: Iterable[BlockResult]) -> tuple[PairedEncounters, list[SafetyFigures]]:
-    """The encounters in block order and every requested controller's figures."""
+def combine(
+    run: ModelRun, results: Iterable[BlockResult]
+) -> tuple[PairedEncounters | None, list[SafetyFigures]]:
+    """The encounters in block order (None unless every block kept them) and every requested
+    controller's figures."""
     ordered = sorted(results, key=lambda r: r.block)
     if [r.block for r in ordered] != list(range(run.blocks)):
         raise RuntimeError("a block of the run is missing or repeated")
-    encounters = PairedEncounters.concatenate([r.encounters for r in ordered])
+    kept = [r.encounters for r in ordered]
+    encounters = None if None in kept else PairedEncounters.concatenate(kept)
     # Weights are normalised per block; renormalise over the run (same value whatever the sharding).
-    weight = encounters.weight / encounters.weight.mean()
+    weight = np.concatenate([r.weight for r in ordered])
+    weight = weight / weight.mean()
+    tca_s = np.concatenate([r.tca_s for r in ordered])
     unequipped = FlightOutcomes.concatenate([r.outcomes[UNEQUIPPED] for r in ordered])
     figures = []
     for name in run.controllers:
         outcome = FlightOutcomes.concatenate([r.outcomes[name] for r in ordered])
         seconds = sum(r.seconds[name] for r in ordered)
-        figures.append(safety_figures(name, outcome, unequipped, weight, encounters.tca_s, run.seed, seconds))
+        figures.append(safety_figures(name, outcome, unequipped, weight, tca_s, run.seed, seconds))
     return encounters, figures
 
 
