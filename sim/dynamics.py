@@ -128,10 +128,12 @@ def _step_encounters(
         vz = own_vertical[i, 1] if np.isnan(climb_mps[a]) else climb_mps[a]
         new_z = z + dt_s * vz
         # Stop at the floor or ceiling (or where it is, if beyond it). Here and below, & and |
-        # rather than and/or: no branch on what the random actions decide, which mispredicts.
+        # rather than and/or, and both stopping heights computed before the choice: no branch on
+        # what the random actions decide, which mispredicts (a third of the 3-D step's time).
         at_floor = (vz < 0.0) & (new_z < floor_m)
         at_ceiling = (vz > 0.0) & (new_z > ceiling_m)
-        new_z = min(z, floor_m) if at_floor else (max(z, ceiling_m) if at_ceiling else new_z)
+        stopped_low, stopped_high = min(z, floor_m), max(z, ceiling_m)
+        new_z = stopped_low if at_floor else (stopped_high if at_ceiling else new_z)
         own_vertical[i, 0] = new_z
         own_vertical[i, 1] = (new_z - z) / dt_s
         vz = own_vertical[i, 1]
