@@ -212,14 +212,13 @@ class ServiceSettings(BaseSettings):
     @model_validator(mode="after")
     def _thresholds_nest(self) -> ServiceSettings:
         defaults = alert_defaults(self.volume)
-        vertical_set = self.high_vertical_m is not None
+        self.high_keep_vertical_m = self.high_keep_vertical_m or defaults.high_keep_vertical_for(
+            self.high_vertical_m
+        )
         self.high_time_s = self.high_time_s or defaults.high_time_s
         self.high_distance_m = self.high_distance_m or defaults.high_distance_m
         self.high_vertical_m = self.high_vertical_m or defaults.high_vertical_m
         self.high_range_m = self.high_range_m or defaults.high_range_m
-        self.high_keep_vertical_m = self.high_keep_vertical_m or (
-            self.high_vertical_m if vertical_set else defaults.high_keep_vertical_m
-        )
         self.low_time_s = self.low_time_s or defaults.low_time_s
         self.low_distance_m = self.low_distance_m or defaults.low_distance_m
         self.vertical_threshold_m = self.vertical_threshold_m or defaults.vertical_m

@@ -771,7 +771,7 @@ class ServiceController:
             self.high_distance_m or alerting.high_distance_m,
             self.high_vertical_m or alerting.high_vertical_m,
             alerting.high_range_m,
-            self.high_vertical_m or alerting.high_keep_vertical_m,
+            alerting.high_keep_vertical_for(self.high_vertical_m),
         )
         self._high_levels = StackedThresholds(((ThreatLevel.HIGH, self.high),))
         n, k = sim.present.shape

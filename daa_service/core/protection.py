@@ -169,6 +169,11 @@ class AlertDefaults:
     low_distance_m: float
     vertical_m: float
 
+    def high_keep_vertical_for(self, high_vertical_m: float | None) -> float:
+        """Where a HIGH threat stays HIGH vertically when the user sets ``high_vertical_m`` (None:
+        not set): a vertical limit set alone is its own keep limit, else the volume's."""
+        return self.high_keep_vertical_m if high_vertical_m is None else high_vertical_m
+
 
 @dataclass(frozen=True)
 class HighAlertScale:

@@ -168,7 +168,7 @@ def combine(
     if [r.block for r in ordered] != list(range(run.blocks)):
         raise RuntimeError("a block of the run is missing or repeated")
     kept = [r.encounters for r in ordered]
-    encounters = None if None in kept else PairedEncounters.concatenate(kept)
+    encounters = None if any(e is None for e in kept) else PairedEncounters.concatenate(kept)
     # Weights are normalised per block; renormalise over the run (same value whatever the sharding).
     weight = np.concatenate([r.weight for r in ordered])
     weight = weight / weight.mean()
