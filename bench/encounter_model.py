@@ -300,6 +300,8 @@ def record(report: dict) -> None:
     results = json.loads(RESULTS.read_text())
     entry = results.get("encounter_model", {})
     runs = entry.get("targets", {}) | report.pop("targets", {})
+    if "alerting" in report:  # per volume: a volume run replaces its own study only
+        entry["alerting"] = entry.get("alerting", {}) | report.pop("alerting")
     entry.update(report)
     if runs:
         entry["targets"] = dict(sorted(runs.items()))

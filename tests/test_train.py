@@ -11,13 +11,14 @@ import torch
 
 from daa_service.policy import load_policy
 from daa_service.policy.network import NetworkSpec, QNetwork
-from sim.controllers import PolicyController
+from sim.controllers import PolicyController, StraightController
 from sim.evaluate import evaluate
+from sim.scenarios import make_scenario
 from sim.simulator import RewardConfig
 from sim.train import ConfigError, build_config, train
 from sim.train.cli import main
 from sim.train.dqn import Batch, DQNLearner, ReplayBuffer, epsilon_at, td_target, update_target
-from sim.train.report import as_policy, convergence_episode
+from sim.train.report import as_policy, checkpoint_score, convergence_episode
 
 
 def _fill(buffer: ReplayBuffer, start: int, count: int) -> None:
@@ -257,6 +258,17 @@ def test_checkpoints_keep_the_best_greedy_network(tmp_path):
     policy = as_policy(result.network, result.observation, config)
     again = evaluate(PolicyController(policy), result.scenario, 200, seed=config.eval_seed + 1)
     assert again.collisions == evaluated[result.best_episode]
+
+
+def test_checkpoints_rank_losses_of_the_protected_volume_before_collisions():
+    # For a well-clear volume the flights inside it, not the rarer NMACs, say which network keeps
+    # its volume; for the paper and NMAC volumes the two counts are the same flights.
+    report = evaluate(StraightController(), make_scenario("head-on"), 20, seed=0)
+    fewer_losses = report.model_copy(update={"violation_rate": 0.30, "collisions": 3})
+    more_losses = report.model_copy(update={"violation_rate": 0.35, "collisions": 1})
+    assert checkpoint_score(fewer_losses) > checkpoint_score(more_losses)
+    same_losses = report.model_copy(update={"violation_rate": 0.30, "collisions": 1})
+    assert checkpoint_score(same_losses) > checkpoint_score(fewer_losses)
 
 
 def test_reproduce_tabulates_runs_next_to_the_paper(tmp_path, capsys):

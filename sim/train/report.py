@@ -50,6 +50,7 @@ class EpisodeMetrics:
     loss: float  # mean training loss of the episode's updates (NaN before learning starts)
     steps: int
     checkpoint_collisions: float = float("nan")  # greedy collisions at a checkpoint evaluation
+    checkpoint_violation_rate: float = float("nan")  # its flights inside the protected volume
     teacher_share: float = float("nan")  # imitation only: 1 if the teacher flew the episode, else 0
 
 
@@ -173,6 +174,7 @@ class RunRecord:
         """Fly the network, record its collisions in ``row`` and keep it if it is the best so far."""
         report = self._fly_checkpoint(network)
         row.checkpoint_collisions = report.collisions
+        row.checkpoint_violation_rate = report.violation_rate
         score = checkpoint_score(report)
         if self.best is None or score >= self.best[0]:
             self.best = (score, row.episode, copy.deepcopy(network.state_dict()))
@@ -199,9 +201,11 @@ class RunRecord:
         )
 
 
-def checkpoint_score(report: EvaluationReport) -> tuple[float, float, float]:
-    """Higher is better: fewest collisions, then success rate, then 1st-percentile separation."""
-    return (-report.collisions, report.success_rate, report.min_separation_m.p1)
+def checkpoint_score(report: EvaluationReport) -> tuple[float, float, float, float]:
+    """Higher is better: fewest flights inside the protected volume (for NMAC and paper volumes,
+    the collisions; for a well-clear volume, its losses), then fewest collisions, then success
+    rate, then 1st-percentile separation."""
+    return (-report.violation_rate, -report.collisions, report.success_rate, report.min_separation_m.p1)
 
 
 def _good_windows(rewards, reward: RewardConfig, window: int, tolerance: float) -> np.ndarray:
