@@ -65,7 +65,7 @@ class HeadingBandsResolver:
         self.horizon_s = horizon_s
         self.protected_radius_m = protected_radius_m
         self.headings = np.radians(np.arange(0.0, 360.0, step_deg))
-        self._units = heading_to_unit(self.headings)  # (H, 2)
+        self._units = np.ascontiguousarray(heading_to_unit(self.headings).T)  # (2, H): east, north rows
 
     def bands(
         self, speed_mps: float, relative_position: np.ndarray, intruder_velocity: np.ndarray,
@@ -81,14 +81,16 @@ class HeadingBandsResolver:
                 range_m = np.hypot(relative_position[:, 0], relative_position[:, 1])
                 intruder_speed_mps = np.hypot(intruder_velocity[:, 0], intruder_velocity[:, 1])
             near = ~beyond_reach(range_m, intruder_speed_mps, speed_mps, self.horizon_s, range_m.min())
-            relative_position, intruder_velocity = relative_position[near], intruder_velocity[near]
-        own = speed_mps * self._units  # (H, 2)
+            # the components as contiguous rows: numpy copies a strided operand of a broadcast over
+            # headings × many intruders into its buffers element by element
+            (east, north), (v_east, v_north) = (
+                np.ascontiguousarray(pairs.T[:, near]) for pairs in (relative_position, intruder_velocity)
+            )
+        else:
+            (east, north), (v_east, v_north) = relative_position.T, intruder_velocity.T
+        own_east, own_north = speed_mps * self._units
         time, miss = nearest_approach_xy(
-            relative_position[:, 0],
-            relative_position[:, 1],
-            intruder_velocity[:, 0] - own[:, 0:1],
-            intruder_velocity[:, 1] - own[:, 1:2],
-            self.horizon_s,
+            east, north, v_east - own_east[:, None], v_north - own_north[:, None], self.horizon_s
         )
         return Bands(self.headings, miss, time)
 
@@ -101,9 +103,9 @@ class HeadingBandsResolver:
         if not clear.any():
             return float(bands.heading_rad[int(np.argmax(bands.separation_m))]), False
         headings = bands.heading_rad[clear]
-        deviation = np.round(wrap_angle_rad(headings - intended_course_rad), 9)
+        deviation = wrap_angle_rad(headings - intended_course_rad).round(9)
         other_side = deviation * np.sign(side) < 0
-        turn = np.round(wrap_angle_rad(headings - course_rad), 9)
+        turn = wrap_angle_rad(headings - course_rad).round(9)
         # of the clear headings: the side kept, then nearest the intended course, then the smaller
         # turn, then the right turn (lexsort: last key first)
         order = np.lexsort((turn < 0, np.abs(turn), np.abs(deviation), other_side))
@@ -148,7 +150,8 @@ class EnvelopeMonitor:
                 relative_position, intruder_velocity = relative_position[near], intruder_velocity[near]
         if not len(relative_position):
             return False
-        own_east, own_north = speed_mps * np.sin(heading_rad), speed_mps * np.cos(heading_rad)
+        # Python floats: numpy scalars would make every operation of the loop below a numpy call
+        own_east, own_north = speed_mps * float(np.sin(heading_rad)), speed_mps * float(np.cos(heading_rad))
         radius_m, horizon_s = self.resolver.protected_radius_m, self.resolver.horizon_s
         if len(relative_position) <= FEW_INTRUDERS:  # in floats: numpy's per-call cost exceeds the arithmetic
             for (east, north), (v_east, v_north) in zip(
