@@ -86,6 +86,23 @@ PRESSURE_STALE_S = 5.0
 """The ownship's pressure altitude is used this long (wall time) after its last SCALED_PRESSURE."""
 
 
+class HeldLog:
+    """A logger whose calls are held until :meth:`release`: the log lines a fix raises are written
+    after its setpoint (rendering and writing one costs 40-100 µs)."""
+
+    def __init__(self, log: Any) -> None:
+        self.log = log
+        self._held: list[tuple[str, str, dict[str, Any]]] = []
+
+    def __getattr__(self, level: str) -> Callable[..., None]:
+        return lambda event, **fields: self._held.append((level, event, fields))
+
+    def release(self) -> None:
+        held, self._held = self._held, []
+        for level, event, fields in held:
+            getattr(self.log, level)(event, **fields)
+
+
 class Service:
     """One detect-and-avoid service over ``link``; ``clock`` is monotonic wall time in seconds.
 
@@ -178,7 +195,8 @@ class Service:
         if isinstance(value, TrafficReport):
             self.tracks.update(value)
         elif isinstance(value, OwnshipFix):
-            self._notices = []  # the operator's notices raised by a fix are sent after its setpoint
+            self._notices = []  # the notices and log lines a fix raises come after its setpoint
+            self.log = HeldLog(self.log)
             try:
                 self._on_fix(value)
             finally:
@@ -538,10 +556,14 @@ class Service:
         self._send(statustext(severity, text), "statustexts")
 
     def _tell_notices(self) -> None:
-        """Send the STATUSTEXTs held while a fix was handled; from now on they go at once."""
+        """Send the STATUSTEXTs and write the log lines held while a fix was handled; from now on
+        they go at once."""
         notices, self._notices = self._notices, None
         for severity, text in notices or ():
             self._send(statustext(severity, text), "statustexts")
+        if isinstance(self.log, HeldLog):
+            held, self.log = self.log, self.log.log
+            held.release()
 
     def _log_event(self, record: dict[str, Any]) -> None:
         if self.decision_log.enabled:

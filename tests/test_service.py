@@ -306,6 +306,26 @@ def test_a_timesync_request_is_answered_after_everything_sent_before_it(right_tu
     assert len(h.sent("TIMESYNC")) == 1
 
 
+def test_the_log_lines_of_a_fix_are_written_after_its_setpoint(right_turner):
+    # A rendered log line costs tens of microseconds: "engaged" is written once the fix's setpoint is
+    # sent; a line raised outside a fix (the ownship going stale) is written at once.
+    h = Harness(right_turner, HEAD_ON)
+    written = []
+
+    class Recorder:
+        def __getattr__(self, level):
+            setpoints = h.sent("SET_POSITION_TARGET_LOCAL_NED")
+            return lambda event, **fields: written.append((event, len(setpoints)))
+
+    h.service.log = Recorder()
+    while not h.service.engagement.engaged:
+        h.step()
+    assert ("engaged", 0) not in written and ("engaged", 1) in written
+    assert isinstance(h.service.log, Recorder)
+    h.run(3.0, feed=False)
+    assert h.service.stale and written[-1][0] == "ownship_stale"
+
+
 def test_the_setpoint_goes_before_the_notices_its_fix_raised(right_turner):
     # At engagement the setpoint is the urgent message: "DAA engaged" follows it (and precedes the next
     # setpoint); a notice raised outside a fix (the ownship going stale) goes at once.
