@@ -233,8 +233,8 @@ def _interval(bounds) -> str:
 ALERTING_GRID = {
     "nmac": ((30, 3, None), (30, 3, 2), (30, 2, 2), (25, 2, 2), (25, 2, 1.5), (25, 2, None), (20, 2, 2),
              (25, 1.5, 2), (25, 1.5, None), (30, 1.5, None), (25, 1.2, None)),
-    "f3442": ((30, 3, None), (30, 2, 2), (35, 1.5, 2), (30, 1.5, None), (25, 1.5, 2),
-              (30, 1.2, 1), (30, 1, None), (30, 1, 1.2), (20, 1, 1), (15, 1, None)),
+    "f3442": ((30, 3, None), (30, 3, 2), (30, 2, 2), (35, 1.5, 2), (30, 1.5, None), (25, 1.5, 2),
+              (30, 1.2, 1), (30, 1, None), (30, 1, 1.2), (30, 1, 1), (20, 1, 1), (15, 1, None)),
 }  # fmt: skip
 """HIGH thresholds of the alerting study per volume: time (s), miss distance (volume radii),
 altitude difference at the closest approach (half-heights; None: no limit), each raised and kept

@@ -90,12 +90,12 @@ def test_alert_thresholds_derive_from_the_volume():
         300,
     )
     assert paper.vertical_m == 300.0
-    f3442 = alert_defaults(PRESETS["f3442"])
+    f3442 = alert_defaults(PRESETS["f3442"])  # HIGH: a loss of well clear predicted within 30 s
     assert (f3442.high_distance_m, f3442.low_distance_m, f3442.vertical_m) == pytest.approx(
-        (3 * 609.6, 6 * 609.6, 4 * 76.2)
+        (609.6, 6 * 609.6, 4 * 76.2)
     )
     assert (f3442.high_time_s, f3442.low_time_s) == (30, 60)
-    assert (paper.high_vertical_m, f3442.high_vertical_m) == (math.inf, pytest.approx(2 * 76.2))
+    assert (paper.high_vertical_m, f3442.high_vertical_m) == (math.inf, pytest.approx(76.2))
     nmac = alert_defaults(PRESETS["nmac"])  # DAIDALUS's 25 s warning time, 2 radii, 1.5 half-heights
     assert (nmac.high_time_s, nmac.high_distance_m, nmac.high_vertical_m) == pytest.approx((25, 304.8, 45.72))
     assert nmac.high_keep_vertical_m == pytest.approx(60.96)  # a HIGH threat is kept within 2 half-heights

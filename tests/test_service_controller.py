@@ -113,12 +113,13 @@ def test_service_avoids_a_head_on_and_ignores_traffic_far_abeam():
 
 
 def test_service_figures_on_f3442_use_that_volumes_thresholds():
-    """The HIGH distance comes from the chosen volume: 3 radii of F3442 (1829 m) catch a 1 km pass."""
+    """The HIGH distance comes from the chosen volume: F3442's radius (609.6 m) engages for a 500 m
+    pass, which NMAC's 2 radii (304.8 m) leave alone, and not for a 1 km pass."""
     policy = load_policy(POLICY)
-    encounter = straight_encounter(1000.0, 0.0)
-    controller = _Recorder(policy)
-    fly(controller, encounter, F3442, F3442, NMAC)
-    assert any(step[2][0] for step in controller.steps)
+    for miss_m, volume, engages in ((500.0, F3442, True), (500.0, NMAC, False), (1000.0, F3442, False)):
+        controller = _Recorder(policy)
+        fly(controller, straight_encounter(miss_m, 0.0), volume, F3442, NMAC)
+        assert any(step[2][0] for step in controller.steps) is engages, (miss_m, volume)
 
 
 def test_the_compiled_mission_action_is_the_numpy_definitions():

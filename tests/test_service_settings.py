@@ -34,8 +34,10 @@ def test_the_nmac_high_threat_is_raised_within_1_5_half_heights_and_kept_within_
     nmac = load_settings(["--protection", "nmac"])
     assert (nmac.high_vertical_m, nmac.high_keep_vertical_m) == pytest.approx((45.72, 60.96))
     assert load_settings(["--protection", "nmac", "--high-vertical-m", "50"]).high_keep_vertical_m == 50
-    f3442 = load_settings(["--protection", "f3442"])
-    assert f3442.high_keep_vertical_m == f3442.high_vertical_m == pytest.approx(152.4)
+    f3442 = load_settings(["--protection", "f3442"])  # a predicted loss of well clear, kept within 2 H
+    assert (f3442.high_distance_m, f3442.high_vertical_m, f3442.high_keep_vertical_m) == pytest.approx(
+        (609.6, 76.2, 152.4)
+    )
 
 
 def test_flags_over_env_over_toml(tmp_path, monkeypatch):

@@ -191,12 +191,16 @@ HIGH_ALERT_SCALE = HighAlertScale(time_s=30.0, radii=3.0)
 
 PRESET_HIGH_ALERT_SCALES: dict[ProtectedVolume, HighAlertScale] = {
     NMAC: HighAlertScale(time_s=25.0, radii=2.0, half_heights=1.5, keep_half_heights=2.0),
+    PRESETS["f3442"]: HighAlertScale(time_s=30.0, radii=1.0, half_heights=1.0, keep_half_heights=2.0),
 }
 """Presets whose HIGH alert is measured apart. NMAC: DAIDALUS's DO-365 warning time, 25 s, and
 2 radii (304.8 m: more than the 1.8 volumes its policy keeps, so the policy is not cut off before
 it has its margin); raised within 1.5 half-heights at the closest approach (45.7 m, the NMAC's
 30.5 m and a margin for the altitude and vertical-rate errors) and kept within 2 (61 m), so that
-the policy is not cut off while its manoeuvre separates; docs/encounter-model.md measures it."""
+the policy is not cut off while its manoeuvre separates. F3442: a loss of well clear predicted
+within 30 s (a closest approach inside 609.6 m and 76.2 m), kept within 2 half-heights (152.4 m):
+wider thresholds alert in most encounters for little more well clear kept.
+docs/encounter-model.md measures both."""
 
 
 def alert_defaults(volume: ProtectedVolume) -> AlertDefaults:
