@@ -153,11 +153,11 @@ class Projection:
             return self.cpa_time_s, self.cpa_distance_m
         return closest_approach(self.position, self.relative_velocity, horizon_s)
 
-    def take(self, index: np.ndarray) -> Projection:
-        """The tracks at ``index``, in that order."""
+    def take(self, index: np.ndarray | slice) -> Projection:
+        """The tracks at ``index``, in that order (a slice: views of these arrays)."""
         cpa = self.cpa_horizon_s is not None
         return Projection(
-            keys=[self.keys[i] for i in index.tolist()],
+            keys=self.keys[index] if isinstance(index, slice) else [self.keys[i] for i in index.tolist()],
             position=self.position[index],
             velocity=self.velocity[index],
             relative_velocity=self.relative_velocity[index],
@@ -330,6 +330,8 @@ class TrackTable:
         held_kept = int(np.count_nonzero(keep < held))
         self.dropped["evicted"] += held - held_kept
         self.dropped["table_full"] += len(newcomers) - (len(keep) - held_kept)
+        if held_kept == len(keep) == held:  # no newcomer admitted: the table stays, first in the projection
+            return self._screen(projection.take(slice(0, held)), ownship)
         self._keep(rows[keep], [keys[i] for i in keep.tolist()])
         return self._screen(projection.take(keep), ownship)
 

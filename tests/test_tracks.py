@@ -71,8 +71,14 @@ def test_full_table_keeps_the_most_threatening():
     assert table.dropped == {"evicted": 2, "table_full": 3}
     np.testing.assert_allclose(projection.position[1], [1000.0 - 10.0 * 0.2, 50.0], atol=0.05)
     assert table.update(report(2, 0.5, 1000.0, 100.0))  # waits again, and is still not threatening enough
-    table.project(ownship(0.6))
+    projection = table.project(ownship(0.6))
     assert (0, 2) not in table and len(table) == 3
+    assert table.dropped == {"evicted": 2, "table_full": 4}
+    # the tracks held, as projected when nobody waits
+    alone = table.project(ownship(0.6))
+    assert projection.keys == alone.keys == table.keys
+    for field in ("position", "velocity", "altitude_delta_m", "cpa_distance_m", "speed_mps"):
+        np.testing.assert_array_equal(getattr(projection, field), getattr(alone, field))
 
 
 def test_ownship_course_from_velocity_and_fallbacks():
