@@ -67,7 +67,7 @@ def test_pip_install_gives_the_runtime_without_torch(lean_venv):
         capture_output=True, text=True, check=True, timeout=120,
     )  # fmt: skip
     installed = {row["name"].lower() for row in json.loads(listed.stdout)}
-    assert {"numpy", "pymavlink", "pydantic", "pyproj", "safetensors", "structlog"} <= installed
+    assert {"numpy", "pymavlink", "fastcrc", "pydantic", "pyproj", "safetensors", "structlog"} <= installed
     assert not installed & {"torch", "gymnasium", "numba", "matplotlib", "tqdm"}, installed
     probe = subprocess.run(
         [str(lean_venv / "bin" / "python"), "-c", "import torch"], capture_output=True, text=True, timeout=60
