@@ -65,7 +65,7 @@ class HeadingBandsResolver:
         self.horizon_s = horizon_s
         self.protected_radius_m = protected_radius_m
         self.headings = np.radians(np.arange(0.0, 360.0, step_deg))
-        self._units = np.ascontiguousarray(heading_to_unit(self.headings).T)  # (2, H): east, north rows
+        self._units = heading_to_unit(self.headings)  # (H, 2)
 
     def bands(
         self, speed_mps: float, relative_position: np.ndarray, intruder_velocity: np.ndarray,
@@ -81,16 +81,14 @@ class HeadingBandsResolver:
                 range_m = np.hypot(relative_position[:, 0], relative_position[:, 1])
                 intruder_speed_mps = np.hypot(intruder_velocity[:, 0], intruder_velocity[:, 1])
             near = ~beyond_reach(range_m, intruder_speed_mps, speed_mps, self.horizon_s, range_m.min())
-            # the components as contiguous rows: numpy copies a strided operand of a broadcast over
-            # headings × many intruders into its buffers element by element
-            (east, north), (v_east, v_north) = (
-                np.ascontiguousarray(pairs.T[:, near]) for pairs in (relative_position, intruder_velocity)
-            )
-        else:
-            (east, north), (v_east, v_north) = relative_position.T, intruder_velocity.T
-        own_east, own_north = speed_mps * self._units
+            relative_position, intruder_velocity = relative_position[near], intruder_velocity[near]
+        own = speed_mps * self._units  # (H, 2)
         time, miss = nearest_approach_xy(
-            east, north, v_east - own_east[:, None], v_north - own_north[:, None], self.horizon_s
+            relative_position[:, 0],
+            relative_position[:, 1],
+            intruder_velocity[:, 0] - own[:, 0:1],
+            intruder_velocity[:, 1] - own[:, 1:2],
+            self.horizon_s,
         )
         return Bands(self.headings, miss, time)
 
