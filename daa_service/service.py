@@ -26,7 +26,6 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
 import structlog
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -337,8 +336,8 @@ class Service:
         self._decision_step = None
         self._fallback = None
         alerts = self.alerts
-        high = np.flatnonzero(alerts.level == ThreatLevel.HIGH)
-        nearest = high[np.argmin(alerts.distance_m[high])]
+        (high,) = (alerts.level == ThreatLevel.HIGH).nonzero()
+        nearest = high[alerts.distance_m[high].argmin()]
         distance, cpa_time = float(alerts.distance_m[nearest]), float(alerts.time_s[nearest])
         self.counters["engagements"] += 1
         hb = self.heartbeat

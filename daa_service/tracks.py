@@ -325,7 +325,8 @@ class TrackTable:
         rows = np.concatenate([self._rows[: len(self._keys)], arrived])
         projection = _project(keys, rows, ownship, self.horizon_s)
         scores = self._threat_scores(projection, now - rows[:, _JUMP_AT] < self.trust.distrust_s)
-        keep = np.sort(np.argsort(scores, kind="stable")[: self.max_tracks])
+        keep = scores.argsort(kind="stable")[: self.max_tracks]
+        keep.sort()  # the array methods: numpy's function forms add a dispatch of a microsecond each
         held = len(self._keys)
         held_kept = int(np.count_nonzero(keep < held))
         self.dropped["evicted"] += held - held_kept
