@@ -41,13 +41,9 @@ class LevelOffBlindTeacher(TeacherOracle):
 
     name = "oracle-teacher, blind to level-offs"
 
-    def act(self, sim):
-        action = np.full(sim.num_encounters, sim.actions.no_turn_index, dtype=np.int64)
-        live = np.flatnonzero(~sim.done)
-        situation = Situation.of(sim, live)
-        hidden = dataclasses.replace(situation, level_off_z=np.full_like(situation.level_off_z, np.nan))
-        action[live] = self.actions_for(hidden)
-        return action
+    def actions_for(self, situation: Situation) -> np.ndarray:
+        hidden = np.full_like(situation.level_off_z, np.nan)
+        return super().actions_for(dataclasses.replace(situation, level_off_z=hidden))
 
 
 def main() -> None:
